@@ -214,26 +214,26 @@ class FingerParams:
     spring_rate: float = 1000.0
     spring_preload: float = 5.3
     joint_range_deg: float = 90.0
-    contact_angle_deg: float = 52.0378
+    contact_angle_deg: float = 53.6228
     # regulator and tube
     p_max: float = 0.6
-    tau_reg: float = 0.0235
-    reg_freq: float = 2.0
-    reg_damping: float = 0.2733
+    tau_reg: float = 0.0278827
+    reg_freq: float = 13.9487
+    reg_damping: float = 0.900091
     reg_slew: float = 0.0
-    transport_delay: float = 0.024
+    transport_delay: float = 0.0216525
     # balloon
     p_threshold: float = 0.05
     p_smooth: float = 0.01
-    force_k1: float = 62.2018
-    force_k2: float = 195.639
-    tau_bal_lo: float = 0.4253
-    tau_bal_hi: float = 0.2781
+    force_k1: float = 64.4701
+    force_k2: float = 389.1
+    tau_bal_lo: float = 0.448546
+    tau_bal_hi: float = 0.242941
     q_tau: float = 0.10
-    creep_fraction: float = 0.0527
+    creep_fraction: float = 0.0641482
     tau_creep: float = 2.0
     # tendon friction
-    friction_force: float = 0.3
+    friction_force: float = 0.0805125
     friction_rate: float = 0.5
     stiction_force: float = 0.0
     # sensor
@@ -437,20 +437,19 @@ PARAMETER_TABLE: dict[str, dict[str, str]] = {
                        "why": "spring initial force 5.3 N"},
     "joint_range_deg": {"unit": "deg", "source": "paper", "why": "joint range 90 deg"},
     "contact_angle_deg": {"unit": "deg", "source": "assumption (calibrated)",
-        "why": ("plate position in the 90 deg range; F0 = 5.3 N + 1.0 N/mm * r * angle (15.29 N "
-                "at 52 deg) and the largest contact force (r/l) F0 = 5.6 N cover the 1-3 N steps."
-                " Calibrated in 35-65 deg (first guess 45 deg)")},
+        "why": ("plate position in the 90 deg range; F0 = 5.3 N + 1.0 N/mm * r * angle and the "
+                "largest contact force (r/l) F0 cover the 1-3 N steps. Calibrated in 35-65 deg "
+                "(first guess 45 deg)")},
     "p_max": {"unit": "MPa", "source": "paper",
               "why": "electro-pneumatic regulator range, about 0.5-0.6 MPa"},
     "tau_reg": {"unit": "s", "source": "assumption (calibrated)",
         "why": ("pilot valve lag of the regulator, ms to tens of ms; calibrated in 1-30 ms (first"
-                " guess 30 ms)")},
+                " guess 10 ms)")},
     "reg_freq": {"unit": "Hz", "source": "assumption (calibrated)",
         "why": ("natural frequency of the regulator's pressure loop loaded by the tube and "
-                "balloon; calibrated in 2-15 Hz: the search ends at the range's lower end, 2 Hz "
-                "(slow for a regulator, plausible only with a long tube and a small regulator)")},
+                "balloon; calibrated in 2-15 Hz (first guess 10 Hz)")},
     "reg_damping": {"unit": "-", "source": "assumption (calibrated)",
-        "why": ("damping ratio of that loop; calibrated in 0.15-1.0")},
+        "why": ("damping ratio of that loop; calibrated in 0.15-1.0 (first guess 0.7)")},
     "reg_slew": {"unit": "MPa/s", "source": "assumption",
         "why": ("largest rate of change of the outlet pressure (the regulator's flow into tube +"
                 " balloon); 0: unlimited. Choked flow: dp/dt = 0.1 MPa * Q / V; small"
@@ -469,16 +468,15 @@ PARAMETER_TABLE: dict[str, dict[str, str]] = {
         "why": ("effective area, 40-100 mm^2 of the inner projected area 17.8 mm x 25 mm = 445 "
                 "mm^2; calibrated (first guess 60 mm^2)")},
     "force_k2": {"unit": "N/MPa^2", "source": "assumption (calibrated)",
-        "why": ("stiffening: the wrap area grows as the oval rounds; calibrated in 0-400 N/MPa^2 "
-                "(first guess 200)")},
+        "why": ("stiffening: the wrap area grows as the oval rounds; calibrated in 20-400 "
+                "N/MPa^2 (first guess 200)")},
     "tau_bal_lo": {"unit": "s", "source": "assumption (calibrated)",
         "why": ("fill/exhaust time constant of balloon + tube through the regulator's limited "
-                "flow, far above threshold; calibrated in 0.1-0.5 s (first guesses 0.06 s, then "
-                "0.25 s)")},
+                "flow, far above threshold; calibrated in 0.1-0.5 s (first guess 0.25 s)")},
     "tau_bal_hi": {"unit": "s", "source": "assumption (calibrated)",
         "why": ("the same just above threshold (eq. 7's pressure-dependent a(p)); calibrated in "
-                "0.1-0.8 s. The search made it faster than tau_bal_lo, the reverse of the first "
-                "guess (most compliant, hence slowest, near threshold)")},
+                "0.1-0.8 s (first guess 0.4 s). The search made it faster than tau_bal_lo, the "
+                "reverse of the first guess (most compliant, hence slowest, near threshold)")},
     "q_tau": {"unit": "MPa", "source": "assumption",
               "why": "pressure scale over which the compliance falls"},
     "creep_fraction": {"unit": "-", "source": "assumption (calibrated)",
@@ -488,8 +486,8 @@ PARAMETER_TABLE: dict[str, dict[str, str]] = {
                          "than the pneumatics so creep is a distinct slow mode (first "
                          "guess 0.6 s, set to 2 s with the balloon calibration)"},
     "friction_force": {"unit": "N", "source": "assumption (calibrated)",
-        "why": ("tendon-balloon friction on the nylon sheet, 0-0.3 N on the tendon (up to 0.11 N "
-                "at the tip); calibrated: ends at the upper end, 0.3 N")},
+        "why": ("tendon-balloon friction on the nylon sheet, 0.01-0.3 N on the tendon (up to "
+                "0.11 N at the tip); calibrated (first guess 0.1 N)")},
     "friction_rate": {"unit": "-", "source": "assumption",
                       "why": "Dahl-model stickiness: the fraction of a force change "
                              "absorbed by friction before it saturates"},

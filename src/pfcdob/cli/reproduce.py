@@ -45,6 +45,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--population", type=int, default=None,
                    help="fingers in the plant-variation population (default 1000; quick "
                    "100; 0: none)")
+    p.add_argument("--no-variation", action="store_true",
+                   help="run the experiments on the nominal finger (as at its step test), "
+                   "not on the declared experiment plant")
     p.add_argument("--force-model", action="store_true",
                    help="design even if the identification's checks have findings")
     p.add_argument("--json", action="store_true", help="print metrics.json to stdout at the end")
@@ -85,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
             over["pid"] = False
         if args.preview is not None:
             over["preview"] = args.preview
+        if args.no_variation:
+            over["experiment_plant"] = {}
         cfg = replace(cfg, **over)
         if quick:
             _say_quick(args, cfg)

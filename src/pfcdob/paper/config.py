@@ -74,6 +74,13 @@ class ExperimentConfig:
         Overrides of :class:`pfcdob.FingerParams`.
     model : dict, optional
         ``gain, time_constant, delay``: design from this model instead of identifying one.
+    experiment_plant : dict, optional
+        The plant the experiments run on, as it has varied since the step test:
+        ``{name: ["scale" | "add", value]}``
+        (:class:`pfcdob.paper.variation.PlantVariation`, bounds enforced).
+        ``None`` (default): the shipped
+        :data:`pfcdob.paper.variation.EXPERIMENT_PLANT`; ``{}``: no variation,
+        the experiments run on the nominal finger.
     """
 
     ts: float = 0.002
@@ -101,6 +108,7 @@ class ExperimentConfig:
     population: int = 1000
     plant: dict[str, float] = field(default_factory=dict)
     model: dict[str, float] | None = None  # skip identification: use this FOPDT
+    experiment_plant: dict[str, Any] | None = None  # None: the shipped EXPERIMENT_PLANT
 
     def __post_init__(self) -> None:
         self._check_types()
@@ -155,7 +163,19 @@ class ExperimentConfig:
             for k, v in self.model.items():
                 if not _is_number(v):
                     raise ValueError(f"model {k} must be a number, got {v!r}")
+        if self.experiment_plant is not None and not isinstance(self.experiment_plant, dict):
+            raise ValueError(f"experiment_plant must be a table of name = [\"scale\" | "
+                             f"\"add\", value], got {self.experiment_plant!r}")
+        self.variation()  # bounds and names, one line naming the change at fault
         self._check_bounds()
+
+    def variation(self) -> Any:
+        """The experiment plant's :class:`pfcdob.paper.variation.PlantVariation`."""
+        from pfcdob.paper.variation import EXPERIMENT_PLANT, PlantVariation
+
+        if self.experiment_plant is None:
+            return EXPERIMENT_PLANT
+        return PlantVariation(self.experiment_plant)
 
     def _check_types(self) -> None:
         for name in ("dob", "pid", "observations"):
@@ -228,12 +248,21 @@ class ExperimentConfig:
         return replace(self, step_duration=1.5, sinusoid_periods=2.0,
                        population=min(self.population, 100))
 
-    def make_plant(self) -> BalloonFinger:
+    def nominal_params(self) -> FingerParams:
+        """The nominal finger (the step test's): the defaults with ``plant`` and ``noise``."""
         overrides = dict(self.plant)
         if self.noise is not None:
             overrides["noise_std"] = self.noise
         overrides.setdefault("ts", self.ts)
-        return BalloonFinger(seed=self.seed, **overrides)
+        return FingerParams(**overrides)
+
+    def make_plant(self) -> BalloonFinger:
+        """The nominal finger, on which the identification step test runs."""
+        return BalloonFinger(self.nominal_params(), seed=self.seed)
+
+    def make_experiment_plant(self) -> BalloonFinger:
+        """The finger the experiments run on: the nominal one with :meth:`variation`."""
+        return BalloonFinger(self.variation().apply(self.nominal_params()), seed=self.seed)
 
     def preview_for(self, experiment: str) -> bool:
         """Whether PFC sees the future setpoint in ``experiment``.
@@ -256,6 +285,7 @@ class ExperimentConfig:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
+        d["experiment_plant"] = {k: list(v) for k, v in self.variation().changes.items()}
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
 
@@ -297,6 +327,7 @@ _TOML_SECTIONS = {
     "identification": {"amplitude", "duration", "t_step"},
     "plant": None,  # FingerParams fields, checked by ExperimentConfig
     "model": None,
+    "experiment_plant": None,  # name = ["scale" | "add", value], checked by PlantVariation
 }
 
 
@@ -310,7 +341,8 @@ def load_config(path: str | Path, base: ExperimentConfig | None = None) -> tuple
     ``[references]`` (steps, step_duration, sinusoid_*), ``[identification]``
     (amplitude, duration, t_step), ``[plant]`` (any BalloonFinger parameter),
     ``[model]`` (gain, time_constant, delay: use this model instead of
-    identifying one). Unknown sections or fields raise ``ValueError`` naming them.
+    identifying one), ``[experiment_plant]`` (``name = ["scale" | "add",
+    value]``: the plant the experiments run on; an empty table: none). Unknown sections or fields raise ``ValueError`` naming them.
 
     Parameters
     ----------
@@ -338,9 +370,12 @@ def load_config(path: str | Path, base: ExperimentConfig | None = None) -> tuple
             bad = sorted(set(body) - allowed)
             if bad:
                 raise ValueError(f"unknown field(s) in [{section}]: {', '.join(bad)}")
-        for k, v in body.items():
-            _check_toml(section, k, v, path)
-        if section == "plant":
+        if section != "experiment_plant":
+            for k, v in body.items():
+                _check_toml(section, k, v, path)
+        if section == "experiment_plant":
+            kw["experiment_plant"] = dict(body)
+        elif section == "plant":
             kw["plant"] = {k: float(v) if isinstance(v, int) else v for k, v in body.items()}
         elif section == "model":
             missing = [k for k in ("gain", "time_constant", "delay") if k not in body]

@@ -1,7 +1,10 @@
 """The paper's experiments on the virtual finger (``pfcdob reproduce``).
 
-1. Identification step test on the finger -> FOPDT model (the controller never
-   sees the finger's internals).
+1. Identification step test on the nominal finger -> FOPDT model (the
+   controller never sees the finger's internals). The experiments below run on
+   the experiment plant, the finger as it has varied since its step test
+   (:class:`pfcdob.paper.variation.PlantVariation`, declared; its own step
+   test with the same input is written beside the identification's).
 2. PFC (T_CLRT = 0.10 s, eq. 3 coincidence points) and DOB (eq. 11 as
    printed: 60 rad/s) designed from the identified model; the SIMC PI
    baseline from the same model.
@@ -13,7 +16,8 @@
    declared choices), previewed (a planned trajectory, eq. 2), tracking error
    after the first period (Fig. 9).
 6. Supplementary: PFC+DOB for several Q cutoffs, both readings of eq. (11)
-   among them, with the measured ``max |Q_d Delta|`` of the finger.
+   among them, with the measured ``max |Q_d Delta|`` of the finger; the same
+   experiments on the nominal finger (when the plant has varied).
 
 Every finished run is written to ``DIR/runs/<experiment>_<controller>.csv``
 as soon as it ends (atomically), so an interrupted run keeps every finished
@@ -283,7 +287,8 @@ def _input_for_force(finger: BalloonFinger, force: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def dob_robustness_analysis(cfg: ExperimentConfig, model: FOPDT) -> dict[str, Any]:
+def dob_robustness_analysis(cfg: ExperimentConfig, model: FOPDT,
+                            params: Any = None) -> dict[str, Any]:
     """Measured ``max |Q_d Delta|`` of the finger vs the identified model, per cutoff.
 
     The finger's sampled frequency response is measured by small sine tests
@@ -297,15 +302,19 @@ def dob_robustness_analysis(cfg: ExperimentConfig, model: FOPDT) -> dict[str, An
         Steps (operating points), cutoffs, plant overrides, seed.
     model : FOPDT
         The identified model.
+    params : FingerParams, optional
+        The finger measured (default: the experiment plant, the one the DOB runs on).
     """
+    from dataclasses import replace
+
     from pfcdob.robustness import frequency_response, q_delta
 
-    overrides = dict(cfg.plant)
-    overrides.update(noise_std=0.0, adc_step=0.0)
-    overrides.setdefault("ts", cfg.ts)
+    if params is None:
+        params = cfg.variation().apply(cfg.nominal_params())
+    quiet = replace(params, noise_std=0.0, adc_step=0.0)
 
     def make() -> BalloonFinger:
-        return BalloonFinger(seed=cfg.seed, **overrides)
+        return BalloonFinger(quiet, seed=cfg.seed)
 
     freqs = ROBUSTNESS_FREQS[ROBUSTNESS_FREQS < 0.5 / cfg.ts]
     cutoffs = sorted({*cfg.cutoff_sensitivity, cfg.cutoff_hz})
@@ -328,25 +337,58 @@ def dob_robustness_analysis(cfg: ExperimentConfig, model: FOPDT) -> dict[str, An
             "curves": curves}
 
 
-def _identify(cfg: ExperimentConfig, plant: BalloonFinger, runs_dir: Path, force_model: bool
-              ) -> tuple[FOPDT, FitResult | None, list[Path]]:
-    """The design model: identified from the finger's own step test (or given).
+def _step_record(cfg: ExperimentConfig, data: Any, model_y: np.ndarray, label: str
+                 ) -> ClosedLoopResult:
+    return ClosedLoopResult(
+        t=data.t, r=np.full(len(data.t), math.nan), y=data.y, u=data.u,
+        d_hat=np.zeros(len(data.t)), prediction=model_y, model_output=model_y,
+        ts=cfg.ts, label=label)
 
-    A fit with findings (:attr:`FitResult.warnings`) is refused unless ``force_model``.
+
+def _identify(cfg: ExperimentConfig, plant: BalloonFinger, runs_dir: Path, force_model: bool
+              ) -> tuple[FOPDT, FitResult | None, list[Path], dict[str, ClosedLoopResult]]:
+    """The design model: identified from the nominal finger's own step test (or given).
+
+    A fit with findings (:attr:`FitResult.warnings`) is refused unless
+    ``force_model``. When the plant has varied, the experiment plant's step
+    test with the same input is recorded too (``steptest_experiment_plant.csv``),
+    with the identified model's response beside it.
     """
     if cfg.model is not None:
-        return FOPDT(**cfg.model).rounded(cfg.ts), None, []
+        return FOPDT(**cfg.model).rounded(cfg.ts), None, [], {}
     data = step_test(plant, cfg.identification_amplitude,
                      duration=cfg.identification_duration, t_step=cfg.identification_t_step)
     fit = fit_fopdt(data.t, data.u, data.y, u_limits=(plant.u_min, plant.u_max))
     if not force_model:
         fit.check(strict=True)
-    ident = ClosedLoopResult(
-        t=data.t, r=np.full(len(data.t), math.nan), y=data.y, u=data.u,
-        d_hat=np.zeros(len(data.t)), prediction=fit.predict(), model_output=fit.predict(),
-        ts=cfg.ts, label="identification",
-    )
-    return fit.rounded_model(cfg.ts), fit, [ident.to_csv(runs_dir / "identification_openloop.csv")]
+    model_y = fit.predict()
+    tests = {"nominal": _step_record(cfg, data, model_y, "identification")}
+    files = [tests["nominal"].to_csv(runs_dir / "identification_openloop.csv")]
+    if cfg.variation():
+        exp = cfg.make_experiment_plant()
+        d2 = step_test(exp, cfg.identification_amplitude,
+                       duration=cfg.identification_duration, t_step=cfg.identification_t_step)
+        tests["experiment"] = _step_record(cfg, d2, model_y, "step test, experiment plant")
+        files.append(tests["experiment"].to_csv(runs_dir / "steptest_experiment_plant.csv"))
+    return fit.rounded_model(cfg.ts), fit, files, tests
+
+
+def experiment_step_test_model(cfg: ExperimentConfig, test: ClosedLoopResult,
+                               plant: BalloonFinger) -> dict[str, float]:
+    """The FOPDT the experiment plant's step test would give (the controllers never see it).
+
+    Parameters
+    ----------
+    cfg : ExperimentConfig
+        The run's settings.
+    test : ClosedLoopResult
+        The experiment plant's step test.
+    plant : BalloonFinger
+        The experiment plant (its input limits).
+    """
+    f = fit_fopdt(test.t, test.u, test.y, u_limits=(plant.u_min, plant.u_max))
+    return {"gain": f.gain, "time_constant": f.time_constant, "delay": f.delay,
+            "r2": f.r2}
 
 
 def _plan(cfg: ExperimentConfig) -> list[tuple[str, Any, float]]:
@@ -378,34 +420,57 @@ def _run_plan(cfg: ExperimentConfig, plant: BalloonFinger, ctls: dict[str, Any],
             say(f"{exp} {CONTROLLER_LABELS[name]}", sum(map(len, runs.values())) / total)
 
 
-def _observations(plant: BalloonFinger, cfg: ExperimentConfig) -> list[dict[str, Any]]:
-    """The PFC-alone observations O0-O4, evaluated exactly as the calibration does."""
+def _observations(plant: BalloonFinger, cfg: ExperimentConfig) -> tuple[list[dict[str, Any]],
+                                                                      dict[str, Any]]:
+    """The PFC-alone observations O0-O4 (rows) and O3's two readings, as the calibration
+    evaluates them: the step test on the nominal finger ``plant``, the runs on the
+    experiment plant."""
     from pfcdob.paper.calibration import observations
 
-    return observations(plant.params, cfg).rows()
+    obs = observations(plant.params, cfg, cfg.variation())
+    return obs.rows(), obs.o3_readings()
 
 
 def _predictions_and_observations(cfg: ExperimentConfig, model: FOPDT, plant: BalloonFinger,
                                   met: dict[str, Any], out: Path, files: list[Path],
                                   say: Callable[[str, float], None]) -> None:
     """The calibrated observations O0-O4 and the plant-variation study, into ``met``."""
-    if cfg.observations:
+    if cfg.observations and cfg.model is None:
         say("PFC-alone observations O0-O4", 1.0)
-        met["observations"] = _observations(plant, cfg)
+        met["observations"], met["o3"] = _observations(plant, cfg)
     if cfg.dob and cfg.population > 0:
         say(f"plant variation ({cfg.population} fingers)", 1.0)
-        files.append(_variation(cfg, model, plant, met, out))
+        files.append(_variation(cfg, model, met, out))
 
 
-def _variation(cfg: ExperimentConfig, model: FOPDT, plant: BalloonFinger, met: dict[str, Any],
-               out: Path) -> Path:
-    """Named drifts and the population into ``met``; the population's CSV into ``out``."""
+def _variation(cfg: ExperimentConfig, model: FOPDT, met: dict[str, Any], out: Path) -> Path:
+    """Named drifts and the population (about the experiment plant) into ``met``; the
+    population's CSV into ``out``."""
     from pfcdob.paper import variation
 
-    met["variation"] = variation.variation(cfg, model, plant.params)
-    met["population"], table = variation.population(cfg, model, plant.params, cfg.population,
+    params = cfg.variation().apply(cfg.nominal_params())
+    met["variation"] = variation.variation(cfg, model, params)
+    met["population"], table = variation.population(cfg, model, params, cfg.population,
                                                     seed=cfg.seed)
     return variation.write_population_csv(table, out / "population.csv")
+
+
+def _nominal_runs(cfg: ExperimentConfig, model: FOPDT, plan: list[tuple[str, Any, float]]
+                  ) -> dict[str, Any]:
+    """Supplementary: PFC and PFC+DOB on the nominal finger (the plant as at its step test),
+    the same experiments; metrics.json's ``nominal_plant`` (``step``, ``sinusoid``,
+    ``improvement`` as the top-level ones)."""
+    plant = cfg.make_plant()
+    ctls = {"pfc": design_controller(cfg, model, plant, dob=False)}
+    if cfg.dob:
+        ctls["pfc_dob"] = design_controller(cfg, model, plant, dob=True)
+    runs: dict[str, dict[str, ClosedLoopResult]] = {}
+    for exp, ref, duration in plan:
+        for name, ctl in ctls.items():
+            runs.setdefault(exp, {})[name] = simulate(ctl, plant, ref, duration,
+                                                      preview=cfg.preview_for(exp))
+    m = compute_metrics(cfg, model, runs)
+    return {k: m[k] for k in ("step", "sinusoid", "prediction_by_step", "improvement")}
 
 
 def _supplementary(met: dict[str, Any], sens: dict[str, Any] | None,
@@ -459,23 +524,33 @@ def run_reproduce(
     runs_dir = out / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     plant = cfg.make_plant()
+    exp_plant = cfg.make_experiment_plant()
     say = progress or (lambda label, frac: None)
-    model, fit, files = _identify(cfg, plant, runs_dir, force_model)
+    model, fit, files, step_tests = _identify(cfg, plant, runs_dir, force_model)
     say("identification", 0.0)
-    ctls = _controllers(cfg, model, plant)
+    ctls = _controllers(cfg, model, exp_plant)
     plan = _plan(cfg)
     runs: dict[str, dict[str, ClosedLoopResult]] = {}
-    sens = robust = None
+    sens = robust = nominal = None
     interrupted = False
     try:
-        _run_plan(cfg, plant, ctls, plan, runs_dir, files, say, runs)
+        _run_plan(cfg, exp_plant, ctls, plan, runs_dir, files, say, runs)
         if cfg.dob and cfg.cutoff_sensitivity:
             say("Q-cutoff sensitivity", 1.0)
-            sens = cutoff_sensitivity(cfg, model, plant, plan)
-            robust = dob_robustness_analysis(cfg, model)
+            sens = cutoff_sensitivity(cfg, model, exp_plant, plan)
+            robust = dob_robustness_analysis(cfg, model, exp_plant.params)
+        if cfg.variation():
+            say("the same experiments on the nominal finger", 1.0)
+            nominal = _nominal_runs(cfg, model, plan)
     except KeyboardInterrupt:
         interrupted = True
     met = compute_metrics(cfg, model, runs)
+    met["experiment_plant"] = cfg.variation().to_dict()
+    if "experiment" in step_tests:
+        met["experiment_plant"]["step_test_model"] = experiment_step_test_model(
+            cfg, step_tests["experiment"], exp_plant)
+    if nominal is not None:
+        met["nominal_plant"] = nominal
     _supplementary(met, sens, robust)
     met["design"] = design_summary(cfg, ctls["pfc"])
     if not interrupted:
@@ -486,7 +561,8 @@ def run_reproduce(
     if interrupted:
         met["interrupted"] = True
     files.append(write_json(out / "metrics.json", met))
-    result = ReproduceResult(cfg, model, fit, runs, met, out, files=files, robustness=robust)
+    result = ReproduceResult(cfg, model, fit, runs, met, out, files=files, robustness=robust,
+                             step_tests=step_tests)
     if interrupted:
         raise KeyboardInterrupt
     if figures:

@@ -25,6 +25,7 @@ STYLE = {
 }
 FIGURES = {
     "identification": "identification.png",
+    "steptests": "steptests.png",
     "step": "fig7_step.png",
     "prediction": "fig8_prediction.png",
     "sinusoid": "fig9_sinusoid.png",
@@ -68,6 +69,8 @@ def write_figures(res: ReproduceResult) -> list[Path]:
         fig.axes[0].set_ylabel("contact force [N]")
         fig.axes[0].set_title("Identification: pressure step on the virtual finger")
         paths.append(_save(fig, out / FIGURES["identification"]))
+    if "experiment" in res.step_tests:
+        paths.append(_fig_steptests(res, plt))
     steps = [e for e in STEP_EXPERIMENTS if e in res.runs]
     if steps:
         fig, axes = plt.subplots(1, len(steps), figsize=(4.2 * len(steps), 3.6), squeeze=False)
@@ -127,6 +130,21 @@ def write_figures(res: ReproduceResult) -> list[Path]:
     return paths
 
 
+def _fig_steptests(res: ReproduceResult, plt: Any) -> Path:
+    """Both step tests (nominal finger, experiment plant; same input) over the model."""
+    nom, exp = res.step_tests["nominal"], res.step_tests["experiment"]
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    ax.plot(nom.t, nom.y, color="0.35", lw=1.0, label="nominal finger (the identification)")
+    ax.plot(exp.t, exp.y, color="C1", lw=1.0, label="experiment plant (as varied since)")
+    ax.plot(nom.t, nom.model_output, "k--", lw=1.4, label="identified FOPDT model")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("contact force [N]")
+    ax.set_title("Step tests with the same input: the plant has varied since its model")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, res.out / FIGURES["steptests"])
+
+
 def _fig_population(res: ReproduceResult, plt: Any) -> Path:
     """Histograms of the population's step settling and sinusoid max error, both controllers."""
     import csv
@@ -146,8 +164,9 @@ def _fig_population(res: ReproduceResult, plt: Any) -> Path:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
     pop = res.metrics["population"]
-    fig.suptitle(f"Plant variation: {pop['n']} fingers (assumption parameters x U[1 ± "
-                 f"{pop['spread']:g}]), {pop['step']:g} N step and the sinusoid")
+    fig.suptitle(f"Population: {pop['n']} fingers about the experiment plant (assumption "
+                 f"parameters x U[1 ± {pop['spread']:g}]), {pop['step']:g} N step and the "
+                 "sinusoid")
     return _save(fig, res.out / FIGURES["population"])
 
 
@@ -214,6 +233,17 @@ def _verdict(paper: float, ours: float | None, missing: list[str]) -> str:
     return verdict
 
 
+def _model_output_error(metrics: dict[str, Any], c: str) -> float:
+    """Mean over the steps of |model output final error| / step size (Fig. 8's number)."""
+    refs = metrics.get("step_references", {})
+    vals = []
+    for key, per in metrics.get("prediction_by_step", {}).items():
+        v = per.get(c, {}).get("model_output_final_error")
+        if v is not None and math.isfinite(v) and refs.get(key):
+            vals.append(abs(v) / refs[key])
+    return sum(vals) / len(vals) if vals else math.nan
+
+
 def paper_comparison(metrics: dict[str, Any]) -> list[dict[str, Any]]:
     """Rows of "paper vs this run": quantity, paper value, ours, a plain verdict.
 
@@ -231,26 +261,54 @@ def paper_comparison(metrics: dict[str, Any]) -> list[dict[str, Any]]:
     """
     sin = metrics.get("sinusoid", {})
     imp = metrics.get("improvement", {})
+    refs = metrics.get("step_references", {})
     st_pfc, miss_pfc = _mean_settle(metrics, "pfc")
     st_dob, miss_dob = _mean_settle(metrics, "pfc_dob")
-    rows = [
+    rows: list[tuple[str, Any, Any, str, str]] = [
         ("Settling time, PFC (mean over the steps) [s]", PAPER["settling_time"]["pfc"],
-         st_pfc, miss_pfc, "calibrated"),
+         st_pfc, _verdict(PAPER["settling_time"]["pfc"], st_pfc, miss_pfc), "calibrated"),
         ("Sinusoid max error, PFC [N]", PAPER["sinusoid_max_error"]["pfc"],
-         sin.get("pfc", {}).get("max_error"), [], "calibrated"),
-        ("Settling time, PFC+DOB (mean over the steps) [s]", PAPER["settling_time"]["pfc_dob"],
-         st_dob, miss_dob, "prediction"),
-        ("Sinusoid max error, PFC+DOB [N]", PAPER["sinusoid_max_error"]["pfc_dob"],
-         sin.get("pfc_dob", {}).get("max_error"), [], "prediction"),
-        ("Settling-time improvement [%]", PAPER["improvement"]["settling_time_pct"],
-         imp.get("settling_time_pct"), sorted(set(miss_pfc) | set(miss_dob)), "prediction"),
-        ("Sinusoid max-error improvement [%] (paper: over 40)",
-         PAPER["improvement"]["sinusoid_max_error_pct"], imp.get("sinusoid_max_error_pct"), [],
-         "prediction"),
+         sin.get("pfc", {}).get("max_error"),
+         _verdict(PAPER["sinusoid_max_error"]["pfc"], sin.get("pfc", {}).get("max_error"), []),
+         "calibrated"),
     ]
-    return [{"quantity": label, "paper": paper, "this_run": ours,
-             "verdict": _verdict(paper, ours, missing), "kind": kind}
-            for label, paper, ours, missing, kind in rows]
+    for key, per in metrics.get("step", {}).items():
+        if "pfc_dob" in per:
+            x = per["pfc_dob"]["settling_time"]
+            miss = [] if x is not None and math.isfinite(x) else [f"{refs.get(key, key):g} N"]
+            rows.append((f"Settling time, PFC+DOB, {refs.get(key, key):g} N step [s]",
+                         PAPER["settling_time"]["pfc_dob"], x,
+                         _verdict(PAPER["settling_time"]["pfc_dob"], x, miss), "prediction"))
+    e_dob = sin.get("pfc_dob", {}).get("max_error")
+    rows += [
+        ("Settling time, PFC+DOB (mean over the steps) [s]", PAPER["settling_time"]["pfc_dob"],
+         st_dob, _verdict(PAPER["settling_time"]["pfc_dob"], st_dob, miss_dob), "prediction"),
+        ("Sinusoid max error, PFC+DOB [N]", PAPER["sinusoid_max_error"]["pfc_dob"], e_dob,
+         _verdict(PAPER["sinusoid_max_error"]["pfc_dob"], e_dob, []), "prediction"),
+    ]
+    mo = _model_output_error(metrics, "pfc_dob")
+    if math.isfinite(mo):
+        rows.append(("Model output final error, PFC+DOB (mean over the steps) [% of step]",
+                     "promptly coincides", 100 * mo,
+                     (f"coincides (within {100 * mo:.1f} % of the step; PFC alone: "
+                      f"{100 * _model_output_error(metrics, 'pfc'):.1f} %)") if mo < 0.05 else
+                     f"does not coincide: {100 * mo:.1f} % of the step", "prediction"))
+    st_imp = imp.get("settling_time_pct")
+    rows.append(("Settling-time improvement [%]", PAPER["improvement"]["settling_time_pct"],
+                 st_imp, _verdict(PAPER["improvement"]["settling_time_pct"], st_imp,
+                                  sorted(set(miss_pfc) | set(miss_dob))), "prediction"))
+    si = imp.get("sinusoid_max_error_pct")
+    paper_si = PAPER["improvement"]["sinusoid_max_error_pct"]
+    if si is None or not math.isfinite(si):
+        v = "not available in this run"
+    elif si >= paper_si:
+        v = f"agrees: over {paper_si:g} %"
+    else:
+        v = f"below the paper's \"over {paper_si:g} %\"; not tuned to match"
+    rows.append(("Sinusoid max-error improvement [%] (paper: over 40)", paper_si, si, v,
+                 "prediction"))
+    return [{"quantity": label, "paper": paper, "this_run": ours, "verdict": verdict,
+             "kind": kind} for label, paper, ours, verdict, kind in rows]
 
 
 def _img(path: Path, alt: str) -> str:
@@ -300,6 +358,51 @@ def _section_model(res: ReproduceResult) -> list[str]:
                                                       "identification fit")]
 
 
+def _change_text(name: str, how: str, v: float) -> str:
+    if how == "scale":
+        return f"x{v:.3g}"
+    return f"{1000 * v:+.3g} ms" if name == "transport_delay" else f"{v:+.3g}"
+
+
+def _section_plant(res: ReproduceResult) -> list[str]:
+    """The experiment plant: the declared variation, its stories, both step tests."""
+    met, cfg = res.metrics, res.config
+    ep = met.get("experiment_plant")
+    if ep is None:
+        return []
+    head = "<h2>The plant the experiments ran on</h2>"
+    if not ep:
+        return [head, "<p>The nominal finger, as at its step test: no variation "
+                "(<code>--no-variation</code> or an empty <code>[experiment_plant]</code>).</p>"]
+    nom = cfg.nominal_params()
+    exp = cfg.variation().apply(nom)
+    rows = [[k, _change_text(k, how, v), f"{getattr(nom, k):.4g}", f"{getattr(exp, k):.4g}",
+             ep["story"][k]] for k, (how, v) in ep["changes"].items()]
+    parts = [head,
+             "<p>The paper's premise for the DOB is that \"the control performance of PFC "
+             "could deteriorate when the real plant varies\", and its PFC-alone results "
+             "(the model output \"considerably differs\" from the plant; the sinusoid "
+             "response \"delayed greatly\") need a plant that differs from its step-test "
+             "model, which a same-day step test fitted with R² near 1 cannot give. So the "
+             "identification step test runs on the nominal finger and the experiments on "
+             "the finger as it has varied since: a declared variation, chosen by the "
+             "calibration with a penalty on its size (the smallest that meets the "
+             "PFC-alone observations; docs/finger.md, \"Calibration\").</p>",
+             _table(["parameter", "change", "nominal", "experiment plant", "physical story"],
+                    rows, "paper")]
+    fitm = ep.get("step_test_model")
+    if fitm:
+        parts.append(
+            f"<p class='small'>The experiment plant's own step test (same input; "
+            f"<code>runs/steptest_experiment_plant.csv</code>) fitted the same way would give "
+            f"K = {fitm['gain']:.4g} N/MPa, T = {fitm['time_constant']:.4g} s, L = "
+            f"{fitm['delay']:.4g} s, against the design model's K = {res.model.gain:.4g}, "
+            f"T = {res.model.time_constant:.4g} s, L = {res.model.delay:.4g} s. The "
+            "controllers never see it.</p>")
+    parts.append(_img(res.out / FIGURES["steptests"], "both step tests"))
+    return parts
+
+
 def _section_design(res: ReproduceResult) -> list[str]:
     d = res.metrics.get("design", {})
     pv = d.get("preview", {})
@@ -338,20 +441,68 @@ def _section_paper(res: ReproduceResult) -> list[str]:
     parts.extend(_why_sinusoid(res))
     obs = res.metrics.get("observations")
     if obs:
-        parts.append("<h3>The PFC-alone observations the finger was calibrated on (O1-O4)</h3>")
-        parts.append(_table(["", "observation", "paper", "target", "this run", "met"], [
+        parts.append("<h3>The PFC-alone observations (O0-O4)</h3>")
+
+        def mark(o: dict[str, Any]) -> str:
+            if o.get("calibrated", True):
+                return "yes" if o["met"] else "NO"
+            return ("deterministic: " + ("yes" if o["met"] else "no") + "; noise: "
+                    + ("yes" if o.get("met_noise") else "no"))
+
+        parts.append(_table(["", "observation", "paper", "target", "this run", "kind", "met"], [
             [o["id"], o["observation"], o["paper"], o["target"], o["this_run"],
-             "yes" if o["met"] else "NO"] for o in obs], "paper"))
+             "calibrated" if o.get("calibrated", True) else "reported", mark(o)]
+            for o in obs], "paper"))
         for o in obs:
-            if not o["met"] and o.get("why"):
+            if not o["met"] and o.get("why") and o.get("calibrated", True):
                 parts.append(f"<p class='note'><b>{o['id']} not met</b> (measured): "
                              f"{html.escape(o['why'])}.</p>")
         parts.append("<p class='small'>Evaluated as the calibration does "
-                     "(<code>pfcdob.paper.calibration</code>; PFC alone; O3 adds runs at "
+                     "(<code>pfcdob.paper.calibration</code>; PFC alone; the step test on "
+                     "the nominal finger, the runs on the experiment plant; O3 adds runs at "
                      "T_CLRT = 0.05 and 0.03 s; oscillatory: docs/algorithms.md §7.1). "
-                     "See docs/calibration.md for the search and docs/finger.md for why an "
-                     "observation is not met.</p>")
+                     "See docs/calibration.md for the search.</p>")
+    parts.extend(_section_o3(res))
     return parts
+
+
+def _section_o3(res: ReproduceResult) -> list[str]:
+    """O3 in both readings at T_CLRT 0.03 / 0.05 / 0.10 s (reported, not calibrated)."""
+    o3 = res.metrics.get("o3")
+    if not o3:
+        return []
+    noise = o3["noise_std"]
+    rows = []
+    for tc, runs in sorted(o3["tclrt"].items(), key=lambda kv: float(kv[0])):
+        for r in runs:
+            rows.append([f"{float(tc):.2f} s", f"{r['step']:g} N",
+                         "yes" if r["oscillatory"] else "no",
+                         f"{r['overshoot_pct']:.0f} %", str(r["reversals"]),
+                         f"{r['input_std']:.2g} MPa", f"{r['ripple']:.3g} N",
+                         f"{r['ripple'] / noise:.2f}", "yes" if r["vibrates"] else "no"])
+
+    def verdict(v: bool | None) -> str:
+        return "holds" if v else ("does not hold" if v is not None else "not measured")
+
+    return [
+        "<h3>O3: the smallest non-vibrational T_CLRT (reported, not calibrated)</h3>",
+        "<p>The paper finds 0.10 s the smallest T_CLRT without a vibrational response and "
+        "attributes the vibration to \"noise of the plant output and modeling error\". "
+        "Two readings, measured on PFC alone on the experiment plant (sensor noise on): "
+        "<b>deterministic</b>, a sustained loop oscillation (metrics.oscillation: "
+        f"overshoot or reversals): <b>{verdict(o3['deterministic'])}</b>; <b>noise-driven</b>, "
+        f"the force ripple over the last second at least {o3['ripple_factor']:g} x the "
+        f"sensor noise ({noise:g} N): <b>{verdict(o3['noise'])}</b>. Each holds when no "
+        "step vibrates at 0.10 s and at least two of three do at 0.05 and 0.03 s.</p>",
+        _table(["T_CLRT", "step", "oscillatory", "overshoot", "reversals",
+                "input std, last 1 s", "force ripple, last 1 s", "ripple / noise",
+                "vibrates (noise reading)"], rows),
+        "<p class='small'>O3 is not calibrated: in its deterministic reading it excludes "
+        "the paper's DOB result on every plant modelled. Through a DOB with dead time the "
+        "PFC sees the mismatch Δ (1 - Q e^-sL) / (1 + Q Δ e^-sL), and a PFC with T_CLRT "
+        "0.05 s is as fast as the 60 rad/s Q, so a plant on which PFC alone oscillates at "
+        "0.05 s is one on which PFC+DOB does not settle (docs/algorithms.md §4.4; "
+        "tools/studies/README.md).</p>"]
 
 
 def _why(res: ReproduceResult) -> list[str]:
@@ -539,13 +690,36 @@ def _section_q(res: ReproduceResult) -> list[str]:
 
 def _section_variation(res: ReproduceResult) -> list[str]:
     met = res.metrics
-    var, pop = met.get("variation"), met.get("population")
-    if not var and not pop:
+    var, pop, nom = met.get("variation"), met.get("population"), met.get("nominal_plant")
+    if not var and not pop and not nom:
         return []
     parts = ["<h2>Plant variation (predictions)</h2>",
              "<p>The paper's case for the DOB: PFC \"could deteriorate when the real plant "
              "varies\". The controllers designed on the nominal finger's identified model "
-             "run unchanged on drifted fingers and on a population drawn about it.</p>"]
+             "run unchanged on the nominal finger itself, on further drifts of the "
+             "experiment plant and on a population drawn about it.</p>"]
+    if nom:
+        refs = met.get("step_references", {})
+        rows = []
+        for key, per in nom.get("step", {}).items():
+            for c in ("pfc", "pfc_dob"):
+                if c in per:
+                    rows.append([f"step {refs.get(key, key):g} N", CONTROLLER_LABELS[c],
+                                 _fmt(per[c]["settling_time"], " s"),
+                                 _fmt(met["step"].get(key, {}).get(c, {}).get("settling_time"),
+                                      " s")])
+        for c, v in nom.get("sinusoid", {}).items():
+            rows.append(["sinusoid max error", CONTROLLER_LABELS[c], _fmt(v["max_error"], " N"),
+                         _fmt(met.get("sinusoid", {}).get(c, {}).get("max_error"), " N")])
+        ni, ei = nom.get("improvement", {}), met.get("improvement", {})
+        for k, label in (("settling_time_pct", "settling-time improvement"),
+                         ("sinusoid_max_error_pct", "sinusoid max-error improvement")):
+            rows.append([label, "PFC+DOB vs PFC", _fmt(ni.get(k), " %"), _fmt(ei.get(k), " %")])
+        parts += ["<h3>The same experiments on the nominal finger (supplementary)</h3>",
+                  "<p class='small'>The plant as at its step test: the model fits it, so "
+                  "there is little for the DOB to remove.</p>",
+                  _table(["experiment", "controller", "nominal finger", "experiment plant"],
+                         rows)]
     if var:
         rows = []
         for name, v in var.items():
@@ -565,7 +739,8 @@ def _section_variation(res: ReproduceResult) -> list[str]:
                 rows.append([CONTROLLER_LABELS[c], key.replace("_", " "), _fmt(p["p5"], unit),
                              _fmt(p["p50"], unit), _fmt(p["p95"], unit),
                              f"{100 * p['finite_fraction']:.0f} %"])
-        parts += [f"<p>{pop['n']} fingers, every assumption parameter times an independent "
+        parts += [f"<p>{pop['n']} fingers about the experiment plant, every assumption "
+                  "parameter times an independent "
                   f"factor in [1 - {pop['spread']:g}, 1 + {pop['spread']:g}]: PFC+DOB beats PFC "
                   f"on the {pop['step']:g} N step's settling on "
                   f"{100 * h['settling_time']:.1f} % of the fingers and on the sinusoid's max "
@@ -597,7 +772,8 @@ def write_html(res: ReproduceResult) -> Path:
              "with Disturbance Observer for Tendon-Driven Balloon Actuator</i>. The "
              "controllers were designed only from the model identified from the virtual "
              "finger's own step test. Nothing was tuned to match the paper.</p>"]
-    for section in (_section_model, _section_design, _section_paper, _section_steps,
+    for section in (_section_model, _section_plant, _section_design, _section_paper,
+                    _section_steps,
                     _section_prediction, _section_sinusoid, _section_q, _section_variation):
         parts.extend(section(res))
     parts.append(

@@ -38,6 +38,11 @@ class ReproduceResult:
         Every file written.
     robustness : dict, optional
         The measured ``max |Q_d Delta|`` analysis with its curves.
+    step_tests : dict
+        The step tests: ``"nominal"`` (the identification's) and, when the
+        plant has varied, ``"experiment"`` (the experiment plant's, same
+        input); each a :class:`pfcdob.ClosedLoopResult` whose
+        ``model_output`` is the identified model's response.
     """
 
     config: ExperimentConfig
@@ -49,3 +54,4 @@ class ReproduceResult:
     wall_time: float = 0.0
     files: list[Path] = field(default_factory=list)
     robustness: dict[str, Any] | None = None
+    step_tests: dict[str, ClosedLoopResult] = field(default_factory=dict)

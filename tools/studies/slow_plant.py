@@ -1,6 +1,6 @@
 """Which of the paper's observations does a plant slower or weaker than its model give?
 
-    PYTHONPATH=src python tools/slow_plant.py
+    PYTHONPATH=src python tools/studies/slow_plant.py
 
 The design model is an FOPDT (K 39.1 N/MPa, T 0.344 s, L 50 ms); the plant is a linear
 FOPDT whose gain is k times the model's and whose time constant is c times the model's

@@ -1,10 +1,11 @@
-"""Is there a sinusoid on which the shipped finger's PFC-alone error is 0.23 N and lag (O4)?
+"""How much does O4 depend on the declared sinusoid (offset, amplitude, frequency)?
 
-    PYTHONPATH=src python tools/o4_sinusoids.py
+    PYTHONPATH=src python tools/studies/o4_sinusoids.py
 
 The paper gives no offset, amplitude or frequency for its sinusoid: they are calibration
 choices. This scans them on the shipped finger, PFC alone exactly as the calibration
-judges O4 (``pfcdob.paper.calibration``: the model from the finger's own step test,
+judges O4 (``pfcdob.paper.calibration``: the model from the nominal finger's step test,
+the runs on the experiment plant,
 T_CLRT 0.10 s, preview of the known trajectory, 4 periods, the first one skipped; max
 error, cross-correlation lag up to a quarter period, and the max error once shifted by
 that lag). O4 asks 0.23 +- 0.04 N, a lag of at least 20 ms, and the shifted error at most
@@ -34,10 +35,11 @@ PERIODS = 4.0
 def main() -> None:
     warnings.simplefilter("ignore")
     cfg = ExperimentConfig()
-    finger = pfcdob.BalloonFinger(seed=cfg.seed)
-    data = step_test(finger, cfg.identification_amplitude,
+    nominal = cfg.make_plant()
+    finger = cfg.make_experiment_plant()
+    data = step_test(nominal, cfg.identification_amplitude,
                      duration=cfg.identification_duration, t_step=cfg.identification_t_step)
-    fit = fit_fopdt(data.t, data.u, data.y, u_limits=(finger.u_min, finger.u_max))
+    fit = fit_fopdt(data.t, data.u, data.y, u_limits=(nominal.u_min, nominal.u_max))
     model = fit.rounded_model(cfg.ts)
     rows = []
     for off, amp, f in itertools.product(OFFSETS, AMPLITUDES, FREQUENCIES):
@@ -52,8 +54,10 @@ def main() -> None:
         keep = res.t >= res.t[0] + period - 1e-12
         lag, shifted = tracking_lag(res.r[keep], res.y[keep], cfg.ts, 0.25 * period)
         rows.append((off, amp, f, err, lag, shifted))
-    print(f"shipped finger, model K {model.gain:.2f}, T {model.time_constant:.3f} s, "
-          f"L {model.delay:.3f} s; {len(rows)} sinusoids")
+    n_met = sum(abs(e - O4_TARGET) <= O4_TOL and lg >= MIN_LAG and s <= 0.5 * e
+                for *_x, e, lg, s in rows)
+    print(f"shipped finger on its experiment plant, model K {model.gain:.2f}, T {model.time_constant:.3f} s, "
+          f"L {model.delay:.3f} s; {len(rows)} sinusoids, O4 met on {n_met}")
     print("| offset (N) | amplitude (N) | frequency (Hz) | max error (N) | lag (ms) | "
           "shifted (N) | O4 |")
     print("|---|---|---|---|---|---|---|")

@@ -1,8 +1,8 @@
 """Where O3 begins and where the paper's DOB stops working, over the model's dead time.
 
-    PYTHONPATH=src python tools/o3_dob_boundary.py [--quick]
+    PYTHONPATH=src python tools/studies/o3_dob_boundary.py [--quick]
 
-A generalisation of ``tools/o3_vs_dob.py`` from one design model to dead times of 10-60 ms.
+A generalisation of one design model (the retired o3_vs_dob study) to dead times of 10-60 ms.
 The design model is an FOPDT (K 39.1 N/MPa, T 0.344 s: the calibrated finger's
 identified gain and time constant) with dead time L; the plant is a linear FOPDT that
 differs from it in one way, swept on a grid:
