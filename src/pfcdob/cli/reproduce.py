@@ -136,6 +136,8 @@ def _say_quick(args: argparse.Namespace, cfg: Any) -> None:
 def _f(v: Any, unit: str = "") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "—"
+    if isinstance(v, str):
+        return v
     return f"{v:.3g}{unit}"
 
 

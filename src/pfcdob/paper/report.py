@@ -141,7 +141,7 @@ def _fig_steptests(res: ReproduceResult, plt: Any) -> Path:
     ax.set_ylabel("contact force [N]")
     ax.set_title("Step tests with the same input: the plant has varied since its model")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower right")
     return _save(fig, res.out / FIGURES["steptests"])
 
 
@@ -505,6 +505,40 @@ def _section_o3(res: ReproduceResult) -> list[str]:
         "tools/studies/README.md).</p>"]
 
 
+def _why_settling(res: ReproduceResult) -> list[str]:
+    """The measured reason, where PFC+DOB settles but not in about the paper's 0.7 s."""
+    met = res.metrics
+    steps = met.get("step", {})
+    st_dob, missing = _mean_settle(met, "pfc_dob")
+    paper = PAPER["settling_time"]["pfc_dob"]
+    if missing or not math.isfinite(st_dob) or abs(st_dob - paper) <= 0.2 * paper:
+        return []
+    refs = met.get("step_references", {})
+    per = []
+    for key, v in steps.items():
+        if "pfc" in v and "pfc_dob" in v:
+            a, b = v["pfc"], v["pfc_dob"]
+            per.append(f"{refs.get(key, key):g} N: rise {_fmt(b.get('rise_time'), ' s')} "
+                       f"against PFC's {_fmt(a.get('rise_time'), ' s')}, overshoot "
+                       f"{_fmt(b.get('overshoot_pct'), ' %', 2)} against "
+                       f"{_fmt(a.get('overshoot_pct'), ' %', 2)}")
+    sens = met.get("cutoff_sensitivity", {})
+    best = min((v for v in sens.values() if v.get("steps_settled") == v.get("steps_run")
+                and math.isfinite(v.get("settling_time_mean", math.nan))),
+               key=lambda v: v["settling_time_mean"], default=None)
+    text = (f"<p class='note'><b>Why PFC+DOB settles in {_fmt(st_dob, ' s')}, not the "
+            f"paper's {paper:g} s</b> (measured): the DOB makes the response rise sooner "
+            "but overshoot more (" + "; ".join(per) + "), so the ±5 % band is reached only "
+            "after the overshoot decays. The observer's estimate arrives one identified dead "
+            f"time ({_fmt(met.get('design', {}).get('delay_samples', 0) * res.config.ts, ' s')})"
+            " late.")
+    if best is not None:
+        text += (f" Of the Q cutoffs tried, {best['cutoff_hz']:g} Hz settles soonest "
+                 f"(mean {_fmt(best['settling_time_mean'], ' s')}; supplementary table "
+                 "below).")
+    return [text + "</p>"]
+
+
 def _why(res: ReproduceResult) -> list[str]:
     """The measured reason, where PFC+DOB did not settle at the design cutoff."""
     met = res.metrics
@@ -513,7 +547,7 @@ def _why(res: ReproduceResult) -> list[str]:
                  and (v["pfc_dob"]["settling_time"] is None
                       or not math.isfinite(v["pfc_dob"]["settling_time"]))]
     if not unsettled:
-        return []
+        return _why_settling(res)
     d = met.get("design", {})
     sens = met.get("cutoff_sensitivity", {})
     ok = [v["cutoff_hz"] for v in sens.values() if v.get("steps_settled") == v.get("steps_run")]
