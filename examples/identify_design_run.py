@@ -33,7 +33,8 @@ def main(out: str = "identify_design_run.png") -> dict[str, float]:
     limits = {"u_min": plant.u_min, "u_max": plant.u_max}
     controllers = {
         "PFC": pfcdob.PFCDOB(model, plant.ts, tclrt=0.1, dob=False, **limits),
-        "PFC+DOB (20 Hz)": pfcdob.PFCDOB(model, plant.ts, tclrt=0.1, cutoff_hz=20.0, **limits),
+        # the paper's Q: eq. (11) as printed, 60 rad/s (pfcdob.PAPER_CUTOFF_HZ, the default)
+        "PFC+DOB": pfcdob.PFCDOB(model, plant.ts, tclrt=0.1, **limits),
     }
 
     # 3. closed loop on a 2 N step, metrics and a figure

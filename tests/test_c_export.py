@@ -28,7 +28,7 @@ TS = 0.002
 TCLRT = 0.1
 CUTOFF = 60.0 / (2.0 * math.pi)  # the paper's eq. 11 as printed: 60 rad/s
 MODEL = pfcdob.FOPDT(38.0, 0.42, 0.044).rounded(TS)
-RATE = 2.0  # MPa/s: 0.004 MPa per sample, active on the 1 N and 3 N steps
+RATE = 2.0  # MPa/s: 0.004 MPa per sample, active on the 1 N and 5 N steps
 N = 5000  # 10 s
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "embedded"
 
@@ -69,7 +69,7 @@ def finger_design(dob: bool = True, **kw) -> pfcdob.PFCDOB:
 
 def setpoints(n: int = N) -> np.ndarray:
     t = np.arange(n) * TS
-    return np.select([t < 0.2, t < 3.0, t < 6.0], [0.0, 1.0, 3.0], 0.5)
+    return np.select([t < 0.2, t < 3.0, t < 6.0], [0.0, 1.0, 5.0], 0.5)
 
 
 def build(ctl, tmp: Path, name: str, single: bool = False) -> ce.HostController:

@@ -17,8 +17,8 @@ def test_identify_design_run(tmp_path):
     out = tmp_path / "fig.png"
     settling = _load("identify_design_run").main(str(out))
     assert out.stat().st_size > 10_000
-    # PFC alone settles on the calibrated finger's 2 N step in about 1 s (O1, noise seed 1).
-    # PFC+DOB does not settle within the 3 s record on that finger (64 % overshoot, ringing:
-    # a measured prediction, see docs/finger.md); the example reports it as it comes out.
-    assert 0.75 < settling["PFC"] < 1.25, settling
-    assert set(settling) == {"PFC", "PFC+DOB (20 Hz)"}
+    # on the nominal finger (the plant as at its step test, noise seed 1) both designs settle
+    # on the 2 N step: PFC in 0.30 s, PFC+DOB with the paper's Q in 0.28 s
+    assert set(settling) == {"PFC", "PFC+DOB"}
+    assert 0.2 < settling["PFC"] < 0.5, settling
+    assert 0.2 < settling["PFC+DOB"] < 0.5, settling

@@ -323,6 +323,13 @@ def test_sample_parameter_sets():
 
 # -- static friction (stiction) of the tendon ----------------------------------------------------
 
+#: The shipped defaults before the calibration of the decided rule: the goldens below were
+#: recorded with them (their ``params`` are overrides of these).
+DEFAULTS_OF_THE_GOLDENS = dict(
+    contact_angle_deg=52.0378, tau_reg=0.0235, reg_freq=2.0, reg_damping=0.2733,
+    transport_delay=0.024, force_k1=62.2018, force_k2=195.639, tau_bal_lo=0.4253,
+    tau_bal_hi=0.2781, creep_fraction=0.0527, friction_force=0.3)
+
 
 def test_stiction_default_off_reproduces_the_finger_before_it():
     """With ``stiction_force = 0`` (the default) the finger is the one recorded before static
@@ -335,7 +342,7 @@ def test_stiction_default_off_reproduces_the_finger_before_it():
                       .read_text())
     assert FingerParams().stiction_force == 0.0
     for name, run_ in gold["runs"].items():
-        f = BalloonFinger(seed=3, **run_["params"])
+        f = BalloonFinger(seed=3, **{**DEFAULTS_OF_THE_GOLDENS, **run_["params"]})
         y = [f.step(u) for u in gold["u"]]
         assert y == run_["y"], name
 
@@ -494,7 +501,7 @@ def test_flow_limit_default_off_reproduces_the_finger_before_it():
                       .read_text())
     assert FingerParams().reg_slew == 0.0
     for name, run_ in gold["runs"].items():
-        f = BalloonFinger(seed=3, **run_["params"])
+        f = BalloonFinger(seed=3, **{**DEFAULTS_OF_THE_GOLDENS, **run_["params"]})
         y = [f.step(u) for u in gold["u"]]
         assert y == run_["y"], name
 
@@ -509,8 +516,10 @@ def test_sample_draws_a_finger_without_flow_limit_as_before_it():
     gold = json.loads((Path(__file__).parent / "golden" / "finger_sample_before_flow_limit.json")
                       .read_text())
     rng = np.random.default_rng(7)
-    drawn = [FingerParams().sample(rng, 0.2) for _ in range(3)]
-    drawn.append(FingerParams(stiction_force=0.4).sample(11, 0.3, include_paper=True))
+    base = FingerParams(**DEFAULTS_OF_THE_GOLDENS)
+    drawn = [base.sample(rng, 0.2) for _ in range(3)]
+    drawn.append(FingerParams(**DEFAULTS_OF_THE_GOLDENS, stiction_force=0.4).sample(
+        11, 0.3, include_paper=True))
     for old, new in zip(gold, drawn, strict=True):
         assert new.reg_slew == 0.0
         assert {k: v for k, v in new.to_dict().items() if k in old} == old
@@ -539,7 +548,7 @@ def _outlet(finger: BalloonFinger, u: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("loop", [{"reg_freq": 0.0}, {}], ids=["no loop", "default loop"])
-@pytest.mark.parametrize("u0, u1", [(0.2, -0.3), (-0.3, 0.2)], ids=["fill", "exhaust"])
+@pytest.mark.parametrize("u0, u1", [(0.18, -0.32), (-0.32, 0.18)], ids=["fill", "exhaust"])
 def test_flow_limit_bounds_the_outlet_rate_and_reaches_the_command(loop, u0, u1):
     """A 0.5 MPa step of the command at 0.5 MPa/s: the outlet never moves faster than the
     limit per sample, the limit binds (the unlimited finger moves much faster) and the outlet

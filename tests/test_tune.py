@@ -183,7 +183,10 @@ def test_tune_virtual_end_to_end_and_run_uses_the_design(tmp_path, capsys):
     assert np.all(worst[cands > design.cutoff_hz] > 0.5)  # the largest that passes
     trials = summary["tclrt"]["trials"]
     assert design.tclrt == summary["tclrt"]["chosen"]
-    assert any(t["oscillatory"] for t in trials)  # it stopped at an oscillatory one
+    # it stopped at an oscillatory one, or none oscillated and it took the smallest tried
+    # (the calibrated finger: PFC alone oscillates at no T_CLRT, O3 reported in docs/finger.md)
+    assert (any(t["oscillatory"] for t in trials)
+            or design.tclrt == min(t["tclrt"] for t in trials))
     assert not any(t["oscillatory"] for t in trials if t["tclrt"] >= design.tclrt)
     page = (out / "tune.html").read_text()
     assert page.count("data:image/png;base64,") == 3 and "src=\"http" not in page

@@ -122,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"local rounds of {args.local_size}: {res.evaluated} candidates, "
                   f"{wall:.0f} s)", "",
                   f"Score {res.score:.4f}: violations of {', '.join(targets)} "
-                  f"{viol:.4f} (0: every one met), priors {cal.prior_penalty(res.best, ranges):.4f},"
+                  f"{viol:.4f} (0: every one met), priors "
+                  f"{cal.prior_penalty(res.best, ranges):.4f},"
                   f" variation {cal._variation_cost(res.variation):.4f}.", "",
                   "| parameter | range | first guess | chosen | moved | reason for the range |",
                   "|---|---|---|---|---|---|", *parameter_rows(res.best, ranges), "",

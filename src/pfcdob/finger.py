@@ -203,9 +203,9 @@ class FingerParams:
     --------
     >>> p = FingerParams()
     >>> round(p.p0, 4)
-    0.2126
+    0.1838
     >>> round(p.max_force, 2)
-    5.6
+    5.72
     """
 
     # geometry and spring (paper)
@@ -583,7 +583,7 @@ class BalloonFinger:
     0.0
     >>> for _ in range(1000):
     ...     y = finger.step(0.05)
-    >>> 1.5 < finger.true_force < 2.5
+    >>> 2.0 < finger.true_force < 3.0
     True
     """
 

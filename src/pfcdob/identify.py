@@ -84,8 +84,9 @@ OUTLIER_LIMIT = 6.0
 SNR_LIMIT = 20.0
 #: The longest constant-input stretch after the first step must last ``4 T + L``.
 SETTLE_TIME_CONSTANTS = 4.0
-#: An extreme value of ``y`` held by at least this many samples ...
-CLIP_MIN_SAMPLES = 5
+#: An extreme value of ``y`` held by at least this many samples (20 ms at 2 ms; 5 arise by
+#: chance at the quantised tail of the noise, e.g. 5 against 2 on a plateau) ...
+CLIP_MIN_SAMPLES = 10
 #: ... and by more than this many times the samples just inside it is a flat top (clipping).
 CLIP_RATIO = 2.0
 

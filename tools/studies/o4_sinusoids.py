@@ -56,7 +56,8 @@ def main() -> None:
         rows.append((off, amp, f, err, lag, shifted))
     n_met = sum(abs(e - O4_TARGET) <= O4_TOL and lg >= MIN_LAG and s <= 0.5 * e
                 for *_x, e, lg, s in rows)
-    print(f"shipped finger on its experiment plant, model K {model.gain:.2f}, T {model.time_constant:.3f} s, "
+    print(f"shipped finger on its experiment plant, model K {model.gain:.2f}, "
+          f"T {model.time_constant:.3f} s, "
           f"L {model.delay:.3f} s; {len(rows)} sinusoids, O4 met on {n_met}")
     print("| offset (N) | amplitude (N) | frequency (Hz) | max error (N) | lag (ms) | "
           "shifted (N) | O4 |")

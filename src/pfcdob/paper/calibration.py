@@ -69,7 +69,7 @@ from pfcdob.loop import Step, simulate
 from pfcdob.metrics import oscillation, settling_time, tracking_metrics
 from pfcdob.models import FOPDT, delay_samples
 from pfcdob.paper.config import ExperimentConfig
-from pfcdob.paper.variation import LIMITS, PlantVariation
+from pfcdob.paper.experiment_plant import LIMITS, PlantVariation
 from pfcdob.pfc_dob import PFCDOB
 
 __all__ = [
@@ -429,6 +429,43 @@ def _identify(params: FingerParams, cfg: ExperimentConfig
     return fit.rounded_model(cfg.ts), float(fit.r2), tuple(fit.warnings), ratio
 
 
+def _step_runs(cfg: ExperimentConfig, models: list[FOPDT], fingers: list[BalloonFinger],
+               tclrts: tuple[float, ...], parallel: bool) -> list[list[StepObservation]]:
+    """PFC alone on every step of ``cfg`` at every T_CLRT, per finger (one batch per step)."""
+    ctls, specs = [], []
+    for model, finger in zip(models, fingers, strict=True):
+        for tc in tclrts:
+            ctls.append(PFCDOB(model, cfg.ts, tc, dob=False, u_min=finger.u_min,
+                               u_max=finger.u_max))
+            specs.append(FingerSpec.from_finger(finger))
+    nt = len(tclrts)
+    steps: list[list[StepObservation]] = [[] for _ in fingers]
+    for amp in cfg.steps:
+        res = run_batch(ctls, specs, Step(amp), cfg.step_duration, record=True,
+                        parallel=parallel)
+        n = res.n_steps
+        t = np.arange(n) * cfg.ts
+        r = np.full(n, amp)
+        tail = t >= t[-1] - FINAL_WINDOW + 1e-9
+        last = t >= t[-1] - RIPPLE_WINDOW + 1e-9
+        for i, finger in enumerate(fingers):
+            model = models[i]
+            for j, tc in enumerate(tclrts):
+                y, u = res.y[i * nt + j], res.u[i * nt + j]
+                osc = oscillation(t, r, y)
+                mo = model_output(u, model, cfg.ts)
+                at_limit = (u >= finger.u_max - 1e-12) | (u <= finger.u_min + 1e-12)
+                steps[i].append(StepObservation(
+                    amplitude=float(amp), tclrt=tc, settling_time=settling_time(t, r, y),
+                    overshoot_pct=osc.overshoot_pct, reversals=osc.reversals,
+                    oscillatory=osc.oscillatory,
+                    model_output_final_error=float(np.mean(mo[tail] - y[tail])),
+                    saturated_fraction=float(np.mean(at_limit)),
+                    input_std=float(np.std(u[last])), ripple=float(np.std(y[last])),
+                ))
+    return steps
+
+
 def observations_many(
     params: Sequence[FingerParams], config: ExperimentConfig | None = None,
     *, variations: Sequence[PlantVariation] | None = None,
@@ -471,37 +508,7 @@ def observations_many(
     idents = [_identify(p, cfg) for p in params]
     fingers = [BalloonFinger(v.apply(p), seed=cfg.seed)
                for p, v in zip(params, variations, strict=True)]
-    ctls, specs = [], []
-    for (model, *_), finger in zip(idents, fingers, strict=True):
-        for tc in tclrts:
-            ctls.append(PFCDOB(model, cfg.ts, tc, dob=False, u_min=finger.u_min,
-                               u_max=finger.u_max))
-            specs.append(FingerSpec.from_finger(finger))
-    nt = len(tclrts)
-    steps: list[list[StepObservation]] = [[] for _ in params]
-    for amp in cfg.steps:
-        res = run_batch(ctls, specs, Step(amp), cfg.step_duration, record=True,
-                        parallel=parallel)
-        n = res.n_steps
-        t = np.arange(n) * cfg.ts
-        r = np.full(n, amp)
-        tail = t >= t[-1] - FINAL_WINDOW + 1e-9
-        last = t >= t[-1] - RIPPLE_WINDOW + 1e-9
-        for i, finger in enumerate(fingers):
-            model = idents[i][0]
-            for j, tc in enumerate(tclrts):
-                y, u = res.y[i * nt + j], res.u[i * nt + j]
-                osc = oscillation(t, r, y)
-                mo = model_output(u, model, cfg.ts)
-                at_limit = (u >= finger.u_max - 1e-12) | (u <= finger.u_min + 1e-12)
-                steps[i].append(StepObservation(
-                    amplitude=float(amp), tclrt=tc, settling_time=settling_time(t, r, y),
-                    overshoot_pct=osc.overshoot_pct, reversals=osc.reversals,
-                    oscillatory=osc.oscillatory,
-                    model_output_final_error=float(np.mean(mo[tail] - y[tail])),
-                    saturated_fraction=float(np.mean(at_limit)),
-                    input_std=float(np.std(u[last])), ripple=float(np.std(y[last])),
-                ))
+    steps = _step_runs(cfg, [m for m, *_r in idents], fingers, tclrts, parallel)
     out = []
     sin = cfg.sinusoid()
     duration = cfg.sinusoid_periods / cfg.sinusoid_frequency
@@ -773,6 +780,64 @@ def candidates(base: FingerParams, n: int, seed: int = 0,
     return out
 
 
+def _within(base: FingerParams, var: PlantVariation,
+            ranges: dict[str, tuple[float, float, str]], vranges: dict[str, Any]) -> bool:
+    """Whether ``(base, var)`` is a point of the search's ranges."""
+    bv = _variation_values(var, vranges)
+    return (all(lo <= getattr(base, k) <= hi for k, (lo, hi, *_r) in ranges.items())
+            and all(vranges[k][2] <= v <= vranges[k][3] for k, v in bv.items())
+            and _variation_from(bv, vranges) == var)
+
+
+def _global_points(base: FingerParams, base_variation: PlantVariation, n: int, seed: int,
+                   ranges: dict[str, tuple[float, float, str]], vranges: dict[str, Any]
+                   ) -> list[tuple[FingerParams, PlantVariation]]:
+    """The global stage's points; the base first when within the ranges (so a search never
+    returns a finger worse than the one it started from)."""
+    pts = candidates(base, n, seed, ranges, vranges)
+    if not pts:
+        raise ValueError("no valid candidate in ranges (FingerParams refused every point)")
+    if _within(base, base_variation, ranges, vranges):
+        pts = [(base, base_variation), *pts]
+    return pts
+
+
+def _check_ranges(ranges: dict[str, tuple[float, float, str]]) -> None:
+    if not ranges:
+        raise ValueError("ranges is empty")
+    known = set(FingerParams.__dataclass_fields__)
+    for k, (lo, hi, *_rest) in ranges.items():
+        if k not in known:
+            raise ValueError(f"ranges: unknown finger parameter {k!r}")
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+            raise ValueError(f"ranges[{k!r}] must be finite with low <= high, got {(lo, hi)!r}")
+
+
+def _neighbours(obs: Observations, ranges: dict[str, tuple[float, float, str]],
+                vranges: dict[str, Any], n: int, step: float, rng: np.random.Generator
+                ) -> list[tuple[FingerParams, PlantVariation]]:
+    """``n`` Gaussian perturbations (``step`` of each range, clipped) of a candidate."""
+    cur_v = _variation_values(obs.variation, vranges)
+    out = []
+    for _ in range(n):
+        kw = {}
+        for k, (lo, hi, _why) in ranges.items():
+            v = getattr(obs.params, k) + step * (hi - lo) * rng.standard_normal()
+            kw[k] = min(max(v, lo), hi)
+        vv = {}
+        for k, (_f, _how, lo, hi, _why) in vranges.items():
+            v = cur_v[k] + step * (hi - lo) * rng.standard_normal()
+            vv[k] = min(max(v, lo), hi)
+        try:
+            p = FingerParams(**{**obs.params.to_dict(), **kw})
+            var = _variation_from(vv, vranges)
+            var.apply(p)
+        except ValueError:
+            continue
+        out.append((p, var))
+    return out
+
+
 @dataclass
 class SearchResult:
     """The best (finger, experiment plant) found, its observations and the search's record.
@@ -798,13 +863,11 @@ def search(
 ) -> SearchResult:
     """Choose the assumption parameters and the experiment plant to meet ``targets``.
 
-    A global stage (``n_global`` scrambled Sobol points over the ranges), then
-    ``n_local`` rounds of ``local_size`` Gaussian perturbations around the best
-    so far (10 % of each range for the first four rounds, halved every four
-    rounds after; clipped to the range); ``base`` (with
-    ``base_variation``) competes in the global stage when it lies within the
-    ranges. Deterministic for a given ``seed`` (seeded points, fixed noise
-    seeds, the batch engine's sums in a fixed order). The DOB is never run.
+    A global stage (``n_global`` scrambled Sobol points over the ranges; ``base``
+    with ``base_variation`` competes when within them), then ``n_local`` rounds
+    of ``local_size`` Gaussian steps around the best so far (10 % of each range,
+    halved every four rounds; clipped). Deterministic for a given ``seed``. The
+    DOB is never run.
 
     Parameters
     ----------
@@ -821,8 +884,8 @@ def search(
         Replaces :data:`SEARCH_RANGES` (same layout, e.g. narrowed ranges or an
         added ``stiction_force``).
     targets : sequence of str
-        The observations scored: :data:`CALIBRATED` (the calibration rule) by
-        default; other subsets of :data:`TARGETS` are for what-if studies.
+        The observations scored (default :data:`CALIBRATED`, the rule; other
+        subsets of :data:`TARGETS` are for what-if studies).
     base_variation : PlantVariation, optional
         The experiment plant competing with ``base`` (default: the shipped one).
     variation_ranges : dict, optional
@@ -836,14 +899,7 @@ def search(
     history: list[tuple[float, dict[str, float]]] = []
     ranges = SEARCH_RANGES if ranges is None else ranges
     vranges = VARIATION_RANGES if variation_ranges is None else variation_ranges
-    if not ranges:
-        raise ValueError("ranges is empty")
-    known = set(FingerParams.__dataclass_fields__)
-    for k, (lo, hi, *_rest) in ranges.items():
-        if k not in known:
-            raise ValueError(f"ranges: unknown finger parameter {k!r}")
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-            raise ValueError(f"ranges[{k!r}] must be finite with low <= high, got {(lo, hi)!r}")
+    _check_ranges(ranges)
     names = list(ranges)
     tclrts = TCLRTS if "O3" in targets else TCLRTS[:1]
     if base_variation is None:
@@ -860,16 +916,7 @@ def search(
         return out
 
     results = []
-    pts = candidates(base, n_global, seed, ranges, vranges)
-    if not pts:
-        raise ValueError("no valid candidate in ranges (FingerParams refused every point)")
-    # the base itself competes too, when it lies within the ranges: a search never
-    # returns a finger worse than the one it started from
-    bv = _variation_values(base_variation, vranges)
-    if (all(lo <= getattr(base, k) <= hi for k, (lo, hi, *_r) in ranges.items())
-            and all(vranges[k][2] <= v <= vranges[k][3] for k, v in bv.items())
-            and _variation_from(bv, vranges) == base_variation):
-        pts = [(base, base_variation), *pts]
+    pts = _global_points(base, base_variation, n_global, seed, ranges, vranges)
     for a in range(0, len(pts), 64):
         results += evaluate(pts[a:a + 64])
         say(f"global {min(a + 64, len(pts))}/{len(pts)}: best {min(r[0] for r in results):.3f}")
@@ -878,26 +925,7 @@ def search(
     for rnd in range(n_local):
         if best[0] == 0.0:
             break
-        ps = []
-        cur_v = _variation_values(best[2].variation, vranges)
-        step = 0.1 * 0.5 ** (rnd // 4)
-        for _ in range(local_size):
-            kw = {}
-            for k in names:
-                lo, hi, _why = ranges[k]
-                v = getattr(best[1], k) + step * (hi - lo) * rng.standard_normal()
-                kw[k] = min(max(v, lo), hi)
-            vv = {}
-            for k, (_f, _how, lo, hi, _why) in vranges.items():
-                v = cur_v[k] + step * (hi - lo) * rng.standard_normal()
-                vv[k] = min(max(v, lo), hi)
-            try:
-                p = FingerParams(**{**best[1].to_dict(), **kw})
-                var = _variation_from(vv, vranges)
-                var.apply(p)
-            except ValueError:
-                continue
-            ps.append((p, var))
+        ps = _neighbours(best[2], ranges, vranges, local_size, 0.1 * 0.5 ** (rnd // 4), rng)
         res = evaluate(ps)
         cand = min(res, key=lambda r: r[0])
         if cand[0] < best[0]:

@@ -12,6 +12,7 @@ from pfcdob.dob import PAPER_CUTOFF_HZ
 from pfcdob.finger import BalloonFinger, FingerParams
 from pfcdob.loop import Sinusoid
 from pfcdob.paper.constants import STEP_EXPERIMENTS
+from pfcdob.paper.experiment_plant import EXPERIMENT_PLANT, PlantVariation
 
 __all__ = ["MAX_RUN_SAMPLES", "ExperimentConfig", "load_config"]
 
@@ -169,10 +170,8 @@ class ExperimentConfig:
         self.variation()  # bounds and names, one line naming the change at fault
         self._check_bounds()
 
-    def variation(self) -> Any:
-        """The experiment plant's :class:`pfcdob.paper.variation.PlantVariation`."""
-        from pfcdob.paper.variation import EXPERIMENT_PLANT, PlantVariation
-
+    def variation(self) -> PlantVariation:
+        """The experiment plant's :class:`pfcdob.paper.experiment_plant.PlantVariation`."""
         if self.experiment_plant is None:
             return EXPERIMENT_PLANT
         return PlantVariation(self.experiment_plant)
@@ -342,7 +341,8 @@ def load_config(path: str | Path, base: ExperimentConfig | None = None) -> tuple
     (amplitude, duration, t_step), ``[plant]`` (any BalloonFinger parameter),
     ``[model]`` (gain, time_constant, delay: use this model instead of
     identifying one), ``[experiment_plant]`` (``name = ["scale" | "add",
-    value]``: the plant the experiments run on; an empty table: none). Unknown sections or fields raise ``ValueError`` naming them.
+    value]``: the plant the experiments run on; an empty table: none).
+    Unknown sections or fields raise ``ValueError`` naming them.
 
     Parameters
     ----------

@@ -485,6 +485,31 @@ def _supplementary(met: dict[str, Any], sens: dict[str, Any] | None,
         met["dob_robustness"] = {k: v for k, v in robust.items() if k != "curves"}
 
 
+def _run_supplementary(cfg: ExperimentConfig, model: FOPDT, exp_plant: BalloonFinger,
+                       plan: list[tuple[str, Any, float]], say: Callable[[str, float], None],
+                       extra: dict[str, Any]) -> None:
+    """The Q-cutoff sensitivity, max |Q_d Delta| and the nominal finger's runs into ``extra``."""
+    if cfg.dob and cfg.cutoff_sensitivity:
+        say("Q-cutoff sensitivity", 1.0)
+        extra["sens"] = cutoff_sensitivity(cfg, model, exp_plant, plan)
+        extra["robust"] = dob_robustness_analysis(cfg, model, exp_plant.params)
+    if cfg.variation():
+        say("the same experiments on the nominal finger", 1.0)
+        extra["nominal"] = _nominal_runs(cfg, model, plan)
+
+
+def _plant_metrics(cfg: ExperimentConfig, met: dict[str, Any],
+                   step_tests: dict[str, ClosedLoopResult], exp_plant: BalloonFinger,
+                   nominal: dict[str, Any] | None) -> None:
+    """``experiment_plant`` (with the FOPDT of its own step test) and ``nominal_plant``."""
+    met["experiment_plant"] = cfg.variation().to_dict()
+    if "experiment" in step_tests:
+        met["experiment_plant"]["step_test_model"] = experiment_step_test_model(
+            cfg, step_tests["experiment"], exp_plant)
+    if nominal is not None:
+        met["nominal_plant"] = nominal
+
+
 def run_reproduce(
     cfg: ExperimentConfig,
     out: str | Path,
@@ -531,26 +556,16 @@ def run_reproduce(
     ctls = _controllers(cfg, model, exp_plant)
     plan = _plan(cfg)
     runs: dict[str, dict[str, ClosedLoopResult]] = {}
-    sens = robust = nominal = None
+    extra: dict[str, Any] = {}
     interrupted = False
     try:
         _run_plan(cfg, exp_plant, ctls, plan, runs_dir, files, say, runs)
-        if cfg.dob and cfg.cutoff_sensitivity:
-            say("Q-cutoff sensitivity", 1.0)
-            sens = cutoff_sensitivity(cfg, model, exp_plant, plan)
-            robust = dob_robustness_analysis(cfg, model, exp_plant.params)
-        if cfg.variation():
-            say("the same experiments on the nominal finger", 1.0)
-            nominal = _nominal_runs(cfg, model, plan)
+        _run_supplementary(cfg, model, exp_plant, plan, say, extra)
     except KeyboardInterrupt:
         interrupted = True
+    sens, robust, nominal = (extra.get(k) for k in ("sens", "robust", "nominal"))
     met = compute_metrics(cfg, model, runs)
-    met["experiment_plant"] = cfg.variation().to_dict()
-    if "experiment" in step_tests:
-        met["experiment_plant"]["step_test_model"] = experiment_step_test_model(
-            cfg, step_tests["experiment"], exp_plant)
-    if nominal is not None:
-        met["nominal_plant"] = nominal
+    _plant_metrics(cfg, met, step_tests, exp_plant, nominal)
     _supplementary(met, sens, robust)
     met["design"] = design_summary(cfg, ctls["pfc"])
     if not interrupted:
