@@ -12,9 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import pfcdob
 from pfcdob import cli
 from pfcdob.loop import ClosedLoopResult
 from pfcdob.metrics import prediction_error, step_metrics, tracking_metrics
+from pfcdob.paper.experiment_plant import EXPERIMENT_PLANT
 
 M_KEYS = {"settling_time", "settling_time_2pct", "overshoot_pct", "iae", "steady_state_error"}
 
@@ -73,6 +75,42 @@ def test_metrics_json_contract(report_dir):
     assert set(rob) == {f"{fc:g}" for fc in met["config"]["cutoff_sensitivity"]}
     assert all(v > 0 for v in rob.values())
     assert (report_dir / "dob_robustness.png").stat().st_size > 1000
+    # the experiment plant: {"changes": {name: [kind, value]}, "story": {name: text}}
+    ep = met["experiment_plant"]
+    assert set(ep) >= {"changes", "story"}
+    assert ep["changes"] == {k: list(v) for k, v in EXPERIMENT_PLANT.changes.items()}
+    assert set(ep["story"]) == set(ep["changes"]) and all(ep["story"].values())
+    assert met["config"]["experiment_plant"] == ep["changes"]
+    assert set(met["nominal_plant"]) >= {"step", "sinusoid", "improvement"}
+
+
+def test_experiment_plant_step_test_is_the_varied_finger(report_dir):
+    """runs/steptest_experiment_plant.csv: the identification's input applied to the varied
+    finger (checked against a fresh step test of it), the identified model beside it."""
+    runs = report_dir / "runs"
+    ident = ClosedLoopResult.from_csv(runs / "identification_openloop.csv")
+    exp = ClosedLoopResult.from_csv(runs / "steptest_experiment_plant.csv")
+    np.testing.assert_array_equal(ident.u, exp.u)
+    np.testing.assert_array_equal(ident.model_output, exp.model_output)
+    finger = pfcdob.BalloonFinger(EXPERIMENT_PLANT.apply(pfcdob.FingerParams()), seed=0)
+    data = pfcdob.step_test(finger, 0.05, duration=3.0, t_step=0.5)
+    np.testing.assert_allclose(exp.y, data.y, atol=1e-12)
+    assert np.max(np.abs(exp.y - ident.y)) > 0.2  # the plant has varied
+
+
+def test_no_variation_runs_on_the_nominal_finger(tmp_path):
+    out = tmp_path / "nv"
+    assert cli.main(["reproduce", "--quick", "--no-variation", "--population", "0",
+                     "--references", "step_2", "--no-pid", "--out", str(out)]) == 0
+    met = json.loads((out / "metrics.json").read_text())
+    assert met["experiment_plant"] == {} and "nominal_plant" not in met
+    assert not (out / "runs" / "steptest_experiment_plant.csv").exists()
+    finger = pfcdob.BalloonFinger(seed=0)
+    model = pfcdob.FOPDT(**met["identified_model"])
+    ctl = pfcdob.PFCDOB(model, 0.002, 0.1, dob=False, u_min=finger.u_min, u_max=finger.u_max)
+    res = pfcdob.simulate(ctl, finger, pfcdob.Step(2.0), 1.5)
+    run = ClosedLoopResult.from_csv(out / "runs" / "step_2_pfc.csv")
+    np.testing.assert_allclose(run.y, res.y, atol=1e-9)
 
 
 def test_metrics_recomputed_from_csv(report_dir):
@@ -119,9 +157,25 @@ def test_report_content(report_dir):
     assert f"<td>{ours:.3g}</td>" in page
     for v in met["q_readings"].values():
         assert f"<td>{v['max_q_delta']:.3g}</td>" in page and v["label"] in page
-    for o in met["observations"]:  # every observation missed is explained with its numbers
-        if not o["met"]:
+    for o in met["observations"]:  # every calibrated observation missed is explained
+        if not o["met"] and o["calibrated"]:
             assert o["why"] and html.escape(o["why"]) in page, o["id"]
+    assert {o["id"]: o["calibrated"] for o in met["observations"]} == {
+        "O0": True, "O1": True, "O2": True, "O3": False, "O4": True}
+    # O3 in both readings, each run's numbers on the page
+    assert "O3: the smallest non-vibrational T_CLRT (reported, not calibrated)" in page
+    for runs in met["o3"]["tclrt"].values():
+        for r in runs:
+            assert f"<td>{r['ripple']:.3g} N</td>" in page
+    assert "deterministic</b>" in page and "noise-driven</b>" in page
+    # the variation: its table with every change and story, and both step tests drawn
+    ep = met["experiment_plant"]
+    assert "The plant the experiments ran on" in page
+    for name in ep["changes"]:
+        assert f"<td>{name}</td>" in page and html.escape(ep["story"][name]) in page
+    assert "Step tests with the same input" not in page  # a figure title, drawn in the PNG
+    assert (report_dir / "steptests.png").stat().st_size > 10_000
+    assert "The same experiments on the nominal finger" in page
     steps_pv = "held (unannounced)" if not met["design"]["preview"]["step_1"] else "previewed"
     assert steps_pv in page and "previewed (a planned trajectory" in page
     # a worse PFC+DOB sinusoid is explained by its error's spectrum, recomputed here from
@@ -160,7 +214,10 @@ def test_report_renders_in_headless_browser(report_dir, tmp_path):
     url = (report_dir / "report.html").as_uri()
     dom = subprocess.run([browser, *flags, "--dump-dom", url], capture_output=True, text=True,
                          timeout=120).stdout
-    assert "Paper vs this run" in dom and dom.count("<img") >= 4
+    assert "Paper vs this run" in dom and dom.count("<img") >= 5
+    for text in ("The plant the experiments ran on", "O3: the smallest non-vibrational",
+                 "The same experiments on the nominal finger", 'alt="both step tests"'):
+        assert text in dom, text
     shot = tmp_path / "shot.png"
     subprocess.run([browser, *flags, f"--screenshot={shot}", "--window-size=1200,2400", url],
                    capture_output=True, timeout=120)

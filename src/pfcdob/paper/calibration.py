@@ -608,8 +608,8 @@ VARIATION_RANGES: dict[str, tuple[tuple[str, ...], str, float, float, str]] = {
                   "the balloon's fill/exhaust time since the step test"),
     "force_gain": (("force_k1", "force_k2"), "scale", *LIMITS["scale"],
                    "the balloon's force gain (effective area) since the step test"),
-    "transport_delay": (("transport_delay",), "add", *LIMITS["add"]["transport_delay"],
-                        "extra tube delay since the step test"),
+    "tube_delay": (("transport_delay",), "add", *LIMITS["add"]["transport_delay"],
+                   "extra tube delay since the step test"),
 }
 
 #: Weights of the priors: per parameter ``|ln(x / x0)| / ln(high / low)``; of the
