@@ -568,12 +568,13 @@ def _why(res: ReproduceResult) -> list[str]:
              "mismatch), wherever PFC alone oscillates at T_CLRT = 0.05 s and not at 0.10 s "
              "(observation O3), the paper's DOB either does not settle or settles later than "
              "PFC alone: a PFC with T_CLRT = 0.05 s is as fast as the paper's Q (60 rad/s) "
-             "(<code>tools/o3_dob_boundary.py</code>; docs/algorithms.md §4.4). The paper's "
+             "(<code>tools/studies/o3_dob_boundary.py</code>; docs/algorithms.md §4.4). "
+             "The paper's "
              "other results are what a plant slower than its model gives: on a linear plant "
              "with twice the model's time constant PFC alone settles in about 1 s with a "
              "lagging sinusoid error, and the DOB improves both, but PFC alone never "
-             "oscillates there at 0.05 s (<code>tools/slow_plant.py</code>; docs/finger.md, "
-             "\"What the paper's observations ask of the plant\").</p>")
+             "oscillates there at 0.05 s (<code>tools/studies/slow_plant.py</code>; "
+             "docs/finger.md, \"Calibration\"; tools/studies/README.md).</p>")
     return [text]
 
 
