@@ -220,3 +220,19 @@ def test_public_callables_reject_unknown_keywords_and_document_their_parameters(
         "docstring has no numpydoc Parameters section"
     missing = [p.name for p in params if p.name not in documented]
     assert not missing, f"{name}: parameters not documented: {missing}"
+
+
+def test_every_python_path_the_docs_cite_exists():
+    """A path like `pfcdob/x.py`, `src/pfcdob/x.py` or `tools/x.py` named in README.md or
+    docs/ must exist (a stale one misleads the reader)."""
+    import re as _re
+
+    repo = Path(__file__).resolve().parents[1]
+    missing = []
+    for doc in [repo / "README.md", *(repo / "docs").glob("*.md"),
+                repo / "tools" / "studies" / "README.md"]:
+        for m in _re.findall(r"`((?:src/)?(?:pfcdob|tools)/[\w/]+\.py)`", doc.read_text()):
+            cands = [repo / m, repo / "src" / m]
+            if not any(c.exists() for c in cands):
+                missing.append(f"{doc.name}: {m}")
+    assert not missing, missing

@@ -734,6 +734,18 @@ def _variation_values(var: PlantVariation, vranges: dict[str, Any]) -> dict[str,
     return out
 
 
+def _pair(base: FingerParams, kw: dict[str, float], vv: dict[str, float],
+          vranges: dict[str, Any]) -> tuple[FingerParams, PlantVariation] | None:
+    """``base`` with ``kw`` and the variation ``vv``; None when either is not physical."""
+    try:
+        p = FingerParams(**{**base.to_dict(), **kw})
+        var = _variation_from(vv, vranges)
+        var.apply(p)
+    except ValueError:
+        return None
+    return p, var
+
+
 def candidates(base: FingerParams, n: int, seed: int = 0,
                ranges: dict[str, tuple[float, float, str]] | None = None,
                variation_ranges: dict[str, Any] | None = None,
@@ -770,13 +782,9 @@ def candidates(base: FingerParams, n: int, seed: int = 0,
               for k, x in zip(names, row, strict=False)}
         vv = {k: vranges[k][2] + x * (vranges[k][3] - vranges[k][2])
               for k, x in zip(vnames, row[len(names):], strict=True)}
-        try:
-            p = FingerParams(**{**base.to_dict(), **kw})
-            var = _variation_from(vv, vranges)
-            var.apply(p)
-        except ValueError:
-            continue
-        out.append((p, var))
+        pair = _pair(base, kw, vv, vranges)
+        if pair is not None:
+            out.append(pair)
     return out
 
 
@@ -828,13 +836,9 @@ def _neighbours(obs: Observations, ranges: dict[str, tuple[float, float, str]],
         for k, (_f, _how, lo, hi, _why) in vranges.items():
             v = cur_v[k] + step * (hi - lo) * rng.standard_normal()
             vv[k] = min(max(v, lo), hi)
-        try:
-            p = FingerParams(**{**obs.params.to_dict(), **kw})
-            var = _variation_from(vv, vranges)
-            var.apply(p)
-        except ValueError:
-            continue
-        out.append((p, var))
+        pair = _pair(obs.params, kw, vv, vranges)
+        if pair is not None:
+            out.append(pair)
     return out
 
 
