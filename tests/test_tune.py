@@ -19,7 +19,7 @@ import pytest
 
 import pfcdob
 from pfcdob.cli import main
-from pfcdob.metrics import oscillation
+from pfcdob.metrics import oscillation, settling_time
 from pfcdob.modelio import load_design
 from pfcdob.robustness import choose_cutoff, frequency_response
 from pfcdob.tuning import DEFAULT_TCLRTS, SineTest, tune
@@ -177,23 +177,42 @@ def test_tune_virtual_end_to_end_and_run_uses_the_design(tmp_path, capsys):
     design = load_design(out / "design.toml")
     cut = summary["cutoff"]
     cands, worst = np.array(cut["candidates_hz"]), np.array(cut["max_q_delta"])
-    assert design.cutoff_hz == cut["chosen_hz"] < 60.0
-    assert worst[cands == design.cutoff_hz][0] <= cut["margin"] == 0.5
+    rule = cut["chosen_hz"]
+    assert rule < 60.0 and worst[cands == rule][0] <= cut["margin"] == 0.5
     assert worst[cands == 60.0][0] > 0.5  # the 60 Hz reading rejected on the finger
-    assert np.all(worst[cands > design.cutoff_hz] > 0.5)  # the largest that passes
+    assert np.all(worst[cands > rule] > 0.5)  # the rule: the largest that passes
     trials = summary["tclrt"]["trials"]
-    assert design.tclrt == summary["tclrt"]["chosen"]
-    # it stopped at an oscillatory one, or none oscillated and it took the smallest tried
-    # (the calibrated finger: PFC alone oscillates at no T_CLRT, O3 reported in docs/finger.md)
+    # the T_CLRT rule stopped at an oscillatory one, or none oscillated and it took the
+    # smallest tried (the calibrated finger: O3 reported in docs/finger.md)
     assert (any(t["oscillatory"] for t in trials)
-            or design.tclrt == min(t["tclrt"] for t in trials))
+            or summary["tclrt"]["chosen"] == min(t["tclrt"] for t in trials))
+    # the design is the verified candidate of least cost, about the rules' choice
+    ver = summary["verification"]
+    ok = [c for c in ver["candidates"] if c["verified"]]
+    chosen = min(ok, key=lambda c: c["cost"])
+    assert (design.tclrt, design.dob) == (chosen["tclrt"], chosen["dob"])
+    assert design.tclrt >= summary["tclrt"]["chosen"]
     assert not any(t["oscillatory"] for t in trials if t["tclrt"] >= design.tclrt)
+    if design.dob:
+        assert design.cutoff_hz == chosen["cutoff_hz"] <= rule
+        assert worst[cands == design.cutoff_hz][0] <= 0.5
+    # independent truth: the design run afresh on the finger it was tuned on settles
+    # without oscillating at every operating force, with the DOB and as designed
+    finger = pfcdob.BalloonFinger(seed=0)
+    for force in (1.0, 2.0):
+        res = pfcdob.simulate(design.controller(), finger, pfcdob.Step(force), 3.0)
+        assert np.isfinite(settling_time(res.t, res.r, res.y)), force
+        assert not oscillation(res.t, res.r, res.y).oscillatory, force
     page = (out / "tune.html").read_text()
-    assert page.count("data:image/png;base64,") == 3 and "src=\"http" not in page
-    # the offline mode reads the measurements back to the same cutoff
+    assert page.count("data:image/png;base64,") == 4 and "src=\"http" not in page
+    assert "Verification in closed loop" in page
+    # the offline mode reads the measurements back to the same cutoff rule, and
+    # verifies its candidates on the identified model
     assert main(["tune", "--step-csv", str(out / "step_test.csv"), "--freq-csv",
                  str(out / "frequency_response.csv"), "--out", str(tmp_path / "off")]) == 0
-    assert load_design(tmp_path / "off" / "design.toml").cutoff_hz == design.cutoff_hz
+    off = json.loads((tmp_path / "off" / "tune.json").read_text())
+    assert off["cutoff"]["chosen_hz"] == rule
+    assert "identified model only" in off["verification"]["note"]
     log = tmp_path / "run.csv"
     capsys.readouterr()
     assert main(["run", "--design", str(out / "design.toml"), "--plant", "virtual",
@@ -245,4 +264,8 @@ def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path):
     assert m["delay"] == pytest.approx(local.delay, abs=0.01)
     assert [t["tclrt"] for t in summary["tclrt"]["trials"]] == [0.2, 0.1]
     design = load_design(out / "design.toml")
-    assert design.tclrt == 0.1 and design.cutoff_hz == summary["cutoff"]["chosen_hz"]
+    chosen = summary["verification"]["chosen"]
+    assert chosen["verified"] and (design.tclrt, design.dob) == (chosen["tclrt"],
+                                                                  chosen["dob"])
+    assert design.tclrt in (0.1, 0.2)
+    assert not design.dob or design.cutoff_hz <= summary["cutoff"]["chosen_hz"]

@@ -17,7 +17,14 @@ experiment". :func:`tune` automates both on any plant (``ts``, ``output``,
 4. T_CLRT: closed-loop steps with PFC alone from a slow T_CLRT downwards,
    stopping at the first oscillatory one (:func:`pfcdob.metrics.oscillation`,
    the definition the reproduction uses); the smallest non-oscillatory one is
-   chosen. The number of trials is bounded.
+   the rule's T_CLRT. The number of trials is bounded.
+5. Verification (:mod:`pfcdob.verification`): the candidate designs about
+   the rule's choice (its cutoff and the next lower passing one with the DOB,
+   and the DOB off, at the rule's T_CLRT and slower non-oscillatory ones, a
+   line search from the fastest) run as the final controller in closed loop:
+   steps to every operating force and a sinusoid across them, on the plant
+   and on ``population``. The design is the verified candidate of least cost;
+   when none is verified there is no design, and the verdicts say why.
 
 Every input the plant receives is clipped to the safe limits, every phase
 starts from rest (reset, then the safe input held), and the plant is left at
@@ -49,6 +56,7 @@ from pfcdob.robustness import (
     frequency_response,
     q_delta,
 )
+from pfcdob.verification import Candidate, Criteria, Verdict, choose, verify
 
 __all__ = [
     "DEFAULT_TCLRTS",
@@ -175,6 +183,13 @@ class TuneResult:
         How T_CLRT was chosen.
     u_min, u_max : float
         The safe input limits (MPa), also the design's limits.
+    verdicts : tuple of Verdict
+        The closed-loop verification of every candidate (step 5).
+    chosen : Verdict or None
+        The verified candidate of least cost, the design; None when no
+        candidate was verified (then :meth:`to_design` raises).
+    verification_note : str
+        What the verification ran on.
     """
 
     model: FOPDT
@@ -191,11 +206,29 @@ class TuneResult:
     tclrt_note: str
     u_min: float
     u_max: float
+    verdicts: tuple[Verdict, ...] = field(default=(), repr=False)
+    chosen: Verdict | None = None
+    verification_note: str = ""
 
     @property
     def cutoff_hz(self) -> float:
-        """The chosen Q cutoff in Hz."""
+        """The Q cutoff the |Q_d Delta| rule chose, in Hz (the design's is :attr:`chosen`)."""
         return self.cutoff.cutoff_hz
+
+    @property
+    def verified(self) -> bool:
+        """Whether a candidate passed its closed-loop verification."""
+        return self.chosen is not None
+
+    def why_not_verified(self) -> str:
+        """One line: why no candidate was verified (the best one's reasons)."""
+        if self.chosen is not None:
+            return ""
+        if not self.verdicts:
+            return "no candidate was verified"
+        best = min(self.verdicts, key=lambda v: (len(v.reasons), v.settling_time))
+        return (f"no candidate design passed its closed-loop verification; the closest, "
+                f"{best.candidate.label}: {'; '.join(best.reasons)}")
 
     def q_delta_curves(self, cutoff_hz: float) -> np.ndarray:
         """``|Q_d Delta|`` at every measured frequency and operating point for one cutoff.
@@ -214,9 +247,19 @@ class TuneResult:
                          for g in self.response])
 
     def to_design(self) -> Design:
-        """The design (model, T_CLRT, cutoff, limits) for :func:`pfcdob.modelio.save_design`."""
-        return Design(self.model, ts=self.ts, tclrt=self.tclrt, dob=True,
-                      cutoff_hz=self.cutoff_hz, u_min=self.u_min, u_max=self.u_max)
+        """The verified design (model, T_CLRT, cutoff, DOB, limits) for :func:`save_design`.
+
+        Raises
+        ------
+        ValueError
+            When no candidate was verified (:meth:`why_not_verified`).
+        """
+        if self.chosen is None:
+            raise ValueError(self.why_not_verified())
+        c = self.chosen.candidate
+        return Design(self.model, ts=self.ts, tclrt=c.tclrt, dob=c.dob,
+                      cutoff_hz=c.cutoff_hz if c.dob else self.cutoff_hz,
+                      u_min=self.u_min, u_max=self.u_max)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready summary (no traces)."""
@@ -237,6 +280,11 @@ class TuneResult:
                                   "overshoot_pct": t.overshoot_pct,
                                   "settling_time": t.settling_time} for t in self.trials]},
             "limits": {"u_min": self.u_min, "u_max": self.u_max},
+            "verification": {"note": self.verification_note,
+                             "chosen": None if self.chosen is None else
+                             self.chosen.to_dict() | {"runs": None},
+                             "why_not": self.why_not_verified() or None,
+                             "candidates": [v.to_dict() for v in self.verdicts]},
         }
 
 
@@ -386,6 +434,68 @@ def _search_tclrt(safe: _SafePlant, model: FOPDT, forces: tuple[float, ...],
         tuple(trials)
 
 
+def candidates(choice: CutoffChoice, trials: Sequence[TclrtTrial], tclrt: float,
+               n_cutoff: int = 2) -> tuple[Candidate, ...]:
+    """The designs step 5 may verify, about the rules' choice, fastest T_CLRT first.
+
+    T_CLRT: the rule's and every slower candidate whose trials did not
+    oscillate; cutoffs: the rule's and the next ``n_cutoff - 1`` lower
+    candidates that passed the margin. For each T_CLRT: every cutoff
+    (PFC+DOB), then the DOB off.
+    """
+    safe = sorted({t.tclrt for t in trials} - {t.tclrt for t in trials if t.oscillatory})
+    tcs = [t for t in safe if t >= tclrt] or [tclrt]
+    passing = sorted((float(fc) for fc, q in zip(choice.candidates, choice.max_q_delta,
+                                                 strict=True)
+                      if q <= choice.margin and fc <= choice.cutoff_hz), reverse=True)
+    fcs = passing[:n_cutoff] or [choice.cutoff_hz]
+    return tuple(c for tc in tcs for c in
+                 (*(Candidate(tc, fc, True) for fc in fcs), Candidate(tc, math.nan, False)))
+
+
+#: step 5 verifies at least this many T_CLRT values, and stops once the best cost
+#: was found :data:`PATIENCE` T_CLRT values back
+MIN_TCLRTS = 3
+PATIENCE = 2
+
+
+def _raw_cost(v: Verdict) -> float:
+    """The cost's ordering (:func:`pfcdob.verification.choose`: a product of ratios)."""
+    return v.settling_time * v.sine_rms * v.input_std if v.verified else math.inf
+
+
+def _verify_all(cands: Sequence[Candidate], model: FOPDT, ts: float, safe: _SafePlant,
+                forces: tuple[float, ...], population: Sequence[Any], u_safe: float,
+                rest: float, duration: float, criteria: Criteria | None, clock: _Clock
+                ) -> tuple[Verdict | None, tuple[Verdict, ...]]:
+    """Step 5: the candidates in closed loop, T_CLRT by T_CLRT from the fastest.
+
+    A line search over T_CLRT: at least :data:`MIN_TCLRTS` values; it stops once
+    the least cost so far was found :data:`PATIENCE` values back.
+    """
+    def prepare(plant: Any) -> Any:
+        p = plant if isinstance(plant, _SafePlant) else _SafePlant(plant, safe.lo, safe.hi)
+        p.reset()
+        p.hold(u_safe, rest)
+        return p
+
+    tcs = sorted({c.tclrt for c in cands})
+    verdicts: list[Verdict] = []
+    best_at, best = -1, math.inf
+    for i, tc in enumerate(tcs):
+        for c in (c for c in cands if c.tclrt == tc):
+            v = verify(c, model, ts, (safe.lo, safe.hi), safe, forces, prepare=prepare,
+                       population=population, step_duration=duration, criteria=criteria)
+            verdicts.append(v)
+            clock.tick(f"verifying {c.label}", (len(forces) + 1) * (rest + duration) + 3.0)
+            if _raw_cost(v) < best:
+                best_at, best = i, _raw_cost(v)
+        if i + 1 >= MIN_TCLRTS and best_at >= 0 and i - best_at >= PATIENCE:
+            break
+    safe.hold(u_safe, min(rest, 0.1))
+    return choose(verdicts)
+
+
 def tune(
     plant: Any,
     forces: Sequence[float],
@@ -405,8 +515,10 @@ def tune(
     strict: bool = True,
     damping: float = BUTTERWORTH_DAMPING,
     progress: Progress | None = None,
+    population: Sequence[Any] = (),
+    criteria: Criteria | None = None,
 ) -> TuneResult:
-    """Identify, measure and choose the Q cutoff and T_CLRT on ``plant`` (module docstring).
+    """Identify, measure, choose and verify the design on ``plant`` (module docstring).
 
     Parameters
     ----------
@@ -444,10 +556,16 @@ def tune(
     progress : callable, optional
         ``progress(phase, done, total)`` in seconds of plant time (total: an
         estimate with every T_CLRT tried).
+    population : sequence of Plant
+        Simulated plants the candidates are verified on too (on the virtual
+        finger: fingers drawn about it); none on hardware.
+    criteria : Criteria, optional
+        The verification's pass criteria (default :class:`Criteria()`).
 
     Returns
     -------
     TuneResult
+        ``chosen`` None when no candidate passed its verification.
 
     Raises
     ------
@@ -469,7 +587,8 @@ def tune(
     ts = safe.ts
     per_point = 3 * max(rest, 2.0) + sine.duration(ts)  # ~3 Newton steps, then the sines
     total = (rest + step_duration + len(forces) * per_point
-             + len(tclrts) * len(forces) * (rest + trial_duration))
+             + len(tclrts) * len(forces) * (rest + trial_duration)
+             + 3 * (2 + PATIENCE) * ((len(forces) + 1) * (rest + trial_duration) + 3.0))
     clock = _Clock(progress, total)
     try:
         fit, data = _identify(safe, step_amplitude, step_duration, t_step, u_safe, rest,
@@ -492,6 +611,9 @@ def tune(
                                margin=margin, damping=damping)
         tclrt, note, trials = _search_tclrt(safe, model, forces, tclrts, u_safe, rest,
                                             trial_duration, int(max_trials), clock)
+        cands = candidates(choice, trials, tclrt)
+        chosen, verdicts = _verify_all(cands, model, ts, safe, forces, population, u_safe,
+                                       rest, trial_duration, criteria, clock)
     finally:
         safe.hold(u_safe, ts)  # leave the plant at the safe input
     if safe.missing > 0.1 * (total / ts):
@@ -501,7 +623,28 @@ def tune(
     return TuneResult(model=model, fit=fit, step_test=data, ts=ts, forces=forces,
                       inputs=tuple(inputs), freqs_hz=freqs, response=np.array(G),
                       cutoff=choice, trials=trials, tclrt=tclrt, tclrt_note=note,
-                      u_min=lo, u_max=hi)
+                      u_min=lo, u_max=hi, verdicts=verdicts, chosen=chosen,
+                      verification_note=_note(len(verdicts), forces, len(population))
+                      + _edge(chosen, [v.candidate for v in verdicts], trials))
+
+
+def _edge(chosen: Verdict | None, cands: Sequence[Candidate],
+          trials: Sequence[TclrtTrial]) -> str:
+    """A remark when the design's T_CLRT is the slowest candidate and slower ones exist."""
+    if chosen is None:
+        return ""
+    slowest = max(c.tclrt for c in cands)
+    if chosen.candidate.tclrt == slowest and any(t.tclrt > slowest for t in trials):
+        return (f"; the design's T_CLRT, {slowest:g} s, is the slowest candidate: slower "
+                "ones (trialled, not verified) might cost less")
+    return ""
+
+
+def _note(n: int, forces: Sequence[float], pop: int, plant: str = "the plant") -> str:
+    where = f"{plant}" + (f" and {pop} plants of the population" if pop else "")
+    return (f"{n} candidates, each as the final controller in closed loop on {where}: "
+            f"steps from rest to {', '.join(f'{f:g}' for f in forces)} N and a sinusoid "
+            "across them")
 
 
 def tune_from_records(
@@ -515,8 +658,9 @@ def tune_from_records(
     cutoffs: Sequence[float] = DEFAULT_CUTOFFS,
     strict: bool = True,
     damping: float = BUTTERWORTH_DAMPING,
+    criteria: Criteria | None = None,
 ) -> TuneResult:
-    """Steps 1 and 3 of :func:`tune` on records: a step test and a measured frequency response.
+    """Steps 1, 3 and 5 of :func:`tune` on records: a step test and a measured frequency response.
 
     Parameters
     ----------
@@ -530,8 +674,8 @@ def tune_from_records(
         T_CLRT in s (no closed-loop trials without a plant).
     u_limits : (float, float)
         The design's input limits in MPa.
-    margin, cutoffs, strict, damping
-        As in :func:`tune`.
+    margin, cutoffs, strict, damping, criteria
+        As in :func:`tune`; the verification runs on the identified model.
 
     Returns
     -------
@@ -562,8 +706,19 @@ def tune_from_records(
                          f"{len(forces)}")
     choice = choose_cutoff((freqs, G), model, step.ts, candidates=cutoffs, margin=margin,
                            damping=damping)
+    # no plant offline: the candidates are verified on the identified model itself
+    from pfcdob.plants import LTIPlant
+
+    cands = candidates(choice, (), tclrt)
+    safe = _SafePlant(LTIPlant(model, step.ts), lo, hi)
+    chosen, verdicts = _verify_all(cands, model, step.ts, safe, forces, (), min(max(0.0, lo), hi),
+                                   0.0, 3.0,
+                                   criteria, _Clock(None, 1.0))
     return TuneResult(model=model, fit=fit, step_test=step, ts=step.ts, forces=forces,
                       inputs=tuple(math.nan for _ in forces), freqs_hz=freqs, response=G,
                       cutoff=choice, trials=(), tclrt=tclrt,
                       tclrt_note="given (no closed-loop trials on a record)", u_min=lo,
-                      u_max=hi)
+                      u_max=hi, verdicts=verdicts, chosen=chosen,
+                      verification_note=_note(len(verdicts), forces, 0, "the identified model "
+                                              "only (no plant offline: check the design on "
+                                              "the plant, pfcdob run)"))

@@ -6,7 +6,11 @@
     pfcdob tune --plant udp://127.0.0.1:9000 --force 2 --out tuned/
     pfcdob tune --step-csv step.csv --freq-csv freq.csv --force 1,2 --tclrt 0.1 --out tuned/
 
-Writes ``DIR/design.toml`` (``pfcdob run --design``, ``pfcdob export-c --design``),
+Every candidate design about the rules' choice is verified in closed loop (steps
+and a sinusoid, on the plant and, on the virtual finger, on a population of fingers
+drawn about it); the design is the verified one of least cost. Writes
+``DIR/design.toml`` (``pfcdob run --design``, ``pfcdob export-c --design``; not
+written, exit status 2, when no candidate is verified),
 ``DIR/tune.html`` (self-contained: figures embedded), ``DIR/tune.json``, and the
 measurements ``DIR/step_test.csv`` and ``DIR/frequency_response.csv`` (columns
 ``force,freq_hz,re,im``: the offline mode reads them back). See docs/tuning.md.
@@ -32,8 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "tune", help="choose the Q cutoff and T_CLRT from measurements on the plant",
         description="Step test and FOPDT fit, sine tests about the operating forces, the "
         "largest Q cutoff whose measured max |Q_d Delta| <= --margin, and the smallest "
-        "non-oscillatory T_CLRT (PFC alone, from slow downwards); writes design.toml and "
-        "tune.html. Offline with --step-csv and --freq-csv (T_CLRT from --tclrt).",
+        "non-oscillatory T_CLRT (PFC alone, from slow downwards); then every candidate "
+        "design about them verified in closed loop (PFC+DOB and PFC alone, steps and a "
+        "sinusoid, on the plant and a population of virtual fingers), the verified one of "
+        "least cost written to design.toml, every verdict to tune.html. Offline with "
+        "--step-csv and --freq-csv (T_CLRT from --tclrt, verified on the model).",
     )
     p.add_argument("--plant", default="virtual",
                    help="virtual | udp://HOST:PORT | serial:DEVICE (default virtual)")
@@ -59,6 +66,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rest", type=float, default=1.0, help="rest before each phase [s]")
     p.add_argument("--force-model", action="store_true",
                    help="tune from a step test whose checks found problems")
+    p.add_argument("--population", type=int, default=20,
+                   help="virtual: verify on this many fingers drawn about the finger "
+                   "(default 20; 0: none)")
+    p.add_argument("--population-spread", type=float, default=0.2,
+                   help="relative half-width of the population's parameter factors")
     p.add_argument("--seed", type=int, default=0, help="virtual finger noise seed")
     p.add_argument("--baud", type=int, default=115200, help="serial baud rate")
     p.add_argument("--reset-plant", action="store_true", help="udp: reset a simulated plant")
@@ -162,11 +174,26 @@ def _online(args: argparse.Namespace, forces: list[float], progress: Any) -> Any
                     u_safe=args.safe_command, step_amplitude=args.step_amplitude, sine=sine,
                     tclrts=tclrts, trial_duration=args.trial_duration,
                     max_trials=args.max_trials, rest=args.rest,
-                    strict=not args.force_model, progress=progress)
+                    strict=not args.force_model, progress=progress,
+                    population=_population(args, plant))
     finally:
         from pfcdob.hw.backends import release
 
         release(backend, args.safe_command)
+
+
+def _population(args: argparse.Namespace, plant: Any) -> list[Any]:
+    """Fingers drawn about the virtual finger (none for a real plant)."""
+    if plant is None or args.population == 0:
+        return []
+    import numpy as np
+
+    from pfcdob.finger import BalloonFinger
+
+    return [BalloonFinger(plant.params.sample(np.random.default_rng([args.seed, i]),
+                                              args.population_spread),
+                          seed=args.seed + 1 + i)
+            for i in range(args.population)]
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
@@ -176,6 +203,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
         raise CLIError(f"--margin must be > 0, got {args.margin!r}")
     if not (math.isfinite(args.ts) and args.ts > 0):
         raise CLIError(f"--ts must be > 0, got {args.ts!r}")
+    if not 0 <= args.population <= 1000:
+        raise CLIError(f"--population must be in [0, 1000], got {args.population!r}")
+    if not (math.isfinite(args.population_spread) and 0 <= args.population_spread < 1):
+        raise CLIError(f"--population-spread must be in [0, 1), got "
+                       f"{args.population_spread!r}")
     out = Path(args.out)
     try:
         if args.step_csv or args.freq_csv:
@@ -191,6 +223,18 @@ def cmd_tune(args: argparse.Namespace) -> int:
           f"{max(res.cutoff.max_q_delta[res.cutoff.candidates == res.cutoff_hz]):.3g} "
           f"<= {args.margin:g})")
     print(f"T_CLRT: {res.tclrt:g} s ({res.tclrt_note})")
+    print(f"verification: {res.verification_note}")
+    if res.chosen is None:
+        stale = (out / "design.toml").exists()
+        raise CLIError(f"{res.why_not_verified()} (no design written"
+                       + (f"; the {out / 'design.toml'} there is from an earlier run"
+                          if stale else "") + f"; see {out / 'tune.html'})")
+    v = res.chosen
+    print(f"design: {v.candidate.label} (verified: settling {v.settling_time:.3g} s, "
+          f"overshoot {v.overshoot_pct:.1f} %, sinusoid RMS error {v.sine_rms:.3g} N, "
+          f"input std {v.input_std:.2g} MPa"
+          + ("" if math.isnan(v.population_failed) else
+             f", {100 * v.population_failed:.0f} % of the population's runs failed") + ")")
     print(f"wrote {out / 'design.toml'} and {out / 'tune.html'}")
     return 0
 
@@ -227,7 +271,8 @@ def _write(out: Path, res: Any) -> None:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CLIError(f"--out {out}: {exc.strerror or exc}") from None
-    save_design(out / "design.toml", res.to_design())
+    if res.chosen is not None:
+        save_design(out / "design.toml", res.to_design())
     res.step_test.to_csv(out / "step_test.csv")
     write_freq_csv(out / "frequency_response.csv", res)
     write_json(out / "tune.json", res.to_dict())
@@ -311,6 +356,43 @@ def _fig_trials(res: Any) -> str:
     return _png(fig)
 
 
+def _fig_verification(res: Any) -> str:
+    import matplotlib.pyplot as plt
+
+    shown = [v for v in res.verdicts if v is res.chosen]
+    if res.chosen is None and res.verdicts:
+        shown = [min(res.verdicts, key=lambda v: (len(v.reasons), v.settling_time))]
+    if not shown:
+        return ""
+    v = shown[0]
+    runs = [r for r in v.runs if r.plant == "measured" and r.result is not None]
+    fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs), 3.3), squeeze=False)
+    for ax, r in zip(axes[0], runs, strict=True):
+        ax.plot(r.result.t, r.result.r, "k", lw=0.8, label="setpoint")
+        ax.plot(r.result.t, r.result.y, lw=1.2, label="force")
+        ax.set_title(f"{r.experiment}: {'passed' if r.passed else r.reason}", fontsize=8)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("force [N]")
+        ax.legend(fontsize=7)
+    fig.suptitle(v.candidate.label + (" (the design)" if v is res.chosen else
+                                      " (closest; not verified)"), fontsize=9, y=1.04)
+    return _png(fig)
+
+
+def _verification_table(res: Any) -> str:
+    def pct(x: float) -> str:
+        return "n/a" if math.isnan(x) else f"{100 * x:.0f} %"
+
+    return _table(["candidate", "verified", "settling [s]", "overshoot %", "sinusoid RMS [N]",
+                   "input std [MPa]", "population failed", "cost", "why not"],
+                  [[("▶ " if v is res.chosen else "") + v.candidate.label,
+                    "yes" if v.verified else "no", f"{v.settling_time:.3g}",
+                    f"{v.overshoot_pct:.1f}", f"{v.sine_rms:.3g}", f"{v.input_std:.2g}",
+                    pct(v.population_failed),
+                    "" if math.isnan(v.cost) else f"{v.cost:.3g}", "; ".join(v.reasons)]
+                   for v in res.verdicts])
+
+
 def _table(head: list[str], rows: list[list[str]]) -> str:
     h = "".join(f"<th>{html.escape(x)}</th>" for x in head)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
@@ -325,7 +407,9 @@ def report_html(res: Any) -> str:
         ["model", f"K {m.gain:.4g} N/MPa, T {m.time_constant:.4g} s, L {m.delay:.4g} s"],
         ["fit findings", "; ".join(res.fit.warnings) or "none"],
         ["Q cutoff", f"{c.cutoff_hz:.4g} Hz (margin {c.margin:g})"],
-        ["T_CLRT", f"{res.tclrt:g} s ({res.tclrt_note})"],
+        ["T_CLRT rule", f"{res.tclrt:g} s ({res.tclrt_note})"],
+        ["verified design", res.chosen.candidate.label if res.chosen is not None
+         else "none: " + res.why_not_verified()],
         ["input limits", f"[{res.u_min:.4g}, {res.u_max:.4g}] MPa"],
         ["operating points", ", ".join(f"{f:g} N" + ("" if math.isnan(u) else f" at {u:.4g} MPa")
                                        for f, u in zip(res.forces, res.inputs, strict=True))],
@@ -353,5 +437,13 @@ def report_html(res: Any) -> str:
         f"{_fig_q_delta(res)}{cut}"
         f"<h2>T_CLRT trials</h2><p>PFC alone, from rest, from the slowest T_CLRT down; "
         f"stopped at the first oscillatory one.</p>{_fig_trials(res)}{trials}"
+        f"<h2>Verification in closed loop</h2><p>{html.escape(res.verification_note)}. "
+        "A step passes when it settles (5 % band) within the run, does not oscillate and "
+        "overshoots by at most 20 %; the sinusoid when its RMS error after the first period "
+        "is at most half its amplitude and it does not oscillate about it. A candidate is "
+        "verified when every run on the plant passes and at most 10 % of the population's "
+        "runs fail. The design is the verified candidate of least cost: settling time, "
+        "sinusoid RMS error and input std, each relative to the best verified value, "
+        f"multiplied.</p>{_fig_verification(res)}{_verification_table(res)}"
         "</body></html>\n"
     )
