@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 import pfcdob
+from _closed_loop import linear_closed_loop
 from pfcdob.cli import main
 from pfcdob.metrics import oscillation, settling_time
 from pfcdob.modelio import load_design
@@ -72,27 +73,6 @@ def test_auto_cutoff_in_the_controllers_applies_the_same_rule():
 
 
 # -- the T_CLRT search ----------------------------------------------------------------
-def _linear_closed_loop(model: pfcdob.FOPDT, true: control.TransferFunction, delay: float,
-                        tclrt: float, force: float, duration: float) -> np.ndarray:
-    """PFC alone (no limits) around ``true``, built and simulated by python-control.
-
-    The law ``u = k0 (c - y) + vx xm + k0 xm(k-d)``, ``xm = b/(z - a) u``, is the
-    transfer function ``U = k0 E / (1 - (vx + k0 z^-d) b/(z - a))``.
-    """
-    g = pfcdob.PFC(model, TS, tclrt).gains
-    dm = pfcdob.discretize(model, TS)
-    a, b, d = float(dm.A[0, 0]), float(dm.B[0]), dm.delay
-    zd = control.tf([1.0], [1.0] + [0.0] * d, TS)
-    xm = control.tf([b], [1.0, -a], TS)
-    C = g.k0 * control.feedback(control.tf([1.0], [1.0], TS), (g.vx[0] + g.k0 * zd) * xm,
-                                sign=1)
-    P = control.c2d(true, TS, "zoh") * control.tf(
-        [1.0], [1.0] + [0.0] * int(round(delay / TS)), TS)
-    n = int(round(duration / TS))
-    t = np.arange(n) * TS
-    return control.forced_response(control.feedback(C * P, 1), t, np.full(n, force)).outputs
-
-
 def test_tclrt_search_matches_the_python_control_closed_loop():
     # an FOPDT-like plant with a lightly damped 6 Hz mode the step test cannot lump
     wn = 2 * math.pi * 6.0
@@ -102,7 +82,7 @@ def test_tclrt_search_matches_the_python_control_closed_loop():
                rest=0.2, trial_duration=2.0)
     n = int(round(2.0 / TS))
     t = np.arange(n) * TS
-    verdict = {tc: oscillation(t, np.ones(n), _linear_closed_loop(res.model, true, 0.044, tc,
+    verdict = {tc: oscillation(t, np.ones(n), linear_closed_loop(res.model, true, 0.044, tc,
                                                                  1.0, 2.0)).oscillatory
                for tc in DEFAULT_TCLRTS}
     first_bad = next(i for i, tc in enumerate(DEFAULT_TCLRTS) if verdict[tc])
@@ -110,7 +90,7 @@ def test_tclrt_search_matches_the_python_control_closed_loop():
     assert res.tclrt == DEFAULT_TCLRTS[first_bad - 1]
     assert [tr.tclrt for tr in res.trials] == list(DEFAULT_TCLRTS[:first_bad + 1])
     for tr in res.trials:  # every trial is the linear loop python-control computes
-        ref = _linear_closed_loop(res.model, true, 0.044, tr.tclrt, 1.0, 2.0)
+        ref = linear_closed_loop(res.model, true, 0.044, tr.tclrt, 1.0, 2.0)
         np.testing.assert_allclose(tr.result.y, ref, atol=1e-7)
         assert tr.oscillatory == verdict[tr.tclrt]
 
