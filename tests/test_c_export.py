@@ -226,7 +226,8 @@ def test_compiles_warning_free_with_no_external_symbols(tmp_path, single, dob):
     assert undefined.strip() == ""  # no libm, no malloc, no libc at all
     defined = subprocess.run([nm, "-g", str(obj)], capture_output=True, text=True).stdout
     assert sorted(re.findall(r" T (\w+)", defined)) == [
-        "pfcdob_init", "pfcdob_reset", "pfcdob_step", "pfcdob_step_preview"]
+        "pfcdob_init", "pfcdob_reset", "pfcdob_reset_at", "pfcdob_step",
+        "pfcdob_step_preview"]
 
 
 # -- host: the closed loop on the virtual finger ------------------------------------------
@@ -294,6 +295,38 @@ def test_general_model_with_preview_matches(tmp_path):
         py = replay(ctl, ref[:n], ys, pv)
         np.testing.assert_allclose(us, py["u"], rtol=1e-12, atol=1e-12 * 0.2)
         assert np.sum(np.asarray(us) == 0.15) > 10  # saturated
+
+
+@needs_cc
+def test_reset_at_matches_the_python_bumpless_start(tmp_path):
+    """pfcdob_reset_at against PFCDOB.reset(u0=, y0=) on every model shape, then stepping."""
+    sys2 = control.tf([38.0], [0.42, 1.0]) * control.tf([1.0], [0.03, 1.0])
+    m = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    rng = np.random.default_rng(3)
+    ys = 2.0 + rng.normal(0.0, 0.02, 400)
+    for i, (model, kw) in enumerate(((m, dict(dob=True)), (m, dict(dob=False)),
+                                     (sys2, dict(dob=True, delay=0.02)),
+                                     (sys2, dict(dob=False, delay=0.02, error_degree=1)))):
+        ctl = pfcdob.PFCDOB(model, TS, TCLRT, cutoff_hz=3.0, u_min=-0.2, u_max=0.15, **kw)
+        for single in (False, True):
+            h = build(ctl, tmp_path, f"r{i}{int(single)}", single)
+            h.reset(0.05, 2.0)
+            ctl.reset(u0=0.05, y0=2.0)
+            tol = 1e-5 if single else 1e-12
+            assert h.d_hat == pytest.approx(ctl.d_hat, abs=tol)
+            assert h.u == pytest.approx(0.05, abs=tol)
+            assert h.prediction == pytest.approx(2.0, abs=tol * 10)
+            assert h.step(2.0, 2.0) == pytest.approx(0.05, abs=tol)  # holds: no bump
+            h.reset(0.05, 2.0)
+            ctl.reset(u0=0.05, y0=2.0)
+            got = [h.step(2.0, y) for y in ys]
+            want = [ctl.step(2.0, y) for y in ys]
+            # float: 1e-3 of the input range after 400 samples of a 2nd-order model
+            np.testing.assert_allclose(got, want, atol=3e-4 if single else 1e-12)
+            for bad in ((math.nan, 2.0), (0.05, math.inf), (0.5, 2.0)):  # 0.5 > u_max
+                h.clear_fault()
+                h.reset(*bad)
+                assert h.fault and h.u == 0.0 and h.d_hat == 0.0
 
 
 @needs_cc

@@ -176,3 +176,89 @@ def test_a_non_finite_preview_is_refused_and_leaves_the_state_alone(dob, error_d
     with pytest.raises(ValueError, match="previewed setpoints at index"):
         ctl.step(1.0, 0.2, bad)
     assert ctl.step(1.0, 0.3, good) == ref.step(1.0, 0.3, good)
+
+
+# -- bumpless start: reset(u0=..., y0=...) ----------------------------------------------
+def _converged(ctl, true_gain: float, dist: float, r: float, seconds: float = 20.0):
+    """Brute force: ``ctl`` from rest holds ``r`` on a plant with another gain and an input
+    disturbance for ``seconds``; the controller, its last input and the plant's output."""
+    plant = pfcdob.LTIPlant(pfcdob.FOPDT(true_gain, 0.15, 0.02), TS, disturbance=dist)
+    res = pfcdob.simulate(ctl, plant, r, seconds)
+    return ctl, float(res.u[-1]), float(plant.output)
+
+
+@pytest.mark.parametrize("dob", [True, False])
+def test_reset_at_an_operating_point_is_the_converged_state(dob):
+    """The analytic rest equals the state a long closed loop converges to (brute force)."""
+    long, u0, y0 = _converged(pfcdob.PFCDOB(M, TS, 0.1, dob=dob, cutoff_hz=20.0), 36.0,
+                              0.004, 1.5)
+    assert y0 == pytest.approx(1.5, abs=1e-9)  # premise: converged
+    fresh = pfcdob.PFCDOB(M, TS, 0.1, dob=dob, cutoff_hz=20.0)
+    fresh.reset(u0=u0, y0=y0)
+    assert fresh.d_hat == pytest.approx(long.d_hat, abs=1e-9)
+    assert fresh.model_output == pytest.approx(long.model_output, abs=1e-8)
+    # from here on both controllers are the same controller: same inputs, same outputs
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        r, y = 1.5 + rng.normal(0, 0.2), y0 + rng.normal(0, 0.05)
+        assert fresh.step(r, y) == pytest.approx(long.step(r, y), abs=1e-8)
+
+
+def test_reset_at_holds_the_operating_point_in_every_implementation():
+    sys2 = control_tf()
+    for ctl in (pfcdob.PFCDOB(M, TS, 0.1), pfcdob.PFCDOB(M, TS, 0.1, dob=False),
+                pfcdob.PFC(M, TS, 0.1), pfcdob.PFCDOB(sys2, TS, 0.1, delay=0.02),
+                pfcdob.PFCDOB(M, TS, 0.1, error_degree=1)):
+        ctl.reset(u0=0.04, y0=1.3)
+        assert ctl.u == 0.04 and ctl.prediction == 1.3
+        us = [ctl.step(1.3, 1.3) for _ in range(100)]
+        np.testing.assert_allclose(us, 0.04, atol=1e-12)
+    dob = pfcdob.DisturbanceObserver(M, TS, 20.0)
+    assert dob.reset(0.04, 1.3) == pytest.approx(1.3 / 30.0 - 0.04, abs=1e-12)
+    assert dob.step(0.04, 1.3) == pytest.approx(1.3 / 30.0 - 0.04, abs=1e-12)
+    assert dob.reset() == 0.0 and dob.step(0.0, 0.0) == 0.0
+
+
+def control_tf():
+    import control
+
+    return control.tf([30.0], [0.15, 1.0]) * control.tf([1.0], [0.01, 1.0])
+
+
+def test_reset_at_checks_its_arguments():
+    ctl = pfcdob.PFCDOB(M, TS, 0.1, u_min=0.0, u_max=0.06)
+    with pytest.raises(ValueError, match="outside the input limits"):
+        ctl.reset(u0=0.1, y0=1.0)
+    with pytest.raises(ValueError, match="y0 must be finite"):
+        ctl.reset(u0=0.01, y0=math.nan)
+    with pytest.raises(TypeError, match="u0 must be a real number"):
+        ctl.reset(u0="0.01")
+    ctl.reset(u0=0.02)  # y0 defaults to the model's K u0: no disturbance
+    assert ctl.d_hat == pytest.approx(0.0, abs=1e-12) and ctl.prediction == pytest.approx(0.6)
+
+
+def test_bumpless_start_on_the_finger_keeps_du_small():
+    """On the finger held near 2 N, holding the force there: the largest |du| over the
+    first 50 samples against the same over 50 samples 3 s later (the sensor's noise alone),
+    with and without the bumpless start."""
+    finger = pfcdob.BalloonFinger(seed=0)
+    model = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    u_hold = 2.0 / 52.8
+    for _ in range(int(4.0 / TS)):
+        y = finger.step(u_hold)
+    state = copy.deepcopy(finger)
+    first, later = {}, {}
+    for bumpless in (True, False):
+        plant = copy.deepcopy(state)
+        ctl = pfcdob.PFCDOB(model, TS, 0.1, cutoff_hz=3.0, u_min=finger.u_min,
+                            u_max=finger.u_max)
+        if bumpless:
+            ctl.reset(u0=u_hold, y0=y)
+        yk, u = y, [u_hold]
+        for _ in range(int(3.1 / TS)):
+            u.append(ctl.step(y, yk))
+            yk = plant.step(u[-1])
+        du = np.abs(np.diff(u))
+        first[bumpless], later[bumpless] = du[:50].max(), du[-50:].max()
+    assert first[True] <= 2.0 * later[True]  # no bump: as still as the settled loop
+    assert first[False] > 10.0 * later[False]  # the zero history: the estimate jumps

@@ -17,10 +17,12 @@ import numpy as np
 
 __all__ = [
     "dob1_params",
+    "dob1_set_steady",
     "dob1_state",
     "dob1_step",
     "pfc1_compute",
     "pfc1_params",
+    "pfc1_set_steady",
     "pfc1_state",
     "pfc1_update",
     "pfcdob1_core",
@@ -191,6 +193,33 @@ def pfcdob1_step(s, p, setpoint, y):
 def pfcdob1_step_preview(s, p, setpoint, y, preview):
     """:func:`pfcdob1_core` with a previewed setpoint (``preview[i]`` at k+i)."""
     return pfcdob1_core(s, p, setpoint, y, preview)
+
+
+def pfc1_set_steady(s: np.ndarray, p: np.ndarray, u_model: float, u_last: float,
+                    y0: float) -> float:
+    """Set a PFC state at rest with the model fed ``u_model`` for ever and y = ``y0``.
+
+    Returns the model's steady output ``yM``.
+    """
+    d = int(p[P_D])
+    x = p[P_B] * u_model / (1.0 - p[P_A])
+    ym = p[P_C] * x
+    s[S_X] = x
+    s[S_YIDX] = 0.0
+    s[S_ULAST] = u_last
+    s[S_E] = y0 - ym
+    s[S_HEAD:S_HEAD + d + 1] = ym
+    return float(ym)
+
+
+def dob1_set_steady(s: np.ndarray, q: np.ndarray, u0: float, y0: float) -> float:
+    """Set an observer state at rest with u = ``u0`` and y = ``y0`` for ever; the steady d^."""
+    lag = int(q[Q_LAG])
+    res = y0 * (1.0 + q[Q_A1]) - q[Q_N0] * u0
+    dh = (q[Q_G0] + q[Q_G1]) * res / (1.0 + q[Q_C1] + q[Q_C2])
+    s[R_Y1], s[R_S1], s[R_D1], s[R_D2], s[R_UIDX] = y0, res, dh, dh, 0.0
+    s[R_HEAD:R_HEAD + lag + 1] = u0
+    return float(dh)
 
 
 def pfcdob1_layout(pfc_params: np.ndarray, pfc_state: np.ndarray, dob_params: np.ndarray | None,

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -73,3 +75,35 @@ def check_preview(preview: Sequence[float]) -> np.ndarray:
         raise ValueError(f"non-finite value in the previewed setpoints at index "
                          f"{int(np.flatnonzero(~np.isfinite(pv))[0])}")
     return pv
+
+
+def _real(name: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {v!r}")
+    f = float(v)
+    if not math.isfinite(f):
+        raise ValueError(f"{name} must be finite, got {v!r}")
+    return f
+
+
+def operating_point(u0: Any, y0: Any, gain: float, u_min: float = -math.inf,
+                    u_max: float = math.inf) -> tuple[float, float]:
+    """``(u0, y0)`` checked for a bumpless reset; ``y0`` defaults to ``gain * u0``.
+
+    Raises
+    ------
+    TypeError
+        If either is not a real number.
+    ValueError
+        If either is not finite, or ``u0`` is outside ``[u_min, u_max]``.
+    """
+    u = _real("u0", u0)
+    if not u_min <= u <= u_max:
+        raise ValueError(f"u0 ({u!r}) is outside the input limits [{u_min!r}, {u_max!r}]")
+    if y0 is not None:
+        return u, _real("y0", y0)
+    if u == 0.0:
+        return u, 0.0
+    if not math.isfinite(gain):
+        raise ValueError("y0 must be given: the model has no steady-state gain")
+    return u, gain * u

@@ -193,10 +193,36 @@ class DisturbanceObserver:
         """The parameter vector of the compiled kernel (a copy), or ``None`` if not compiled."""
         return self._impl.params.copy() if isinstance(self._impl, _CompiledDOB) else None
 
-    def reset(self) -> None:
-        """Return to rest (all histories zero)."""
+    def reset(self, u0: float = 0.0, y0: float | None = None) -> float:
+        """Return to rest, or start at a steady operating point (bumpless start).
+
+        Parameters
+        ----------
+        u0 : float
+            The plant input held so far (MPa).
+        y0 : float, optional
+            The measurement there (N); default the nominal model's steady
+            output ``K u0`` (no disturbance). The histories are filled as if
+            ``u0`` and ``y0`` had held for ever, so the estimate starts at its
+            steady value ``y0/K - u0`` and ``step(u0, y0)`` keeps it there.
+
+        Returns
+        -------
+        float
+            The estimate d^ at that operating point.
+
+        Raises
+        ------
+        TypeError, ValueError
+            For a non-real or non-finite value.
+        """
+        from pfcdob import _validate
+        from pfcdob.pfc import steady_gain
+
+        u0, y0 = _validate.operating_point(u0, y0, steady_gain(self.model))
         self._impl.reset()
-        self.d_hat = 0.0
+        self.d_hat = self._impl.set_steady(u0, y0) if (u0 != 0.0 or y0 != 0.0) else 0.0
+        return self.d_hat
 
     def step(self, u_prev: float, y: float) -> float:
         """Update with u(k-1) and y(k); return the estimate d^(k) (input units).
@@ -274,6 +300,9 @@ class _CompiledDOB:
     def reset(self) -> None:
         self.s[:] = 0.0
 
+    def set_steady(self, u0: float, y0: float) -> float:
+        return kernels.dob1_set_steady(self.s, self.params, u0, y0)
+
     def step(self, u_prev: float, y: float) -> float:
         return kernels.dob1_step(self.s, self.params, u_prev, y)
 
@@ -292,6 +321,15 @@ class _PythonDOB:
         self.uidx = 0
         self.s_prev = 0.0  # s(k-1)
         self.dbuf = [0.0] * len(self.fden)
+
+    def set_steady(self, u0: float, y0: float) -> float:
+        s = sum(self.D) * y0 - sum(self.N) * u0
+        d = sum(self.fnum) * s / (1.0 + sum(self.fden))
+        self.ybuf = [y0] * len(self.D)
+        self.ubuf = [u0] * len(self.ubuf)
+        self.s_prev = s
+        self.dbuf = [d] * len(self.fden)
+        return d
 
     def step(self, u_prev: float, y: float) -> float:
         # u history: ring of u(k-1), u(k-2), ...; write u(k-1)

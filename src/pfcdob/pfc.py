@@ -279,13 +279,38 @@ class PFC:
 
     # -- per-step protocol ---------------------------------------------------------------
 
-    def reset(self) -> None:
-        """Return to rest: model state zero, histories zero, last input 0."""
+    def reset(self, u0: float = 0.0, y0: float | None = None) -> None:
+        """Return to rest, or start at a steady operating point (bumpless start).
+
+        Parameters
+        ----------
+        u0 : float
+            The input the plant has been held at (MPa); within the limits.
+        y0 : float, optional
+            The measurement there (N); default the model's steady output
+            ``K u0``. The model is set at rest with input ``u0`` for ever, its
+            histories filled and the last input ``u0``, so that
+            ``step(y0, y0)`` returns ``u0``: holding the operating point moves
+            nothing. ``reset()`` is the rest at zero.
+
+        Raises
+        ------
+        TypeError, ValueError
+            For a non-real or non-finite value, or ``u0`` beyond the limits.
+        """
+        u0, y0 = _validate.operating_point(u0, y0, self.gain, self.u_min, self.u_max)
         self._impl.reset()
-        self.prediction = 0.0
-        self.u = 0.0
+        if u0 != 0.0 or y0 != 0.0:
+            self._impl.set_steady(u0, u0, y0)
+        self.prediction = y0
+        self.u = u0
         self.d_hat = 0.0  # no observer: the Controller protocol's estimate is always 0
-        self._y = 0.0
+        self._y = y0
+
+    @property
+    def gain(self) -> float:
+        """The steady-state gain of the (discrete) internal model, K."""
+        return steady_gain(self.model)
 
     def compute(
         self, setpoint: float, y: float, preview: Sequence[float] | None = None
@@ -424,6 +449,9 @@ class _CompiledPFC:
     def reset(self) -> None:
         self.s[:] = 0.0
 
+    def set_steady(self, u_model: float, u_last: float, y0: float) -> None:
+        kernels.pfc1_set_steady(self.s, self.params, u_model, u_last, y0)
+
     def compute(self, setpoint: float, y: float, preview: Sequence[float] | None
                 ) -> tuple[float, float]:
         pv = _NO_PREVIEW if preview is None else preview
@@ -476,6 +504,16 @@ class _PythonPFC:
         self.e_idx = 0
         self.e_now = 0.0
         self.u_last = 0.0
+
+    def set_steady(self, u_model: float, u_last: float, y0: float) -> None:
+        x = steady_state(self.A, self.B, u_model)
+        ym = sum(c * v for c, v in zip(self.C, x, strict=True))
+        self.x = list(x)
+        self.x_next = list(x)
+        self.ym_buf = [ym] * (self.d + 1)
+        self.e_now = y0 - ym
+        self.e_buf = [self.e_now] * self.window
+        self.u_last = u_last
 
     def _setpoint_term(self, setpoint: float, preview: Sequence[float] | None) -> float:
         if preview is None or len(preview) == 0:
@@ -544,6 +582,31 @@ class _PythonPFC:
 
     def error(self) -> float:
         return self.e_now
+
+
+def steady_state(A: Any, B: Any, u: float) -> list[float]:
+    """The state at rest of ``x+ = A x + B u`` under a constant ``u``: ``(I - A)^-1 B u``.
+
+    Raises
+    ------
+    ValueError
+        If the model has a pole at z = 1 (an integrator: no rest with u != 0).
+    """
+    A = np.asarray(A, dtype=float)
+    M = np.eye(A.shape[0]) - A
+    if abs(np.linalg.det(M)) < 1e-12 * max(1.0, float(np.max(np.abs(A)))) ** A.shape[0]:
+        raise ValueError("the model has a pole at z = 1 (an integrator): it has no steady "
+                         "operating point to reset to")
+    return [float(v) for v in np.linalg.solve(M, np.asarray(B, dtype=float) * u)]
+
+
+def steady_gain(dm: DiscreteModel) -> float:
+    """The steady-state gain ``C (I - A)^-1 B`` of a discrete model (nan for an integrator)."""
+    try:
+        x = steady_state(dm.A, dm.B, 1.0)
+    except ValueError:
+        return math.nan
+    return float(np.dot(np.asarray(dm.C, dtype=float), x))
 
 
 def _error_extrapolation(d: int, horizons: Sequence[int], degree: int, window: int) -> np.ndarray:

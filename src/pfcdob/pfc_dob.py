@@ -144,14 +144,38 @@ class PFCDOB:
         """Whether :meth:`step` runs the compiled first-order kernel."""
         return isinstance(self._impl, _CompiledPFCDOB)
 
-    def reset(self) -> None:
-        """Return to rest: model, observer and histories zero, last input 0."""
+    def reset(self, u0: float = 0.0, y0: float | None = None) -> None:
+        """Return to rest, or start at a steady operating point (bumpless start).
+
+        Parameters
+        ----------
+        u0 : float
+            The input the plant has been held at (MPa); within the limits.
+        y0 : float, optional
+            The measurement there (N); default the model's steady output
+            ``K u0``. The observer starts at its steady estimate
+            ``d^ = y0/K - u0`` (:meth:`DisturbanceObserver.reset`), the PFC's
+            model at rest with the input it would have seen (``u0 + d^``; ``u0``
+            without the DOB), the last input ``u0``: ``step(y0, y0)`` returns
+            ``u0``, so holding the operating point moves nothing. ``reset()``
+            is the rest at zero.
+
+        Raises
+        ------
+        TypeError, ValueError
+            For a non-real or non-finite value, or ``u0`` beyond the limits.
+        """
+        from pfcdob import _validate
+        from pfcdob.pfc import steady_gain
+
+        u0, y0 = _validate.operating_point(u0, y0, steady_gain(self.pfc.model), self.u_min,
+                                           self.u_max)
         self._impl.reset()
-        self.d_hat = 0.0
-        self.u = 0.0
+        self.d_hat = self._impl.set_steady(u0, y0) if (u0 != 0.0 or y0 != 0.0) else 0.0
+        self.u = u0
         #: yp^(k+d) from the last step (the PFC's Smith-type prediction)
-        self.prediction = 0.0
-        self._y = 0.0
+        self.prediction = y0
+        self._y = y0
 
     def step(self, setpoint: float, y: float, preview: Sequence[float] | None = None) -> float:
         """Measurement y(k) in, plant input u(k) out (clipped).
@@ -232,6 +256,16 @@ class _CompiledPFCDOB:
     def reset(self) -> None:
         self.s[:] = 0.0
 
+    def set_steady(self, u0: float, y0: float) -> float:
+        p = self.params
+        npp, nps = int(p[kernels.C_NPP]), int(p[kernels.C_NPS])
+        dh = 0.0
+        if p[kernels.C_USE_DOB] != 0.0:
+            dh = kernels.dob1_set_steady(self.s[nps:], p[kernels.C_HEAD + npp:], u0, y0)
+        kernels.pfc1_set_steady(self.s[:nps], p[kernels.C_HEAD:kernels.C_HEAD + npp],
+                                u0 + dh, u0, y0)
+        return dh
+
     def step(self, setpoint: float, y: float, preview: Sequence[float] | None
              ) -> tuple[float, float, float]:
         if preview is None:
@@ -255,6 +289,12 @@ class _PythonPFCDOB:
         if self.dob is not None:
             self.dob.reset()
         self.u_last = 0.0
+
+    def set_steady(self, u0: float, y0: float) -> float:
+        dh = self.dob.reset(u0, y0) if self.dob is not None else 0.0
+        self.pfc._impl.set_steady(u0 + dh, u0, y0)
+        self.u_last = u0
+        return dh
 
     def step(self, setpoint: float, y: float, preview: Sequence[float] | None
              ) -> tuple[float, float, float]:

@@ -11,6 +11,13 @@ names)::
     double pfcdob_step_preview(struct pfcdob_state *s, const double *preview, int n,
                                double y);
     void   pfcdob_reset(struct pfcdob_state *s);
+    void   pfcdob_reset_at(struct pfcdob_state *s, double u0, double y0);
+
+``pfcdob_reset_at`` starts at a steady operating point (bumpless), as
+:meth:`pfcdob.PFCDOB.reset` with ``u0`` and ``y0``: the observer at its steady
+estimate ``y0/K - u0``, the model at rest with the input it would have seen,
+the last command ``u0``. A non-finite ``u0`` or ``y0``, or ``u0`` beyond the
+limits, resets to rest instead and sets ``fault = 1``.
 
 With ``single_precision=True`` (``--float``) the same names take and return
 ``float`` and all arithmetic is single precision (for FPUs such as the
@@ -491,6 +498,11 @@ void pfcdob_init(struct pfcdob_state *s);
 /* Return to rest (model and histories zero, last command 0, fault cleared). */
 void pfcdob_reset(struct pfcdob_state *s);
 
+/* Start at a steady operating point (bumpless): the plant held at input u0 with
+ * measurement y0. pfcdob_step(&s, y0, y0) then returns u0. A non-finite u0 or y0,
+ * or u0 beyond the limits, resets to rest and sets s.fault = 1. */
+void pfcdob_reset_at(struct pfcdob_state *s, {R} u0, {R} y0);
+
 #ifdef __cplusplus
 }}
 #endif
@@ -519,6 +531,10 @@ def _constants(g: _Gen) -> list[str]:
         f"static const {R} k_cg[N_H] = {vec(law.cg)};  /* preview: gains on c(k+d+h_j) */",
         f"static const int k_cidx[N_H] = {{{', '.join(map(str, law.cidx))}}};  /* d + h_j */",
     ]
+    from pfcdob.pfc import steady_state
+
+    xss = steady_state(law.A, law.B, 1.0)
+    consts.append(f"static const {R} k_xss[N_X] = {vec(xss)};  /* rest state per unit input */")
     if W > 1:
         consts.insert(3, f"#define N_E {W}  /* model-error window */")
     if g.has_rate:
@@ -536,6 +552,10 @@ def _constants(g: _Gen) -> list[str]:
             f"static const {R} k_N[N_N] = {vec(N)};",
             f"static const {R} k_fnum[2] = {vec(fnum)};",
             f"static const {R} k_fden[N_F] = {vec(fden)};",
+            f"static const {R} k_Dsum = {lit(sum(D))};  /* D(1) */",
+            f"static const {R} k_Nsum = {lit(sum(N))};  /* N(1) */",
+            f"static const {R} k_Fdc = {lit(sum(fnum) / (1.0 + sum(fden)))};  "
+            "/* Qn/(Qd N) at z = 1 */",
         ]
     return consts
 
@@ -764,9 +784,51 @@ void pfcdob_reset(struct pfcdob_state *s)
 {chr(10).join(_reset_lines(g))}
 }}
 
+{_render_reset_at(g)}
 void pfcdob_init(struct pfcdob_state *s)
 {{
     pfcdob_reset(s);
+}}
+"""
+
+
+def _render_reset_at(g: _Gen) -> str:
+    """``pfcdob_reset_at``: every state member at rest at (u0, y0)."""
+    R = g.real
+    checks = ["!(is_finite_value(u0) && is_finite_value(y0))"]
+    if g.has_min:
+        checks.append("u0 < PFCDOB_U_MIN")
+    if g.has_max:
+        checks.append("u0 > PFCDOB_U_MAX")
+    dob = ""
+    if g.has_dob:
+        dob = """    res = k_Dsum * y0 - k_Nsum * u0;
+    d = k_Fdc * res;
+    for (i = 0; i < N_D; ++i) s->yh[i] = y0;
+    for (i = 0; i < N_U; ++i) s->uh[i] = u0;
+    s->s1 = res;
+    for (i = 0; i < N_F; ++i) s->dh[i] = d;
+"""
+    err = ("    for (i = 0; i < N_E; ++i) s->eh[i] = y0 - ym;\n" if g.law.window > 1 else "")
+    return f"""void pfcdob_reset_at(struct pfcdob_state *s, {R} u0, {R} y0)
+{{
+    {R} d = {g.zero}, um, ym;
+{f"    {R} res;" + chr(10) if g.has_dob else ""}    int i;
+    pfcdob_reset(s);
+    if ({" || ".join(checks)}) {{
+        s->fault = 1;
+        return;
+    }}
+{dob}    um = u0 + d;
+    ym = {g.zero};
+    for (i = 0; i < N_X; ++i) {{
+        s->x[i] = k_xss[i] * um;
+        ym += k_C[i] * s->x[i];
+    }}
+    for (i = 0; i < N_YM; ++i) s->ym[i] = ym;
+{err}    s->u = u0;
+    s->d_hat = d;
+    s->prediction = y0;
 }}
 """
 
@@ -855,6 +917,7 @@ static struct pfcdob_state st;
 int h_real_size(void) { return (int)sizeof(pfcdob_real); }
 void h_init(void) { pfcdob_init(&st); }
 void h_reset(void) { pfcdob_reset(&st); }
+void h_reset_at(pfcdob_real u0, pfcdob_real y0) { pfcdob_reset_at(&st, u0, y0); }
 pfcdob_real h_step(pfcdob_real sp, pfcdob_real y) { return pfcdob_step(&st, sp, y); }
 pfcdob_real h_step_preview(const pfcdob_real *p, int n, pfcdob_real y)
 {
@@ -957,6 +1020,8 @@ class HostController:
         real = ctypes.c_float if self.single_precision else ctypes.c_double
         self._real = real
         self._np_real = np.float32 if self.single_precision else np.float64
+        lib.h_reset_at.argtypes = [real, real]
+        lib.h_reset_at.restype = None
         lib.h_step.argtypes = [real, real]
         lib.h_step.restype = real
         lib.h_step_preview.argtypes = [ctypes.POINTER(real), ctypes.c_int, real]
@@ -973,9 +1038,15 @@ class HostController:
         self._step = lib.h_step
         lib.h_init()
 
-    def reset(self) -> None:
-        """``pfcdob_reset``."""
-        self._lib.h_reset()
+    def reset(self, u0: float | None = None, y0: float | None = None) -> None:
+        """``pfcdob_reset``, or ``pfcdob_reset_at(u0, y0)`` when ``u0`` or ``y0`` is given.
+
+        ``y0`` defaults to 0 and ``u0`` to 0 (the C function takes both).
+        """
+        if u0 is None and y0 is None:
+            self._lib.h_reset()
+        else:
+            self._lib.h_reset_at(0.0 if u0 is None else u0, 0.0 if y0 is None else y0)
 
     def step(self, setpoint: float, y: float, preview: Sequence[float] | None = None) -> float:
         """``pfcdob_step`` (or ``pfcdob_step_preview`` with ``preview``)."""
