@@ -83,6 +83,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force-model", action="store_true",
                    help="design from the identification step test even if its checks found "
                    "problems (printed as warnings)")
+    p.add_argument("--on-loss", choices=("warn", "safe"), default="warn",
+                   help="when the watchdog trips (tracking lost, oscillation, many held "
+                   "samples): warn and go on, or go to the safe command and stop "
+                   "(default warn)")
+    p.add_argument("--watch-grace", type=float, default=2.0,
+                   help="watchdog: no tracking verdict this long after a setpoint jump [s]")
+    p.add_argument("--watch-window", type=float, default=1.0,
+                   help="watchdog: sliding window [s]")
+    p.add_argument("--no-bumpless", action="store_true",
+                   help="start the controller from rest instead of at the plant's "
+                   "operating point")
+    p.add_argument("--status", dest="status", action="store_true", default=None,
+                   help="live status line (default: on when stderr is a terminal)")
+    p.add_argument("--no-status", dest="status", action="store_false",
+                   help="no live status line")
     p.add_argument("--quiet", action="store_true", help="print only the report")
     p.set_defaults(func=cmd_run)
 
@@ -173,6 +188,7 @@ def _model(args: argparse.Namespace, backend: Any, plant: Any,
                 from pfcdob.hw.steptest import step_test_realtime
 
                 data = step_test_realtime(backend, args.ts, args.step_amplitude)
+                args.start_input = float(data.u[-1])  # the plant is left at the step's top
             fit = fit_fopdt(data.t, data.u, data.y, u_limits=u_limits)
         except (IdentificationError, ValueError) as exc:
             raise CLIError(f"identification failed: {exc}") from None
@@ -242,7 +258,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say: Any) -> int:
     from pfcdob.hw import backends
-    from pfcdob.hw.runner import RunConfig, calibrate, format_report, run_realtime
+    from pfcdob.hw.runner import calibrate, format_report, run_realtime
     from pfcdob.pfc_dob import PFCDOB
 
     _apply_design(args)
@@ -253,18 +269,10 @@ def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say:
             plant.u_min if plant is not None else _FINGER_U_MIN)
         u_max = args.u_max if args.u_max is not None else (
             plant.u_max if plant is not None else _FINGER_U_MAX)
-        try:
-            cfg = RunConfig(
-                ts=args.ts, duration=args.duration, spin=args.spin_us * 1e-6,
-                u_min=u_min, u_max=u_max, safe_command=args.safe_command,
-                hold_samples=args.hold_samples, y_min=args.y_min, y_max=args.y_max,
-                stuck_samples=args.stuck_samples,
-                read_timeout=None if args.read_timeout_us is None
-                else args.read_timeout_us * 1e-6,
-            )
-        except ValueError as exc:
-            raise CLIError(str(exc)) from None
+        cfg = _config(args, u_min, u_max)
         model, model_info = _model(args, backend, plant, (u_min, u_max))
+        if getattr(args, "start_input", None) is not None:
+            cfg.start_input = min(max(args.start_input, u_min), u_max)
         say(f"model: K={model.gain:.4g} N/MPa, T={model.time_constant:.4g} s, "
             f"L={model.delay:.4g} s ({model_info['source']})")
         try:
@@ -290,12 +298,17 @@ def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say:
                  "tclrt": args.tclrt, "cutoff_hz": args.cutoff_hz, "dob": not args.no_dob,
                  "calibration": cost}
         ran = True
+        status = _status_printer() if _status_on(args) else None
         try:
             res = run_realtime(ctl, backend, reference, cfg, log=log, model=model_info,
                                extra_config=extra, baseline=not args.no_baseline,
-                               overwrite=args.overwrite)
+                               overwrite=args.overwrite, on_watchdog=_watchdog_printer(args),
+                               status=status)
         except FileExistsError as exc:
             raise CLIError(str(exc)) from None
+        finally:
+            if status is not None:
+                print(file=sys.stderr)  # end the status line
     finally:
         from pfcdob.hw.backends import release
 
@@ -312,8 +325,53 @@ def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say:
         raise RunFailed(f"{res.report['log_error']}; stopped at sample {res.report['samples']}, "
                         f"safe command written: {res.report['safe_command_written']}")
     reason = res.report["stop_reason"]
-    if reason == "completed":
-        return 0
-    return 130 if reason in ("SIGINT", "SIGTERM") else 1
+    if reason in ("SIGINT", "SIGTERM"):
+        return 130
+    if reason != "completed":
+        return 1
+    return 0 if res.report["verdict"]["ok"] else 1
+
+
+def _config(args: argparse.Namespace, u_min: float, u_max: float) -> Any:
+    from pfcdob.hw.runner import RunConfig
+    from pfcdob.hw.watchdog import WatchdogConfig
+
+    try:
+        return RunConfig(
+            ts=args.ts, duration=args.duration, spin=args.spin_us * 1e-6,
+            u_min=u_min, u_max=u_max, safe_command=args.safe_command,
+            hold_samples=args.hold_samples, y_min=args.y_min, y_max=args.y_max,
+            stuck_samples=args.stuck_samples,
+            read_timeout=None if args.read_timeout_us is None
+            else args.read_timeout_us * 1e-6,
+            on_loss=args.on_loss, bumpless=not args.no_bumpless,
+            watchdog=WatchdogConfig(window=args.watch_window, grace=args.watch_grace),
+        )
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+
+
+def _status_on(args: argparse.Namespace) -> bool:
+    if args.status is not None:
+        return bool(args.status)
+    return not args.quiet and sys.stderr.isatty()
+
+
+def _status_printer() -> Any:
+    """A status line rewritten in place (``\r``) on stderr."""
+    def show(t: float, r: float, y: float, u: float, e: float, misses: int, held: int) -> None:
+        sys.stderr.write(f"\r  t {t:7.2f} s  r {r:6.3f} N  y {y:6.3f} N  u {u:+.4f} MPa  "
+                         f"error {e:+.3f} N  misses {misses}  held {held}   ")
+        sys.stderr.flush()
+    return show
+
+
+def _watchdog_printer(args: argparse.Namespace) -> Any:
+    action = ("going to the safe command" if args.on_loss == "safe"
+              else "continuing (--on-loss safe stops)")
+    def trip(event: Any) -> None:
+        print(f"\nWATCHDOG t={event.t:.3f} s: {event.message}; {action}", file=sys.stderr,
+              flush=True)
+    return trip
 
 

@@ -17,6 +17,19 @@
 5. append the sample to the log (:class:`RunLog`, flushed every
    ``flush_interval`` s).
 
+A :class:`~pfcdob.hw.watchdog.Watchdog` watches every sample for lost
+tracking, oscillation and a high fraction of held samples; on a trip the run
+warns (``on_loss="warn"``, the default: ``on_watchdog`` is called at once) or
+goes to the safe command and stops (``on_loss="safe"``). The report ends
+with a verdict (:func:`~pfcdob.hw.watchdog.verdict`): did the last step
+settle, does it oscillate, how much was held, what tripped. An optional
+``status`` callback receives a live status about every ``status_interval``
+s, from its own thread (the loop only queues a tuple).
+
+The controller starts bumpless (``reset(u0=start_input, y0=y(0))``) at the
+first good sample when it takes an operating point and ``bumpless`` is set:
+the plant is assumed held at ``start_input`` (default the safe command).
+
 The run always ends by writing the safe command: at the end of the duration,
 on a persistent fault, on Ctrl-C or SIGTERM (caught while the run is active),
 and on any unexpected exception.
@@ -34,6 +47,7 @@ both loops) from the controller's cost (which hits only the real one).
 from __future__ import annotations
 
 import gc
+import inspect
 import math
 import signal
 import threading
@@ -50,6 +64,7 @@ from pfcdob.hw.backends import Backend, BackendError, ReadTimeout
 from pfcdob.hw.faults import FaultDetector, HoldThenSafe
 from pfcdob.hw.pacing import Pacer, calibrate, empty_loop, empty_loop_baseline, timing_stats
 from pfcdob.hw.runlog import LOG_COLUMNS, LOG_FORMAT, LogWriteError, RunLog, read_log_header
+from pfcdob.hw.watchdog import Watchdog, WatchdogConfig, WatchdogEvent, verdict
 from pfcdob.loop import LoopRecorder, reference_signal, run_samples
 from pfcdob.protocols import Controller
 
@@ -102,6 +117,15 @@ class RunConfig:
         How long a read may wait for a fresh sample (default 0.3 ts).
     flush_interval : float
         Log flush interval (<= 0.1 s).
+    on_loss : {"warn", "safe"}
+        What a watchdog trip does: warn and go on, or go safe and stop.
+    watchdog : WatchdogConfig
+        The watchdog's thresholds.
+    start_input : float, optional
+        The input the plant holds when the run starts (default the safe command),
+        for the bumpless start.
+    bumpless : bool
+        Start the controller at ``(start_input, y(0))`` (when it takes them).
     """
 
     ts: float = 0.002
@@ -116,8 +140,16 @@ class RunConfig:
     stuck_samples: int = 500
     read_timeout: float | None = None
     flush_interval: float = 0.1
+    on_loss: str = "warn"
+    watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
+    start_input: float | None = None
+    bumpless: bool = True
 
     def __post_init__(self) -> None:
+        if self.on_loss not in ("warn", "safe"):
+            raise ValueError(f"on_loss must be 'warn' or 'safe', got {self.on_loss!r}")
+        if not isinstance(self.watchdog, WatchdogConfig):
+            raise TypeError("watchdog must be a pfcdob.hw.watchdog.WatchdogConfig")
         for name in ("ts", "duration"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and not isinstance(v, bool)
@@ -143,6 +175,10 @@ class RunConfig:
             self.read_timeout = 0.3 * self.ts
         if not (math.isfinite(self.read_timeout) and 0 <= self.read_timeout < self.ts):
             raise ValueError(f"read_timeout must be in [0, ts), got {self.read_timeout!r}")
+        if self.start_input is not None and not (
+                math.isfinite(self.start_input) and self.u_min <= self.start_input <= self.u_max):
+            raise ValueError(f"start_input ({self.start_input!r}) must be finite and within "
+                             f"[u_min, u_max]")
 
     @property
     def n_samples(self) -> int:
@@ -150,6 +186,10 @@ class RunConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+#: ``status(t, r, y, u, error, misses, held)``: the live status of a run
+Status = Callable[[float, float, float, float, float, int, int], None]
 
 
 @dataclass
@@ -240,7 +280,23 @@ def format_report(rep: dict[str, Any]) -> str:
         lines.append(f"start-up: first paced sample {rep['startup_s']:.3f} s after launch")
     for w in rep.get("warnings", []):
         lines.append(f"WARNING: {w}")
+    v = rep.get("verdict")
+    if v:
+        lines.append(_verdict_line(v))
     return "\n".join(lines)
+
+
+def _verdict_line(v: dict[str, Any]) -> str:
+    held = f"{100 * v.get('held_fraction', 0.0):.1f} % held"
+    if v.get("settled") is None:
+        step = "settling not judged (no step long enough before the end)"
+    else:
+        st = v.get("settling_time")
+        step = (f"settled in {st:.3g} s" if st is not None else "not settled") + (
+            ", oscillating" if v.get("oscillating") else ", not oscillating")
+    if v.get("ok"):
+        return f"verdict: ok ({step}, {held}, watchdog quiet)"
+    return "verdict: FAILED: " + "; ".join(v.get("reasons", []))
 
 
 class _Signals:
@@ -279,6 +335,9 @@ def run_realtime(
     sleep: Callable[[float], None] = time.sleep,
     overwrite: bool = False,
     progress: Callable[[int], None] | None = None,
+    on_watchdog: Callable[[WatchdogEvent], None] | None = None,
+    status: Status | None = None,
+    status_interval: float = 0.25,
 ) -> RunResult:
     """Run ``controller`` against ``backend`` in real time (see the module docstring).
 
@@ -308,6 +367,13 @@ def run_realtime(
         Allow replacing an existing log file.
     progress : callable, optional
         ``progress(k)`` after each sample.
+    on_watchdog : callable, optional
+        ``on_watchdog(event)`` at the moment the watchdog trips (in the loop).
+    status : callable, optional
+        ``status(t, r, y, u, error, misses, held)`` about every
+        ``status_interval`` s, called from a separate thread.
+    status_interval : float
+        Seconds between status calls (> 0).
 
     Returns
     -------
@@ -325,13 +391,18 @@ def run_realtime(
     r_all = reference_signal(reference, config.n_samples, ts)
     runlog = _open_log(log, controller, backend, config, model, extra_config, clock, overwrite)
     run = _Run(controller, backend, config, r_all, runlog, clock)
+    run.on_watchdog = on_watchdog
     base = _start_baseline(config, run.warnings) if (paced and baseline) else None
     error: BaseException | None = None
+    printer = _StatusThread(status, run, status_interval) if status is not None else None
     try:
         run.loop(Pacer(ts, config.spin, clock=clock, sleep=sleep), paced, base, progress)
     except BaseException as exc:  # the actuator goes safe whatever happened
         run.stop_reason = f"error: {type(exc).__name__}: {exc}"
         error = exc
+    finally:
+        if printer is not None:
+            printer.stop()
     if not run.safe_written:
         if run.safe_tried:
             run.warnings.append("the plant did not acknowledge the safe command; sent again")
@@ -382,6 +453,36 @@ class _Run:
         self.skipped = 0
         self.t_start = 0.0
         self.events_before = Counter()
+        self.watch = Watchdog(config.ts, config.watchdog)
+        self.on_watchdog: Callable[[WatchdogEvent], None] | None = None
+        self.held_flags: list[bool] = []
+        self.live_misses = 0
+        self.live_held = 0
+        #: (t, r, y, u, error, misses, held) of the last sample, for the status thread
+        self.latest: tuple[float, float, float, float, float, int, int] | None = None
+        self.started = False
+        self.start_note: str | None = None
+
+    def _bumpless(self, y: float) -> None:
+        """Start the controller at the plant's operating point (first good sample)."""
+        self.started = True
+        cfg = self.config
+        if not cfg.bumpless:
+            return
+        reset = getattr(self.controller, "reset", None)
+        try:
+            params = inspect.signature(reset).parameters if reset is not None else {}
+        except (TypeError, ValueError):
+            params = {}
+        if "u0" not in params or "y0" not in params:
+            return
+        u0 = cfg.safe_command if cfg.start_input is None else cfg.start_input
+        try:
+            reset(u0=u0, y0=y)
+        except (TypeError, ValueError) as exc:
+            self.warnings.append(f"bumpless start skipped: {exc}")
+            return
+        self.start_note = f"bumpless start at u0 = {u0:.6g}, y0 = {y:.6g}"
 
     def _prepare(self) -> None:
         # compiled kernels are compiled (or loaded from cache) at their first call: do
@@ -454,6 +555,8 @@ class _Run:
         y, fault = self._read()
         r = float(self.r_all[k])
         if fault is None:
+            if not self.started:
+                self._bumpless(y)
             u = self.rec.control(k, r, y)
             self.policy.valid(u)
             action = "control"
@@ -486,11 +589,34 @@ class _Run:
         self.wakes.append(wake)
         self.dones.append(done)
         self.deadlines.append(deadline)
+        held = action != "control"
+        self.held_flags.append(held)
+        self.live_held += held
+        if done - deadline > ts:
+            self.live_misses += 1
+        self.latest = (k * ts, r, y_, u_, r - y_, self.live_misses, self.live_held)
         if action == "safe":
             if self.log_error is None:
                 self.stop_reason = self.policy.stop_reason(fault or "")
             return False
+        events = self.watch.update(k, r, y_, held) if self.watch is not None else ()
+        for event in events:
+            if self.on_watchdog is not None:
+                self.on_watchdog(event)
+        if events and self.config.on_loss == "safe":
+            return self._watchdog_safe(events[0])
         return True
+
+    def _watchdog_safe(self, event: WatchdogEvent) -> bool:
+        """``on_loss="safe"``: write the safe command now and stop."""
+        self.stop_reason = f"watchdog: {event.message}"
+        try:
+            self.backend.write(self.config.safe_command, True)
+            self.safe_written = confirm_safe(self.backend)
+        except BackendError:
+            self.safe_written = False
+        self.safe_tried = True
+        return False
 
     def report(self, paced: bool, base_stats: dict[str, Any] | None) -> dict[str, Any]:
         """The run report (see :class:`RunResult`)."""
@@ -516,6 +642,12 @@ class _Run:
             "first_sample_unix": self.first_sample_unix,
             "warnings": self.warnings,
         }
+        m = len(self.deadlines)
+        t = np.arange(m) * ts
+        y = self.rec.result(self.r_all, ts, samples=m, label="run").y if m else np.empty(0)
+        rep["verdict"] = verdict(t, self.r_all[:m], y, self.held_flags, self.watch.events,
+                                 grace=self.config.watchdog.grace)
+        rep["start"] = self.start_note
         if timing and base_stats:
             rep["added_misses"] = timing["deadline_misses"] - base_stats["deadline_misses"]
         if timing:
@@ -532,6 +664,31 @@ class _Run:
         return RunResult(result=res, report=report or {},
                          log_path=self.runlog.path if self.runlog is not None else None,
                          extra=extra)
+
+
+class _StatusThread:
+    """Calls ``status(*run.latest)`` every ``interval`` s from its own thread."""
+
+    def __init__(self, status: Status, run: _Run, interval: float) -> None:
+        if not (math.isfinite(interval) and interval > 0):
+            raise ValueError(f"status_interval must be > 0 s, got {interval!r}")
+        self.status, self.run, self.interval = status, run, interval
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._main, name="pfcdob-status", daemon=True)
+        self._thread.start()
+
+    def _main(self) -> None:
+        while not self._stop.wait(self.interval):
+            latest = self.run.latest
+            if latest is not None:
+                try:
+                    self.status(*latest)
+                except Exception:  # a status display must never stop the loop
+                    return
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
 
 
 def _start_baseline(config: RunConfig, warnings: list[str]) -> Any:
