@@ -388,10 +388,26 @@ def _cli(*args: str, **kw) -> subprocess.Popen:
                             env=env, stderr=subprocess.PIPE, text=True, **kw)
 
 
-@pytest.mark.parametrize("delay", [0.05, 0.4, 1.0])
-def test_sigint_at_any_point_of_reproduce_is_one_line_and_130(tmp_path, delay):
-    p = _cli("reproduce", "--quick", "--out", str(tmp_path / "out"),
-             stdout=subprocess.DEVNULL)
+#: the installed console script (``make test`` installs the package into the venv)
+SCRIPT = Path(sys.executable).with_name("pfcdob")
+
+
+@pytest.mark.parametrize("delay", [0.05, 0.07, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0])
+@pytest.mark.parametrize("repeat", range(2))
+def test_sigint_at_any_point_of_reproduce_is_one_line_and_130(tmp_path, delay, repeat):
+    """Through the console script, from its first imports on: 20 moments, none a traceback.
+
+    The first ~15 ms of a process are the interpreter's own start-up (site, .pth files),
+    before any pfcdob code runs: a SIGINT there ends the process by the signal (no output,
+    status 130 in a shell) or, within site's imports, with Python's own traceback; pfcdob
+    installs its handler with its first statements (pfcdob/__init__.py).
+    """
+    if not SCRIPT.exists():  # pragma: no cover - an install without the console script
+        pytest.skip("no pfcdob console script next to the interpreter")
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    p = subprocess.Popen([sys.executable, str(SCRIPT), "reproduce", "--quick", "--out",
+                          str(tmp_path / "out")], env=env, stderr=subprocess.PIPE, text=True,
+                         stdout=subprocess.DEVNULL)
     time.sleep(delay)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)

@@ -12,8 +12,28 @@ rich only when a feature needs them (tests/test_startup.py holds this).
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+import os as _os
+import signal as _signal
+import sys as _sys
+
+
+def _interrupted_at_start(signum: int, frame: object) -> None:
+    """SIGINT before the ``pfcdob`` command's main() runs: nothing started, nothing to undo."""
+    _os.write(2, b"pfcdob: interrupted\n")
+    _os._exit(130)
+
+
+# the command line tool (the console script named pfcdob): Ctrl-C during its imports is one
+# line and status 130, like Ctrl-C later (pfcdob.cli.main installs its own handler)
+if _sys.argv and _os.path.basename(_sys.argv[0]).removesuffix(".exe") == "pfcdob" \
+        and _signal.getsignal(_signal.SIGINT) is _signal.default_int_handler:
+    try:
+        _signal.signal(_signal.SIGINT, _interrupted_at_start)
+    except ValueError:  # not the main thread
+        pass
+
+import importlib  # noqa: E402
+from typing import TYPE_CHECKING, Any  # noqa: E402
 
 #: public name -> the module that defines it
 _SOURCES = {

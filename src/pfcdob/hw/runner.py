@@ -367,13 +367,10 @@ def run_realtime(
         Allow replacing an existing log file.
     progress : callable, optional
         ``progress(k)`` after each sample.
-    on_watchdog : callable, optional
-        ``on_watchdog(event)`` at the moment the watchdog trips (in the loop).
-    status : callable, optional
-        ``status(t, r, y, u, error, misses, held)`` about every
-        ``status_interval`` s, called from a separate thread.
-    status_interval : float
-        Seconds between status calls (> 0).
+    on_watchdog, status, status_interval
+        ``on_watchdog(event)`` at the moment the watchdog trips (in the loop);
+        ``status(t, r, y, u, error, misses, held)`` every ``status_interval`` s
+        (> 0) from a separate thread.
 
     Returns
     -------
@@ -391,25 +388,29 @@ def run_realtime(
     r_all = reference_signal(reference, config.n_samples, ts)
     runlog = _open_log(log, controller, backend, config, model, extra_config, clock, overwrite)
     run = _Run(controller, backend, config, r_all, runlog, clock)
-    run.on_watchdog = on_watchdog
+    run.on_watchdog, error = on_watchdog, None
     base = _start_baseline(config, run.warnings) if (paced and baseline) else None
-    error: BaseException | None = None
     printer = _StatusThread(status, run, status_interval) if status is not None else None
     try:
         run.loop(Pacer(ts, config.spin, clock=clock, sleep=sleep), paced, base, progress)
     except BaseException as exc:  # the actuator goes safe whatever happened
-        run.stop_reason = f"error: {type(exc).__name__}: {exc}"
-        error = exc
+        run.stop_reason, error = f"error: {type(exc).__name__}: {exc}", exc
     finally:
         if printer is not None:
             printer.stop()
+    return _conclude(run, base, paced, error)
+
+
+def _conclude(run: _Run, base: Any, paced: bool, error: BaseException | None) -> RunResult:
+    """After the loop: the safe command (again if unacknowledged), the report, the log."""
+    backend, config = run.backend, run.config
     if not run.safe_written:
         if run.safe_tried:
             run.warnings.append("the plant did not acknowledge the safe command; sent again")
         run.safe_written = _final_safe(backend, config.safe_command, run.warnings)
     base_stats = _baseline_result(base, config, run.warnings, error is not None)
     report = None if error is not None else run.report(paced, base_stats)
-    _finish(runlog, backend, report, run.warnings)
+    _finish(run.runlog, backend, report, run.warnings)
     if error is not None:
         raise error
     return run.result(report)
