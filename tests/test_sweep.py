@@ -163,3 +163,25 @@ def test_failed_chunk_is_reported_not_dropped(dask_client, monkeypatch):
     assert res.missing == [2, 3]
     assert np.all(np.isnan(res.metrics[2:4]))
     assert np.all(np.isfinite(res.metrics[:2, :, batch.M_IAE]))
+
+
+@pytest.mark.parametrize("delay", [2.0, 3.5])
+def test_ctrl_c_on_a_local_dask_sweep_is_one_line_and_130(tmp_path, delay):
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    pytest.importorskip("dask.distributed")
+    script = Path(sys.executable).with_name("pfcdob")
+    if not script.exists():  # pragma: no cover
+        pytest.skip("no pfcdob console script next to the interpreter")
+    p = subprocess.Popen([sys.executable, str(script), "sweep", "--scenarios", "200000",
+                          "--workers", "2", "--no-progress"], stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    time.sleep(delay)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert err.strip() == "pfcdob sweep: interrupted", err

@@ -124,8 +124,13 @@ def _client(args: Any) -> tuple[Any, Any]:
     if args.workers is not None:
         if args.workers < 1:
             raise CLIError(f"--workers must be >= 1, got {args.workers}")
+        import logging
+
+        # silence_logs: on Ctrl-C the workers log cancelled tasks and closed heartbeats
+        # (with tracebacks); task errors still reach the client and the user
         cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", scheduler_port=0, dashboard_address=None)
+                               host="127.0.0.1", scheduler_port=0, dashboard_address=None,
+                               silence_logs=logging.CRITICAL)
         return Client(cluster), cluster
     if not (math.isfinite(args.timeout) and args.timeout > 0):
         raise CLIError(f"--timeout must be > 0 s, got {args.timeout!r}")
