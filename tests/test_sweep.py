@@ -185,3 +185,56 @@ def test_ctrl_c_on_a_local_dask_sweep_is_one_line_and_130(tmp_path, delay):
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     assert err.strip() == "pfcdob sweep: interrupted", err
+
+
+# -- honest summaries -----------------------------------------------------------------
+def test_settled_summary_counts_runs_that_never_settled_by_hand():
+    from pfcdob.sweep import settled_summary
+
+    s = settled_summary(np.array([0.3, np.nan, 0.5, 0.4, np.nan]), 10.0)
+    assert s["settled_fraction"] == 0.6
+    assert s["median_all"] == 0.5  # sorted 0.3, 0.4, 0.5, >10, >10: the middle one
+    worse = settled_summary(np.array([0.3, np.nan, np.nan]), 5.0)
+    assert worse["median_all"] is None and worse["median_all_text"] == "> 5 s"
+    assert settled_summary(np.array([]), 5.0)["settled_fraction"] is None
+
+
+def test_the_judging_window_is_the_last_two_seconds_whatever_the_duration():
+    ts = 0.002
+    for duration in (5.0, 10.0, 30.0):
+        r = np.full(int(duration / ts), 2.0)
+        w = batch.metric_windows(r, ts, None, 0.0, None)
+        assert w[-1] == r.size - int(round(batch.JUDGE_WINDOW / ts))
+    short = batch.metric_windows(np.full(1000, 2.0), ts, None, 0.0, None)  # 2 s
+    assert short[-1] == 500  # the last half
+
+
+def test_a_sustained_oscillation_is_oscillating_at_every_duration():
+    f = pfcdob.BalloonFinger(seed=0)
+    # the model misses the finger's dead time: a limit cycle
+    ctl = pfcdob.PFCDOB(pfcdob.FOPDT(52.8, 0.385, 0.0), 0.002, 0.02, dob=False,
+                        u_min=f.u_min, u_max=f.u_max)
+    spec = batch.FingerSpec.from_params(f.params, seed=0)
+    verdicts = []
+    for duration in (5.0, 10.0, 20.0):
+        res = batch.run_batch([ctl], [spec], pfcdob.Step(2.0), duration)
+        verdicts.append((res.column("unstable")[0], res.column("oscillating")[0]))
+    assert verdicts == [(0.0, 1.0)] * 3
+
+
+def test_cli_table_shows_the_settled_fraction_and_the_default_grid_spans_the_tune_range(
+        capsys):
+    assert cli.main(["sweep", "--scenarios", "4", "--duration", "3", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "settled" in out.splitlines()[1] and "%" in out.splitlines()[2]
+    import argparse
+
+    from pfcdob.cli.sweep import register
+
+    p = argparse.ArgumentParser()
+    register(p.add_subparsers())
+    args = p.parse_args(["sweep"])
+    cuts = [float(v) for v in args.cutoff_values.split(",")]
+    assert cuts[0] == 0.5 and cuts[-1] == 60.0
+    ratios = np.diff(np.log(cuts))
+    assert np.all(ratios > 0) and ratios.max() < 1.0  # log-spaced, no gap wider than e

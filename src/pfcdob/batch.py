@@ -30,12 +30,15 @@ the definitions of :mod:`pfcdob.metrics`:
   of the samples up to ``k_end``, IAE and ISE;
 - tracking metrics over ``[track_start, duration)``: max and RMS of ``r - y``;
 - prediction RMS error: ``yp^`` made d samples earlier vs y;
-- **unstable**: a non-finite value, or ``max |r - y|`` over the last quarter of
-  the step window larger than the step size (the loop runs away to a limit
+- the *judging window*: the last :data:`JUDGE_WINDOW` s of the step window
+  (the last half when the step window is shorter than twice that), so the
+  verdicts below do not depend on the run's duration;
+- **unstable**: a non-finite value, or ``max |r - y|`` over the judging
+  window larger than the step size (the loop runs away to a limit
   or swings wider than the step; the finger's output is bounded, so
   instability shows as saturation or a large limit cycle, not as overflow);
-- **oscillating**: not unstable, and in the last quarter of the step window
-  the error alternates at least :data:`OSCILLATION_CROSSINGS` times between
+- **oscillating**: not unstable, and in the judging window the error
+  alternates at least :data:`OSCILLATION_CROSSINGS` times between
   ``> +5 %`` and ``< -5 %`` of the step size (a sustained oscillation wider
   than the settling band; sensor noise alone cannot do this).
 """
@@ -62,6 +65,7 @@ from pfcdob.loop import reference_signal
 from pfcdob.pfc import default_coincidence_points
 
 __all__ = [
+    "JUDGE_WINDOW",
     "METRICS",
     "OSCILLATION_CROSSINGS",
     "BatchResult",
@@ -84,8 +88,10 @@ METRICS = (
  M_CROSS, M_UNSTABLE, M_OSC) = range(len(METRICS))
 N_METRICS = len(METRICS)
 
-#: Band alternations in the last quarter of the step window that make a run "oscillating".
+#: Band alternations in the judging window that make a run "oscillating".
 OSCILLATION_CROSSINGS = 4
+#: Length in s of the judging window of the unstable and oscillating verdicts.
+JUDGE_WINDOW = 2.0
 
 # window vector layout
 (W_K0, W_K1, W_KT0, W_KT1, W_RF, W_RB, W_TS, W_KTAIL, W_KQ) = range(9)
@@ -624,7 +630,7 @@ def metric_windows(r: np.ndarray, ts: float, step_end: float | None,
     ntail = max(1, int(round(0.1 * k1)))
     kt0 = int(math.ceil(track_start / ts - 1e-9))
     kt1 = n if track_end is None else min(n, int(round(track_end / ts)))
-    kq = k1 - max(1, (k1 - k0) // 4)
+    kq = k1 - max(1, min((k1 - k0) // 2, int(round(JUDGE_WINDOW / ts))))
     w = np.zeros(W_LEN)
     w[:] = [k0, k1, kt0, kt1, rf, rb, ts, k1 - ntail, kq]
     return w

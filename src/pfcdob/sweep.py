@@ -476,6 +476,7 @@ class SweepResult:
             per["oscillating_fraction"] = float(np.mean(osc)) if osc.size else None
             st = self.column(k, "settling_time")[ok]
             per["unsettled_fraction"] = float(np.mean(~np.isfinite(st))) if st.size else None
+            per["settling_time"].update(settled_summary(st, self.config.duration))
             out[d.label] = per
         sps = self.scenario_steps / self.sim_time if self.sim_time > 0 else None
         return {
@@ -490,6 +491,25 @@ class SweepResult:
                        "scenario_steps_per_second_wall": self.scenario_steps / self.wall_time
                        if self.wall_time > 0 else None},
         }
+
+
+def settled_summary(settling: np.ndarray, duration: float) -> dict[str, Any]:
+    """The settling times of all finished runs, those that never settled counted as slower.
+
+    Returns ``settled_fraction`` and ``median_all``: the median over every run,
+    a run that did not settle counting as longer than ``duration`` (None when
+    the median itself is such a run: more than half did not settle), and
+    ``median_all_text`` for tables (``"> 10 s"`` then). The plain ``median``
+    and percentiles of :meth:`SweepResult.summary` are over the settled runs
+    only.
+    """
+    st = np.asarray(settling, dtype=float)
+    if st.size == 0:
+        return {"settled_fraction": None, "median_all": None, "median_all_text": "-"}
+    med = float(np.median(np.where(np.isfinite(st), st, np.inf)))
+    return {"settled_fraction": float(np.mean(np.isfinite(st))),
+            "median_all": med if math.isfinite(med) else None,
+            "median_all_text": f"{med:.3f}" if math.isfinite(med) else f"> {duration:g} s"}
 
 
 def _chunks(n: int, size: int) -> list[tuple[int, int]]:

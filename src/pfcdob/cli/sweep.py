@@ -4,7 +4,7 @@ Examples::
 
     pfcdob sweep --scenarios 10000 --duration 10 --out sweep-out
     pfcdob sweep --scenarios 200 --grid --tclrt-values 0.02,0.05,0.1,0.2 \\
-        --cutoff-values 10,30,60,120 --out grid-out
+        --cutoff-values 0.5,2,10,60 --out grid-out
     pfcdob sweep --scenarios 1000 --range delay=0.01:0.03 --json
     pfcdob sweep --scenarios 1000 --workers 2            # a local Dask cluster
     pfcdob sweep --scenarios 1000 --scheduler tcp://host:8786
@@ -67,7 +67,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--grid", action="store_true", help="grid over T_CLRT x cutoff")
     p.add_argument("--tclrt-values", default="0.02,0.03,0.05,0.07,0.1,0.15,0.2",
                    help="T_CLRT grid, s (comma-separated)")
-    p.add_argument("--cutoff-values", default="10,20,40,60,90,120",
+    p.add_argument("--cutoff-values", default="0.5,1,2,3,5,10,20,40,60",
                    help="cutoff grid, Hz (comma-separated)")
     p.add_argument("--chunk", type=int, default=500, help="scenarios per task")
     p.add_argument("--scheduler", metavar="ADDRESS",
@@ -129,7 +129,8 @@ def _client(args: Any) -> tuple[Any, Any]:
         # silence_logs: on Ctrl-C the workers log cancelled tasks and closed heartbeats
         # (with tracebacks); task errors still reach the client and the user
         cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", scheduler_port=0, dashboard_address=None,
+                               host="127.0.0.1", scheduler_port=0,
+                               dashboard_address="127.0.0.1:0",  # any free port, never 8787
                                silence_logs=logging.CRITICAL)
         return Client(cluster), cluster
     if not (math.isfinite(args.timeout) and args.timeout > 0):
@@ -289,9 +290,14 @@ def _grid_summary(res: SweepResult, tcl: list[float], cuts: list[float]) -> dict
         osc = res.column(k, "oscillating")
         ok = np.isfinite(uns)
         st = res.column(k, "settling_time")[ok]
-        fin = st[np.isfinite(st)]
+        from pfcdob.sweep import settled_summary
+
+        s = settled_summary(st, res.config.duration)
+        # the median over every run, a run that never settled counted as longer than the
+        # duration (None: more than half never settled), and the settled fraction beside it
         return {"bad_fraction": float(np.mean((uns[ok] + osc[ok]) > 0)) if ok.any() else None,
-                "median_settling_time": float(np.median(fin)) if fin.size else None}
+                "median_settling_time": s["median_all"],
+                "settled_fraction": s["settled_fraction"]}
 
     designs = res.config.designs
     pfc = [cell(k) for k, d in enumerate(designs) if d.kind == "pfc"]
@@ -305,7 +311,8 @@ def _grid_summary(res: SweepResult, tcl: list[float], cuts: list[float]) -> dict
         return None
 
     return {
-        "tclrt": tcl, "cutoff_hz": cuts, "pfc": pfc, "pfc_dob": dob,
+        "tclrt": tcl, "cutoff_hz": cuts, "duration": res.config.duration, "pfc": pfc,
+        "pfc_dob": dob,
         "smallest_tclrt_without_oscillation": {
             "pfc": smallest(pfc),
             "pfc_dob": {f"{c:g}": smallest([dob[i][j] for i in range(len(tcl))])
@@ -327,8 +334,13 @@ def _plot_grid(grid: dict[str, Any], path: Path) -> None:
     pbad = np.array([c["bad_fraction"] for c in grid["pfc"]], dtype=float)[:, None]
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.2),
                              gridspec_kw={"width_ratios": [len(cuts), len(cuts), 1.6]})
+    sf = np.array([[np.nan if c.get("settled_fraction") is None else c["settled_fraction"]
+                    for c in row] for row in grid["pfc_dob"]], dtype=float)
+    dur = grid.get("duration")
     panels = ((axes[0], bad, "PFC+DOB: fraction unstable or oscillating", "Reds", (0, 1)),
-              (axes[1], st, "PFC+DOB: median settling time [s]", "viridis", (None, None)))
+              (axes[1], st, "PFC+DOB: median settling time [s] (settled %)\nover every run; "
+               "a run that never settled counts as longer than the run", "viridis",
+               (None, None)))
     for ax, data, title, cmap, (lo, hi) in panels:
         im = ax.imshow(data, origin="lower", aspect="auto", cmap=cmap, vmin=lo, vmax=hi)
         ax.set_xticks(range(len(cuts)), [f"{c:g}" for c in cuts])
@@ -339,7 +351,13 @@ def _plot_grid(grid: dict[str, Any], path: Path) -> None:
         for i in range(len(tcl)):
             for j in range(len(cuts)):
                 v = data[i, j]
-                if np.isfinite(v):
+                if data is st:
+                    label = (f"{v:.2f}" if np.isfinite(v) else
+                             f"> {dur:g}" if dur else "n/a")
+                    if np.isfinite(sf[i, j]):
+                        label += f"\n{100 * sf[i, j]:.0f} %"
+                    ax.text(j, i, label, ha="center", va="center", fontsize=6)
+                elif np.isfinite(v):
                     ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=7)
         fig.colorbar(im, ax=ax)
     im = axes[2].imshow(pbad, origin="lower", aspect="auto", cmap="Reds", vmin=0, vmax=1)
@@ -392,7 +410,7 @@ def _print_summary(summary: dict[str, Any]) -> None:
             print(f"smallest T_CLRT without oscillation: PFC {g['pfc']}, PFC+DOB by cutoff "
                   f"{g['pfc_dob']}")
         return
-    print(f"{'design':24s} {'settle med':>10s} {'p95':>7s} {'overshoot':>9s} "
+    print(f"{'design':24s} {'settle med':>10s} {'settled':>8s} {'overshoot':>9s} "
           f"{'sin max':>8s} {'unstable':>8s} {'oscill.':>8s}")
     for label, d in summary["designs"].items():
         st, ov, me = d["settling_time"], d["overshoot_pct"], d["max_error"]
@@ -400,6 +418,8 @@ def _print_summary(summary: dict[str, Any]) -> None:
         def f(x: Any, fmt: str = ".3f") -> str:
             return "-" if x is None else format(x, fmt)
 
-        print(f"{label:24s} {f(st['median']):>10s} {f(st['p95']):>7s} "
+        frac = st.get("settled_fraction")
+        print(f"{label:24s} {st['median_all_text']:>10s} "
+              f"{'-' if frac is None else format(100 * frac, '.0f') + ' %':>8s} "
               f"{f(ov['median'], '.1f'):>9s} {f(me['median']):>8s} "
               f"{f(d['unstable_fraction']):>8s} {f(d['oscillating_fraction']):>8s}")
