@@ -13,6 +13,7 @@ controller's ``step`` alone, measured side by side in one process.
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 
@@ -58,6 +59,10 @@ def main() -> None:
     for name, c in ctls.items():
         st = pfcdob.simulate(c, finger, pfcdob.Step(2.0), 5.0).metrics("step")
         tr = pfcdob.simulate(c, finger, sine, 8.0).metrics("tracking", skip=2.0)
+        # a ratio is only worth printing for a controller that controls
+        if not (math.isfinite(st["settling_time"]) and tr["rms_error"] < 0.5 * sine.amplitude):
+            raise SystemExit(f"{name} does not track (settling {st['settling_time']:.3g} s, "
+                             f"sinusoid RMS error {tr['rms_error']:.3g} N): no cost ratio")
         print(f"{name:18s} {cost[name] * 1e6:9.2f} {cost[name] / mpc:8.4f} "
               f"{st['settling_time']:10.3f} {st['overshoot_pct']:11.1f} {st['iae']:7.3f} "
               f"{tr['max_error']:8.3f} {tr['rms_error']:8.3f}")

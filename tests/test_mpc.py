@@ -60,3 +60,15 @@ def test_mpc_bad_arguments():
         MPCController(M, TS, u_min=1.0, u_max=0.0)
     with pytest.raises(ValueError, match="non-finite"):
         MPCController(M, TS).step(1.0, math.nan)
+
+
+def test_a_horizon_within_the_dead_time_is_refused_in_one_line():
+    import pfcdob
+    from pfcdob.mpc import MPCController
+
+    model = pfcdob.FOPDT(52.8, 0.385, 0.142)  # 71 samples of dead time
+    for n in (1, 50, 71):
+        with pytest.raises(ValueError, match=r"must be longer than the model's dead time \(71"):
+            MPCController(model, 0.002, horizon=n)
+    ctl = MPCController(model, 0.002, horizon=72, u_min=-0.4, u_max=0.2)
+    assert ctl.step(2.0, 0.0) != 0.0  # just past the dead time, the input reaches y

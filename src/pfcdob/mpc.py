@@ -55,7 +55,8 @@ class MPCController:
     Raises
     ------
     ValueError
-        For ``ts <= 0``, ``horizon`` not an integer >= 1, ``move_weight <= 0``,
+        For ``ts <= 0``, ``horizon`` not an integer >= 1 or not longer than the
+        model's dead time in samples, ``move_weight <= 0``,
         ``u_min > u_max`` or a model :func:`~pfcdob.models.discretize` rejects.
     """
 
@@ -76,6 +77,11 @@ class MPCController:
             raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
         self.u_min, self.u_max = _validate.limits(u_min, u_max)
         dm = discretize(model, ts, delay)
+        if int(horizon) <= dm.delay:
+            raise ValueError(f"horizon ({int(horizon)} samples) must be longer than the "
+                             f"model's dead time ({dm.delay} samples, {dm.delay * ts:g} s): "
+                             "within it no input reaches the output, and the MPC would "
+                             "command nothing")
         self.ts, self.horizon, self.delay_samples = ts, int(horizon), dm.delay
         self.preview_horizon = 1
         n, d, N = dm.order, dm.delay, int(horizon)
