@@ -230,6 +230,44 @@ def test_compiles_warning_free_with_no_external_symbols(tmp_path, single, dob):
         "pfcdob_step_preview"]
 
 
+@needs_arm
+@pytest.mark.parametrize("dob", [True, False])
+def test_cortex_m4_object_calls_no_library(tmp_path, dob):
+    """arm-none-eabi-gcc -O2 for the M4F: float calls nothing (no memset from the reset
+    loops); double calls only the compiler's software double (__aeabi_d*, libgcc)."""
+    nm = shutil.which("arm-none-eabi-nm")
+    if nm is None:
+        pytest.skip("no arm-none-eabi-nm")
+    for single in (True, False):
+        out = tmp_path / f"{int(single)}"
+        ce.export_c(finger_design(dob=dob), out, single_precision=single)
+        obj = out / "m4.o"
+        proc = subprocess.run([ARM, *ce.CFLAGS, *ce.M4_FLAGS, "-c", str(out / "pfcdob_ctl.c"),
+                               "-o", str(obj)], capture_output=True, text=True)
+        assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+        undefined = subprocess.run([nm, "-u", str(obj)], capture_output=True,
+                                   text=True).stdout.split()
+        names = [w for w in undefined if w != "U"]
+        if single:
+            assert names == [], names
+        else:
+            assert names and all(n.startswith("__aeabi_d") for n in names), names
+
+
+def test_float_export_refuses_constants_beyond_the_float_range(tmp_path, capsys):
+    m = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    with pytest.raises(ValueError, match="beyond the float range"):
+        ce.render_c(pfcdob.PFCDOB(m, TS, 0.1, u_min=-1e39, u_max=0.2), single_precision=True)
+    ce.render_c(pfcdob.PFCDOB(m, TS, 0.1, u_min=-1e39, u_max=0.2))  # double: fine
+    model = tmp_path / "m.toml"
+    pfcdob.modelio.save_model(model, m)
+    rc = main(["export-c", "--model", str(model), "--tclrt", "0.1", "--u-min=-1e39",
+               "--u-max", "0.2", "--float", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "beyond the float range" in err and "\n" not in err
+    assert not (tmp_path / "o").exists()
+
+
 # -- host: the closed loop on the virtual finger ------------------------------------------
 
 

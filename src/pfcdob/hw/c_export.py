@@ -198,6 +198,14 @@ def _lit(v: float, single: bool) -> str:
     v = float(v)
     if not math.isfinite(v):
         raise ValueError(f"cannot write the non-finite constant {v!r} to C")
+    if single:
+        big = float(np.finfo(np.float32).max)
+        if abs(v) > big:
+            raise ValueError(f"the constant {v!r} is beyond the float range (+-{big:.4g}): "
+                             "export without --float, or in other units")
+        if v != 0.0 and abs(v) < float(np.finfo(np.float32).smallest_subnormal):
+            raise ValueError(f"the constant {v!r} underflows to 0 in float: export without "
+                             "--float, or in other units")
     text = str(np.float32(v)) if single else repr(v)
     if not any(c in text for c in ".e"):
         text += ".0"
@@ -718,25 +726,25 @@ static {R} pfcdob_core(struct pfcdob_state *s, {R} cterm, {R} y)
 
 
 def _reset_lines(g: _Gen) -> list[str]:
-    """The body of ``pfcdob_reset``: every state member to rest."""
+    """The body of ``pfcdob_reset``: every state member to rest.
+
+    The arrays are zeroed through a volatile pointer, so that no compiler turns the
+    loops into a call to ``memset`` (gcc does at -O2): the export calls no library.
+    """
     zero = g.zero
+
+    def fill(arr: str, n: str) -> str:
+        return f"    v = s->{arr};\n    for (i = 0; i < {n}; ++i) v[i] = {zero};"
+
     lines = [
         f"    s->u = {zero};", f"    s->d_hat = {zero};", f"    s->prediction = {zero};",
-        "    s->fault = 0;",
-        f"    for (i = 0; i < N_X; ++i) s->x[i] = {zero};",
-        f"    for (i = 0; i < N_YM; ++i) s->ym[i] = {zero};",
-        "    s->iym = 0;",
+        "    s->fault = 0;", fill("x", "N_X"), fill("ym", "N_YM"), "    s->iym = 0;",
     ]
     if g.law.window > 1:
-        lines += [f"    for (i = 0; i < N_E; ++i) s->eh[i] = {zero};", "    s->ie = 0;"]
+        lines += [fill("eh", "N_E"), "    s->ie = 0;"]
     if g.has_dob:
-        lines += [
-            f"    for (i = 0; i < N_D; ++i) s->yh[i] = {zero};",
-            f"    for (i = 0; i < N_U; ++i) s->uh[i] = {zero};",
-            "    s->iu = 0;",
-            f"    s->s1 = {zero};",
-            f"    for (i = 0; i < N_F; ++i) s->dh[i] = {zero};",
-        ]
+        lines += [fill("yh", "N_D"), fill("uh", "N_U"), "    s->iu = 0;",
+                  f"    s->s1 = {zero};", fill("dh", "N_F")]
     return lines
 
 
@@ -780,6 +788,7 @@ def _render_entry_points(g: _Gen) -> str:
 
 void pfcdob_reset(struct pfcdob_state *s)
 {{
+    volatile {R} *v;
     int i;
 {chr(10).join(_reset_lines(g))}
 }}
