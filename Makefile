@@ -19,7 +19,7 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml
 venv: $(VENV)/.installed
 
 demo: $(VENV)/.installed
-	MPLBACKEND=Agg $(BIN)/pfcdob reproduce --out $(OUT)
+	MPLBACKEND=Agg $(BIN)/pfcdob reproduce --out $(OUT) --overwrite
 
 test: $(VENV)/.installed
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q

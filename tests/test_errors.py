@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 import pfcdob
+import pfcdob._jsonio
 from pfcdob.cli import main
 from pfcdob.hw import runner as rt
 from pfcdob.hw.backends import VirtualBackend
@@ -191,7 +192,11 @@ def _fail_part_files(monkeypatch, after_bytes: int = 0) -> None:
         fh = real_open(self, mode, *a, **kw)
         return Full(fh) if "w" in mode and self.name.endswith(".part") else fh
 
+    def fake_fdopen(fd, mode="r", *a, **kw):  # atomic_open's staging files
+        return Full(os.fdopen(fd, mode, *a, **kw))
+
     monkeypatch.setattr(Path, "open", fake_open)
+    monkeypatch.setattr(pfcdob._jsonio, "_fdopen", fake_fdopen)
 
 
 def _no_partial_files(root: Path) -> None:

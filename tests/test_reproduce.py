@@ -266,7 +266,13 @@ def test_config_file_runs_described_experiment(tmp_path):
 
 
 def test_interrupt_keeps_finished_runs(tmp_path):
-    """A run interrupted with Ctrl-C (SIGINT) leaves every finished CSV complete."""
+    out = tmp_path / "report"
+    out.mkdir()
+    before = b'{"complete": true}\n'
+    (out / "metrics.json").write_bytes(before)
+    (out / ".pfcdob-manifest.json").write_text('{"files": ["metrics.json"]}')
+    """A run interrupted with Ctrl-C (SIGINT) leaves every finished CSV complete, in
+    OUT.interrupted, and OUT (a complete earlier report) as it was."""
     code = (
         "import pfcdob.loop as L, pfcdob.cli as C\n"
         "orig = L.simulate\n"
@@ -277,19 +283,23 @@ def test_interrupt_keeps_finished_runs(tmp_path):
         "    return orig(*a, **k)\n"
         "import pfcdob.paper.experiments as E\n"
         "E.simulate = sim\n"
-        f"raise SystemExit(C.main(['reproduce', '--quick', '--out', {str(tmp_path)!r}]))\n"
+        f"raise SystemExit(C.main(['reproduce', '--quick', '--out', {str(out)!r}, "
+        "'--overwrite']))\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
     assert proc.returncode == 130, proc.stderr
-    files = sorted(Path(tmp_path, "runs").glob("step_*.csv"))
+    assert f"{out}.interrupted/runs" in "".join(proc.stderr.split())  # rich wraps lines
+    kept = Path(f"{out}.interrupted")
+    files = sorted(Path(kept, "runs").glob("step_*.csv"))
     assert len(files) == 3
     for f in files:
         r = ClosedLoopResult.from_csv(f)
         assert len(r.t) == round(1.5 / 0.002)
-    met = json.loads((tmp_path / "metrics.json").read_text())
+    met = json.loads((kept / "metrics.json").read_text())
     assert met["interrupted"] is True
-    assert not list(Path(tmp_path, "runs").glob("*.part"))
+    assert not list(tmp_path.rglob("*.part"))
+    assert (out / "metrics.json").read_bytes() == before  # the complete report untouched
 
 
 def test_population_numbers_recomputed_from_its_csv(report_dir):

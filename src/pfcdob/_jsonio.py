@@ -1,23 +1,29 @@
 """JSON output, written once: NaN and infinities become ``null``, files are replaced atomically.
 
-:func:`atomic_open` is the one way pfcdob writes an output file: a ``.part`` file
-renamed into place when complete, removed if writing fails (a full disk leaves
-the old file, or none, never half of a new one).
+:func:`atomic_open` is the one way pfcdob writes an output file: a staging file
+of a unique name next to it (``.NAME.XXXXXXXX.part``, so two writers never
+share one), flushed to disk and renamed into place when complete, removed if
+writing fails (a full disk leaves the old file, or none, never half of a new
+one). A symlink is written through (its target is replaced, the link stays); a
+FIFO, a device or a directory in the way is refused (:func:`writable_target`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import os
+import stat
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["atomic_open", "dumps", "jsonable", "write_json"]
+__all__ = ["atomic_open", "dumps", "jsonable", "writable_target", "write_json"]
 
 
 def jsonable(x: Any) -> Any:
@@ -50,47 +56,80 @@ def dumps(obj: Any, **kwargs: Any) -> str:
     return json.dumps(jsonable(obj), allow_nan=False, **kwargs)
 
 
+#: how atomic_open opens its staging file (tests replace it to fill the disk)
+_fdopen = os.fdopen
+
+
+def writable_target(path: str | Path) -> Path:
+    """The file a write to ``path`` replaces: ``path``, or a symlink's final target.
+
+    Raises
+    ------
+    IsADirectoryError
+        If it is a directory.
+    OSError
+        If it exists and is not a regular file (a FIFO, a device, a socket):
+        replacing it with a file would destroy it.
+    """
+    path = Path(path)
+    target = Path(os.path.realpath(path)) if path.is_symlink() else path
+    try:
+        st = target.stat()
+    except FileNotFoundError:
+        return target
+    if stat.S_ISDIR(st.st_mode):
+        raise IsADirectoryError(errno.EISDIR, "is a directory, expected a file", str(path))
+    if not stat.S_ISREG(st.st_mode):
+        raise OSError(errno.EINVAL, "is not a regular file (a FIFO, device or socket): "
+                      "pfcdob writes regular files only", str(path))
+    return target
+
+
 @contextlib.contextmanager
 def atomic_open(path: str | Path, mode: str = "w", **kwargs: Any) -> Iterator[IO[Any]]:
-    """Open ``path.part`` for writing; on success rename it to ``path``, on any error remove it.
+    """Write ``path`` through a unique staging file: renamed into place on success.
+
+    On any error (a full disk, an exception, Ctrl-C) the staging file is
+    removed and ``path`` stays as it was. See the module docstring.
 
     Parameters
     ----------
     path : str or pathlib.Path
-        The file to (re)place.
+        The file to (re)place; a symlink's target is replaced.
     mode : str
         ``"w"`` (text) or ``"wb"``.
     **kwargs
         Passed to :func:`open` (``newline``, ``encoding``).
     """
-    path = Path(path)
-    tmp = path.with_name(path.name + ".part")
+    target = writable_target(path)
+    fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.",
+                                    suffix=".part")
+    tmp = Path(tmp_name)
     try:
-        with tmp.open(mode, **kwargs) as fh:
+        try:
+            mode_bits = stat.S_IMODE(target.stat().st_mode)  # keep an existing file's mode
+        except FileNotFoundError:
+            umask = os.umask(0)
+            os.umask(umask)
+            mode_bits = 0o666 & ~umask
+        os.fchmod(fd, mode_bits)
+        with _fdopen(fd, mode, **kwargs) as fh:
             yield fh
             fh.flush()
-        tmp.replace(path)
+            os.fsync(fh.fileno())
+        tmp.replace(target)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
 
 
 def write_json(path: str | Path, obj: Any, *, indent: int | None = 2) -> Path:
-    """Write ``obj`` as JSON to ``path`` atomically (a ``.part`` file, then a rename).
+    """Write ``obj`` as JSON to ``path`` atomically (:func:`atomic_open`).
 
     Nothing is left behind when writing fails (e.g. a full disk): the old file,
     if any, stays as it was.
     """
-    path = Path(path)
-    tmp = path.with_name(path.name + ".part")
-    try:
-        with tmp.open("w", encoding="utf-8") as fh:
-            fh.write(dumps(obj, indent=indent))
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    text = dumps(obj, indent=indent) + "\n"  # before opening: an unserialisable obj writes nothing
+    with atomic_open(path, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    return Path(path)

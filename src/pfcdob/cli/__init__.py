@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["COMMANDS", "CLIError", "RunFailed", "build_parser", "check_output_dir",
-           "check_output_file", "launch_time", "main"]
+           "check_output_file", "check_outputs", "launch_time", "main"]
 
 #: command modules, in the order ``pfcdob --help`` lists them
 COMMANDS = (
@@ -90,6 +90,58 @@ def check_output_file(path: str | Path, what: str) -> Path:
         raise CLIError(f"{what} {p}: is a directory, expected a file")
     check_output_dir(p.parent if str(p.parent) else Path("."), what, create=False)
     return p
+
+
+def check_outputs(outputs: dict[str, str | Path | None], *,
+                  inputs: dict[str, str | Path | None] | None = None,
+                  overwrite: bool = False) -> dict[str, Path]:
+    """Every output file checked before any work: nothing is destroyed, or :class:`CLIError`.
+
+    An output must not be an input or another output (the same file, also through
+    a link), must not replace a FIFO, device or directory, and replaces an existing
+    file only with ``overwrite`` (``--overwrite``); its folder must be writable.
+
+    Parameters
+    ----------
+    outputs : dict
+        Option (``--save``) -> path; None entries are skipped.
+    inputs : dict, optional
+        Option or name -> path of the files the command reads.
+    overwrite : bool
+        Allow replacing existing output files.
+
+    Returns
+    -------
+    dict
+        Option -> the path to write (a symlink's target).
+    """
+    from pfcdob._jsonio import writable_target
+
+    def key(p: Path) -> str:
+        return os.path.realpath(p)
+
+    seen: dict[str, str] = {key(Path(v)): k for k, v in (inputs or {}).items() if v}
+    out: dict[str, Path] = {}
+    for what, path in outputs.items():
+        if path is None:
+            continue
+        p = Path(path)
+        other = seen.get(key(p))
+        if other is not None:
+            kind = "the input" if other in (inputs or {}) else "also"
+            raise CLIError(f"{what} {p} is {kind} {other}: writing it would destroy that; "
+                           "choose another name")
+        seen[key(p)] = what
+        check_output_file(p, what)
+        try:
+            target = writable_target(p)
+        except OSError as exc:
+            raise CLIError(f"{what} {p}: {exc.strerror}") from None
+        if target.exists() and not overwrite:
+            raise CLIError(f"{what} {p} exists: choose another name, or --overwrite to "
+                           "replace it")
+        out[what] = target
+    return out
 
 
 def check_output_dir(path: str | Path, what: str, *, create: bool = True) -> Path:

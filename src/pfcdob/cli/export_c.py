@@ -50,6 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--float", dest="single", action="store_true",
                    help="single precision (float) code, for FPUs such as the Cortex-M4F's")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--overwrite", action="store_true",
+                   help="allow replacing an existing export or --save-design file")
     p.set_defaults(func=run)
 
 
@@ -89,13 +91,24 @@ def _design(args: argparse.Namespace) -> tuple[Any, dict[str, str]]:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pfcdob.hw.c_export import render_c, write_export
+    from pfcdob.cli import check_outputs
+    from pfcdob.hw.c_export import FILES, render_c, write_export
 
     design, provenance = _design(args)
     if args.save_design:
         parent = Path(args.save_design).resolve().parent
         if not (parent.is_dir() or parent == Path(args.out).resolve()):
             raise CLIError(f"--save-design {args.save_design}: no such directory")
+    out_dir = Path(args.out)
+    if out_dir.is_dir():
+        check_outputs({**{f"--out {name}": out_dir / name for name in FILES},
+                       "--save-design": args.save_design},
+                      inputs={"--design": args.design, "--model": args.model},
+                      overwrite=args.overwrite)
+    elif args.save_design:
+        check_outputs({"--save-design": args.save_design},
+                      inputs={"--design": args.design, "--model": args.model},
+                      overwrite=args.overwrite)
     try:
         ctl = design.controller()
         ex = render_c(ctl, single_precision=args.single,

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from pfcdob.cli import CLIError
+from pfcdob.cli import CLIError, check_outputs
 from pfcdob.identify import MIN_SAMPLES, FitResult, IdentificationError, fit_fopdt, step_test
 from pfcdob.modelio import ModelFileError, load_model, save_model
 from pfcdob.models import FOPDT
@@ -77,6 +77,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     p.add_argument("--save", metavar="MODEL.toml", help="write the model for other commands")
     p.add_argument("--show", metavar="MODEL.toml", help="validate and print a saved model")
+    p.add_argument("--overwrite", action="store_true",
+                   help="allow replacing existing --save, --save-data and --plot files")
     p.set_defaults(func=run)
 
 
@@ -184,6 +186,8 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError("give either DATA.csv or --virtual, not both")
     if not args.virtual and not args.data:
         raise CLIError("no data: give DATA.csv (columns t,u,y) or --virtual")
+    check_outputs({"--save": args.save, "--save-data": args.save_data, "--plot": args.plot},
+                  inputs={"DATA.csv": args.data}, overwrite=args.overwrite)
     t, u, y, u_limits, source = _virtual_data(args) if args.virtual else _csv_data(args)
     fit = _fit(args, t, u, y, u_limits)
     if args.plot:
@@ -276,9 +280,12 @@ def _save_plot(fit: FitResult, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from pfcdob._jsonio import atomic_open
+
     fig = fit.plot()
     try:
-        fig.savefig(path, dpi=120)
+        with atomic_open(path, "wb") as fh:
+            fig.savefig(fh, dpi=120, format=Path(path).suffix.lstrip(".") or "png")
     except (OSError, ValueError) as exc:
         raise CLIError(f"{path}: cannot save figure: {exc}") from None
     finally:

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from pfcdob._jsonio import atomic_open, write_json
-from pfcdob.cli import CLIError
+from pfcdob.cli import CLIError, check_output_dir, check_outputs
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -15,7 +15,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Read a run log (pfcdob run, or a reproduce run CSV), "
                        "write RUN.png and RUN_metrics.json.")
     q.add_argument("run", help="the CSV log")
-    q.add_argument("--out", default=None, help="output directory (default: next to the log)")
+    q.add_argument("--out", default=None, metavar="DIR",
+                   help="output directory (default: next to the log)")
+    q.add_argument("--overwrite", action="store_true",
+                   help="allow replacing an existing RUN.png or RUN_metrics.json")
     q.set_defaults(func=cmd_plot)
 
 
@@ -35,8 +38,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
     if len(res) < 2:
         raise CLIError(f"{path}: fewer than two samples")
     head = read_log_header(path)
-    out = Path(args.out) if args.out else path.parent
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_dir(args.out, "--out") if args.out else path.parent
+    png, mpath = out / f"{path.stem}.png", out / f"{path.stem}_metrics.json"
+    check_outputs({"figure": png, "metrics": mpath}, inputs={"the log": path},
+                  overwrite=args.overwrite)
     good = np.isfinite(res.y) & np.isfinite(res.r)
     metrics: dict[str, Any] = {"samples": len(res), "valid_samples": int(good.sum())}
     if good.sum() >= 2:
@@ -68,12 +73,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
         ax.grid(True, alpha=0.3)
         ax.legend()
     fig.tight_layout()
-    png = out / f"{path.stem}.png"
     with atomic_open(png, "wb") as fh:
         fig.savefig(fh, dpi=110, format="png")
     plt.close(fig)
-    mpath = out / f"{path.stem}_metrics.json"
-
     write_json(mpath, metrics)
     print(png)
     print(mpath)

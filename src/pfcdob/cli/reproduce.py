@@ -7,6 +7,7 @@ import json
 import math
 import sys
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 from pfcdob.cli import CLIError, check_output_dir
@@ -24,7 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "write figures, runs/*.csv, metrics.json and report.html.",
     )
     p.add_argument("--out", default="pfcdob-report", help="output directory "
-                   "(default ./pfcdob-report; reused, unrelated files are kept)")
+                   "(default ./pfcdob-report); written whole when the run completes, files "
+                   "pfcdob did not write are kept")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the results of an earlier run in --out")
     p.add_argument("--config", metavar="FILE.toml", help="experiment description (TOML)")
     p.add_argument("--tclrt", type=float, help="PFC T_CLRT [s] (default 0.10)")
     p.add_argument("--cutoff-hz", type=float,
@@ -67,7 +71,7 @@ def _experiments(text: str) -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pfcdob.paper.experiments import ExperimentConfig, load_config, run_reproduce
+    from pfcdob.paper.experiments import ExperimentConfig, load_config
 
     try:
         quick = args.quick
@@ -99,9 +103,29 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     check_output_dir(args.out, "--out")
+    from pfcdob._outdir import OutputExists, staged_output
 
+    out = Path(args.out)
+    try:
+        with staged_output(out, overwrite=args.overwrite,
+                           names=("metrics.json", "report.html")) as stage:
+            res = _run_staged(args, cfg, stage, out)
+    except OutputExists as exc:
+        raise CLIError(str(exc)) from None
+    res.out = out
+    res.files = [out / f.relative_to(stage) for f in res.files]
+    _summary(res)
+    if args.json:
+        print(json.dumps(json.loads((res.out / "metrics.json").read_text()), indent=2))
+    return 0
+
+
+def _run_staged(args: argparse.Namespace, cfg: Any, stage: Path, out: Path) -> Any:
+    """The experiments into the staging directory, with a progress bar."""
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from pfcdob.paper.experiments import run_reproduce
 
     console = Console(stderr=True)
     with Progress(TextColumn("[bold]reproduce[/]"), BarColumn(), TextColumn("{task.description}"),
@@ -112,16 +136,13 @@ def run(args: argparse.Namespace) -> int:
             prog.update(task, completed=frac, description=label)
 
         try:
-            res = run_reproduce(cfg, args.out, progress=progress, force_model=args.force_model)
+            return run_reproduce(cfg, stage, progress=progress, force_model=args.force_model)
         except ValueError as exc:
             raise CLIError(str(exc)) from None
         except KeyboardInterrupt:
-            console.print(f"interrupted: finished runs are in {args.out}/runs")
+            console.print(f"interrupted: finished runs are in {out}.interrupted/runs; {out} "
+                          "is as it was")
             raise
-    _summary(res)
-    if args.json:
-        print(json.dumps(json.loads((res.out / "metrics.json").read_text()), indent=2))
-    return 0
 
 
 def _say_quick(args: argparse.Namespace, cfg: Any) -> None:

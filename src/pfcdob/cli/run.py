@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from pfcdob._jsonio import write_json
-from pfcdob.cli import CLIError, RunFailed, check_output_file, launch_time
+from pfcdob.cli import CLIError, RunFailed, check_outputs, launch_time
 from pfcdob.dob import PAPER_CUTOFF_HZ
 
 # Physical input range of the nominal virtual finger (MPa), the default limits
@@ -239,9 +239,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     log = Path(args.log) if args.log else Path(time.strftime("run-%Y%m%d-%H%M%S.csv"))
     if log.exists() and not args.overwrite:
         raise CLIError(f"log {log} exists (append-only: choose a new name or --overwrite)")
-    check_output_file(log, "--log")
-    if args.report:
-        check_output_file(args.report, "--report")
+    check_outputs({"--log": log, "--report": args.report},
+                  inputs={"--design": args.design, "--model": args.model},
+                  overwrite=args.overwrite)
     try:
         faults = [backends.parse_fault(f, args.ts) for f in args.inject]
     except ValueError as exc:

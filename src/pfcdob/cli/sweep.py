@@ -54,6 +54,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--scenarios", type=int, default=1000, help="number of scenarios N (>= 1)")
     p.add_argument("--duration", type=float, default=10.0, help="length of each run, s")
     p.add_argument("--out", metavar="DIR", help="write sweep.json, scenarios.csv and figures")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the results of an earlier sweep in --out")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--seed", type=int, default=0, help="seed of the whole sweep")
     p.add_argument("--ts", type=float, default=0.002, help="sample time, s")
@@ -211,7 +213,13 @@ def run(args: Any) -> int:
         raise CLIError(str(exc)) from None
     _check_config(cfg)
     if args.out:
+        from pfcdob._outdir import existing_results
+
         check_output_dir(args.out, "--out")
+        found = existing_results(args.out, ("sweep.json", "scenarios.csv"))
+        if found and not args.overwrite:
+            raise CLIError(f"--out {args.out} already holds results ({', '.join(found[:3])}): "
+                           "choose another directory, or --overwrite to replace them")
     client, cluster = _client(args)
     try:
         res = _run_with_progress(cfg, args, client)
@@ -224,13 +232,18 @@ def run(args: Any) -> int:
     if args.grid:
         summary["grid"] = _grid_summary(res, tcl, cuts)
     if args.out:
-        out = Path(args.out)
-        write_json(out / "sweep.json", summary)
-        _write_csv(res, out / "scenarios.csv")
-        if args.grid:
-            _plot_grid(summary["grid"], out / "grid.png")
-        else:
-            _plot_distributions(res, out / "distributions.png")
+        from pfcdob._outdir import OutputExists, staged_output
+
+        try:
+            with staged_output(Path(args.out), overwrite=args.overwrite) as out:
+                write_json(out / "sweep.json", summary)
+                _write_csv(res, out / "scenarios.csv")
+                if args.grid:
+                    _plot_grid(summary["grid"], out / "grid.png")
+                else:
+                    _plot_distributions(res, out / "distributions.png")
+        except OutputExists as exc:
+            raise CLIError(str(exc)) from None
     if args.json:
         print(dumps(summary, indent=2))
     else:

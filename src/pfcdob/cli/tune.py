@@ -27,7 +27,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError
+from pfcdob.cli import CLIError, check_output_dir
 from pfcdob.cli.run import _FINGER_U_MAX, _FINGER_U_MIN
 
 
@@ -50,6 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", default="1,2,3", help="operating forces [N], comma-separated")
     p.add_argument("--margin", type=float, default=0.5, help="bound on max |Q_d Delta|")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the results of an earlier tune in --out")
     p.add_argument("--ts", type=float, default=0.002, help="sample time [s]")
     p.add_argument("--u-min", type=float, default=None, help="safe input minimum [MPa]")
     p.add_argument("--u-max", type=float, default=None, help="safe input maximum [MPa]")
@@ -116,7 +118,9 @@ def read_freq_csv(path: str | Path) -> tuple[list[float], Any, Any]:
 
 
 def write_freq_csv(path: Path, res: Any) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    from pfcdob._jsonio import atomic_open
+
+    with atomic_open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(["force", "freq_hz", "re", "im"])
         for f, g in zip(res.forces, res.response, strict=True):
@@ -209,6 +213,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         raise CLIError(f"--population-spread must be in [0, 1), got "
                        f"{args.population_spread!r}")
     out = Path(args.out)
+    _check_out(out, args.overwrite)
     try:
         if args.step_csv or args.freq_csv:
             res = _offline(args, forces)
@@ -216,7 +221,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
             res = _with_progress(args, forces)
     except ValueError as exc:  # IdentificationError included
         raise CLIError(str(exc)) from None
-    _write(out, res)
+    _write(out, res, args.overwrite)
     print(f"model: K={res.model.gain:.4g} N/MPa, T={res.model.time_constant:.4g} s, "
           f"L={res.model.delay:.4g} s")
     print(f"Q cutoff: {res.cutoff_hz:.4g} Hz (max |Q_d Delta| "
@@ -225,10 +230,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     print(f"T_CLRT: {res.tclrt:g} s ({res.tclrt_note})")
     print(f"verification: {res.verification_note}")
     if res.chosen is None:
-        stale = (out / "design.toml").exists()
-        raise CLIError(f"{res.why_not_verified()} (no design written"
-                       + (f"; the {out / 'design.toml'} there is from an earlier run"
-                          if stale else "") + f"; see {out / 'tune.html'})")
+        raise CLIError(f"{res.why_not_verified()} (no design written; see "
+                       f"{out / 'tune.html'})")
     v = res.chosen
     print(f"design: {v.candidate.label} (verified: settling {v.settling_time:.3g} s, "
           f"overshoot {v.overshoot_pct:.1f} %, sinusoid RMS error {v.sine_rms:.3g} N, "
@@ -263,20 +266,39 @@ def _with_progress(args: argparse.Namespace, forces: list[float]) -> Any:
         return _online(args, forces, progress)
 
 
-def _write(out: Path, res: Any) -> None:
-    from pfcdob._jsonio import write_json
+#: the files tune writes into --out
+OUTPUTS = ("design.toml", "tune.html", "tune.json", "step_test.csv", "frequency_response.csv")
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    """Before any measurement: --out writable, and no earlier results there unless --overwrite."""
+    from pfcdob._outdir import existing_results
+
+    check_output_dir(out, "--out", create=False)
+    found = existing_results(out, OUTPUTS)
+    if found and not overwrite:
+        raise CLIError(f"--out {out} already holds results ({', '.join(found[:3])}): choose "
+                       "another directory, or --overwrite to replace them")
+
+
+def _write(out: Path, res: Any, overwrite: bool) -> None:
+    """All outputs staged, then committed together: an old design.toml never survives a
+    tune that verified none, and a failed write leaves the earlier results whole."""
+    from pfcdob._jsonio import atomic_open, write_json
+    from pfcdob._outdir import OutputExists, staged_output
     from pfcdob.modelio import save_design
 
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CLIError(f"--out {out}: {exc.strerror or exc}") from None
-    if res.chosen is not None:
-        save_design(out / "design.toml", res.to_design())
-    res.step_test.to_csv(out / "step_test.csv")
-    write_freq_csv(out / "frequency_response.csv", res)
-    write_json(out / "tune.json", res.to_dict())
-    (out / "tune.html").write_text(report_html(res), encoding="utf-8")
+        with staged_output(out, overwrite=overwrite, names=OUTPUTS) as stage:
+            if res.chosen is not None:
+                save_design(stage / "design.toml", res.to_design())
+            res.step_test.to_csv(stage / "step_test.csv")
+            write_freq_csv(stage / "frequency_response.csv", res)
+            write_json(stage / "tune.json", res.to_dict())
+            with atomic_open(stage / "tune.html", "w", encoding="utf-8") as fh:
+                fh.write(report_html(res))
+    except OutputExists as exc:
+        raise CLIError(str(exc)) from None
 
 
 # ---------------------------------------------------------------------------

@@ -89,8 +89,7 @@ class RunLog:
         self._writer = writer
         self._size = 0  # bytes in the file, all of them whole lines
         self.error: LogWriteError | None = None
-        flags = os.O_WRONLY | os.O_CREAT | os.O_APPEND | (os.O_TRUNC if overwrite else 0)
-        self._fd: int | None = os.open(self.path, flags, 0o644)
+        self._fd: int | None = _open_exclusive(self.path, overwrite)
         self._rows: list[str] = []
         self.rows_written = 0
         head = [f"# {LOG_FORMAT}",
@@ -162,6 +161,34 @@ class RunLog:
         finally:
             os.close(self._fd)
             self._fd = None
+
+
+def _open_exclusive(path: Path, overwrite: bool) -> int:
+    """The log's descriptor, for appending, held by this run alone.
+
+    Without ``overwrite`` the file is created (``O_EXCL``: a file that appeared
+    meanwhile is not taken over); with it, an existing file is truncated only
+    once this run holds its lock, so a log another run is writing is never cut.
+    """
+    flags = os.O_WRONLY | os.O_CREAT | os.O_APPEND | (0 if overwrite else os.O_EXCL)
+    try:
+        fd = os.open(path, flags, 0o644)
+    except FileExistsError:
+        raise FileExistsError(f"{path} exists (the log is append-only: choose a new name "
+                              "or allow overwriting)") from None
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX: no advisory lock
+        fcntl = None
+    if fcntl is not None:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise FileExistsError(f"{path} is being written by another run") from None
+    if overwrite:
+        os.ftruncate(fd, 0)
+    return fd
 
 
 def read_log_header(path: str | Path) -> dict[str, Any]:

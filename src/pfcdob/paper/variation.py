@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from pfcdob import metrics as _metrics
+from pfcdob._jsonio import atomic_open
 from pfcdob.batch import FingerSpec, run_batch
 from pfcdob.finger import BalloonFinger, FingerParams
 from pfcdob.loop import Step, simulate
@@ -228,16 +229,10 @@ def write_population_csv(table: dict[str, Any], path: str | Path) -> Path:
         The CSV file.
     """
     path = Path(path)
-    tmp = path.with_name(path.name + ".part")
     cols = list(table)
-    try:
-        with tmp.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(cols)
-            for row in zip(*(np.asarray(table[c]).tolist() for c in cols), strict=True):
-                w.writerow([repr(v) for v in row])
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for row in zip(*(np.asarray(table[c]).tolist() for c in cols), strict=True):
+            w.writerow([repr(v) for v in row])
     return path

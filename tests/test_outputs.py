@@ -1,0 +1,182 @@
+"""Nothing is destroyed: outputs never replace inputs, other outputs, special files or earlier
+results without --overwrite; writers never interleave (pfcdob._jsonio, pfcdob._outdir)."""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+from pathlib import Path
+
+import pytest
+
+import pfcdob
+from pfcdob._jsonio import atomic_open
+from pfcdob._outdir import OutputExists, staged_output
+from pfcdob.cli import main
+from pfcdob.hw.runlog import RunLog
+from pfcdob.modelio import load_model, save_model
+
+
+def _err(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "Traceback" not in err
+    return err
+
+
+def _step_csv(path: Path) -> Path:
+    pfcdob.step_test(pfcdob.BalloonFinger(seed=0), 0.05).to_csv(path)
+    return path
+
+
+def test_an_output_equal_to_an_input_or_another_output_is_refused(tmp_path, capsys):
+    data = _step_csv(tmp_path / "data.csv")
+    before = data.read_bytes()
+    assert main(["identify", str(data), "--save", str(data)]) == 2
+    assert "is the input DATA.csv" in _err(capsys) and data.read_bytes() == before
+    link = tmp_path / "alias.csv"
+    link.symlink_to(data)  # the same file under another name
+    assert main(["identify", str(data), "--save", str(link)]) == 2
+    assert data.read_bytes() == before
+    _err(capsys)
+    log = tmp_path / "run.csv"
+    assert main(["run", "--duration", "0.2", "--no-baseline", "--quiet", "--log", str(log),
+                 "--report", str(log)]) == 2
+    assert "is also --log" in _err(capsys) and not log.exists()
+
+
+def test_existing_outputs_are_replaced_only_with_overwrite(tmp_path, capsys):
+    rec = tmp_path / "rec.csv"
+    rec.write_text("keep me\n")
+    assert main(["identify", "--virtual", "--save-data", str(rec)]) == 2
+    assert "exists" in _err(capsys) and rec.read_text() == "keep me\n"
+    assert main(["identify", "--virtual", "--save-data", str(rec), "--overwrite"]) == 0
+    assert rec.read_text().startswith("t,u,y")
+    capsys.readouterr()
+    res = pfcdob.simulate(pfcdob.PFCDOB(pfcdob.FOPDT(52.8, 0.385, 0.068), 0.002, 0.1),
+                          pfcdob.BalloonFinger(), 2.0, 0.3)
+    log = res.to_csv(tmp_path / "run.csv")
+    assert main(["plot", str(log)]) == 0
+    capsys.readouterr()
+    assert main(["plot", str(log)]) == 2  # run.png is there now
+    assert "exists" in _err(capsys)
+    assert main(["plot", str(log), "--overwrite"]) == 0
+
+
+def test_symlinks_are_written_through_and_special_files_refused(tmp_path, capsys):
+    target = tmp_path / "real.toml"
+    link = tmp_path / "link.toml"
+    save_model(target, pfcdob.FOPDT(1.0, 0.1, 0.01))
+    link.symlink_to(target)
+    save_model(link, pfcdob.FOPDT(2.0, 0.1, 0.01))
+    assert link.is_symlink() and load_model(target).gain == 2.0
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    with pytest.raises(OSError, match="not a regular file"):
+        save_model(fifo, pfcdob.FOPDT(2.0, 0.1, 0.01))
+    assert main(["identify", "--virtual", "--save", str(fifo), "--overwrite"]) == 2
+    assert "not a regular file" in _err(capsys)
+    assert fifo.exists() and not fifo.is_file()
+
+
+def test_concurrent_writers_of_one_file_never_interleave(tmp_path):
+    path = tmp_path / "m.toml"
+    errors = []
+
+    def write(i: int) -> None:
+        try:
+            for _ in range(5):
+                save_model(path, pfcdob.FOPDT(1.0 + i, 0.1, 0.01))
+        except Exception as exc:  # pragma: no cover - the failure this test looks for
+            errors.append(exc)
+
+    threads = [threading.Thread(target=write, args=(i,)) for i in range(30)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert load_model(path).gain in {1.0 + i for i in range(30)}  # one whole file
+    assert not list(tmp_path.glob("*.part")) and not list(tmp_path.glob(".*.part"))
+
+
+def test_atomic_open_keeps_the_old_file_when_writing_fails(tmp_path):
+    path = tmp_path / "x.txt"
+    path.write_text("old\n")
+    with pytest.raises(RuntimeError), atomic_open(path) as fh:
+        fh.write("new, half")
+        raise RuntimeError("the write failed")
+    assert path.read_text() == "old\n" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_run_logs_are_exclusive(tmp_path):
+    path = tmp_path / "log.csv"
+    first = RunLog(path, {}, {})
+    with pytest.raises(FileExistsError, match="exists"):
+        RunLog(path, {}, {})
+    with pytest.raises(FileExistsError, match="being written by another run"):
+        RunLog(path, {}, {}, overwrite=True)  # never cuts a log in use
+    first.close({})
+    assert path.read_text().count("# pfcdob-run-log") == 1
+
+
+def test_a_staged_directory_replaces_only_its_own_results(tmp_path):
+    out = tmp_path / "out"
+    with staged_output(out) as stage:
+        (stage / "runs").mkdir()
+        (stage / "runs" / "a.csv").write_text("a1")
+        (stage / "metrics.json").write_text("{}")
+    (out / "notes.txt").write_text("mine")  # not pfcdob's
+    with pytest.raises(OutputExists, match="--overwrite"):
+        with staged_output(out) as stage:
+            pass
+    with staged_output(out, overwrite=True) as stage:
+        (stage / "runs").mkdir()
+        (stage / "runs" / "b.csv").write_text("b2")
+        (stage / "metrics.json").write_text('{"second": 1}')
+    assert sorted(p.name for p in (out / "runs").iterdir()) == ["b.csv"]  # a.csv was stale
+    assert (out / "notes.txt").read_text() == "mine"
+    assert json.loads((out / "metrics.json").read_text()) == {"second": 1}
+    assert json.loads((out / ".pfcdob-manifest.json").read_text())["files"] == [
+        "metrics.json", "runs/b.csv"]
+    with pytest.raises(KeyboardInterrupt):
+        with staged_output(out, overwrite=True) as stage:
+            (stage / "metrics.json").write_text('{"third": 1}')
+            raise KeyboardInterrupt
+    assert json.loads((out / "metrics.json").read_text()) == {"second": 1}
+    assert json.loads(Path(f"{out}.interrupted", "metrics.json").read_text()) == {"third": 1}
+    assert not [p for p in tmp_path.iterdir() if ".staging-" in p.name]
+
+
+def test_concurrent_staged_commits_leave_one_whole_result(tmp_path):
+    out = tmp_path / "out"
+    barrier = threading.Barrier(8)
+
+    def run(i: int) -> None:
+        with staged_output(out, overwrite=True) as stage:
+            for j in range(20):
+                (stage / f"f{j}.txt").write_text(str(i))
+            barrier.wait()
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    values = {(out / f"f{j}.txt").read_text() for j in range(20)}
+    assert len(values) == 1  # every file from the same (the last) commit
+
+
+def test_reproduce_refuses_a_reused_out_without_overwrite(tmp_path, capsys):
+    out = tmp_path / "rep"
+    args = ["reproduce", "--quick", "--references", "1", "--no-pid", "--population", "0",
+            "--out", str(out)]
+    assert main(args) == 0
+    capsys.readouterr()
+    first = (out / "metrics.json").read_bytes()
+    assert main([*args, "--seed", "5"]) == 2
+    assert "already holds results" in _err(capsys)
+    assert (out / "metrics.json").read_bytes() == first
+    assert main([*args, "--seed", "5", "--references", "2", "--overwrite"]) == 0
+    runs = sorted(p.name for p in (out / "runs").glob("step_*.csv"))
+    assert runs and all(n.startswith("step_2") for n in runs)  # no stale step_1 runs
