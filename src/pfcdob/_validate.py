@@ -33,25 +33,40 @@ def rate(rate_limit: float | None) -> float:
     return r
 
 
-def check_sample(setpoint: float, y: float) -> None:
-    """Raise for a setpoint or measurement that is not a finite real number (state untouched).
+#: the largest magnitude of a setpoint or measurement (beyond it no value is physical, and
+#: one such sample would overflow the controller's state for good)
+MAX_SIGNAL = 1e100
+
+
+def check_sample(setpoint: Any, y: Any) -> tuple[float, float]:
+    """``(setpoint, y)`` as floats; raise for a value that is not a finite real (state untouched).
+
+    Any real number is accepted (int, float, numpy scalars, Decimal, Fraction).
 
     Raises
     ------
     TypeError
         If either is not a real number (e.g. a string).
     ValueError
-        If either is nan or infinite.
+        If either is nan or infinite, or larger in magnitude than :data:`MAX_SIGNAL`.
     """
     try:
-        ok = math.isfinite(y) and math.isfinite(setpoint)
-    except TypeError:
-        bad = "measurement y" if not isinstance(y, int | float) else "setpoint"
+        sp, yy = float(setpoint), float(y)
+    except (TypeError, ValueError):
+        bad = "setpoint" if not isinstance(setpoint, numbers.Real) else "measurement y"
         raise TypeError(f"{bad} must be a real number, got setpoint={setpoint!r}, "
                         f"y={y!r}") from None
-    if not ok:
-        what = "measurement y" if not math.isfinite(y) else "setpoint"
+    if isinstance(setpoint, bool | str) or isinstance(y, bool | str):
+        raise TypeError(f"setpoint and y must be real numbers, got setpoint={setpoint!r}, "
+                        f"y={y!r}")
+    if not (math.isfinite(yy) and math.isfinite(sp)):
+        what = "measurement y" if not math.isfinite(yy) else "setpoint"
         raise ValueError(f"non-finite {what}: setpoint={setpoint!r}, y={y!r}")
+    if abs(yy) > MAX_SIGNAL or abs(sp) > MAX_SIGNAL:
+        what = "measurement y" if abs(yy) > MAX_SIGNAL else "setpoint"
+        raise ValueError(f"{what} beyond any physical value (|value| > {MAX_SIGNAL:g}): "
+                         f"setpoint={setpoint!r}, y={y!r}; refused, the state is unchanged")
+    return sp, yy
 
 
 def check_preview(preview: Sequence[float]) -> np.ndarray:

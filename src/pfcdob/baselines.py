@@ -145,7 +145,7 @@ class PIDController:
         TypeError, ValueError
             If ``setpoint`` or ``y`` is not a finite number.
         """
-        _validate.check_sample(setpoint, y)
+        setpoint, y = _validate.check_sample(setpoint, y)
         pid = self._pid
         pid.setpoint = setpoint
         u = pid(y, dt=self.ts)

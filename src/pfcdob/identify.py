@@ -773,6 +773,11 @@ def fit_fopdt(t: Any, u: Any, y: Any, *, loss: str = "linear",
                                (u_lo, u_hi), (y_lo, y_hi), checks)
     warnings += _residual_findings(t, res, noise, amplitude, loss, checks, notes)
     warnings += _design_findings(tj, float(t[-1]), T, L, amplitude, noise, checks)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    if dt > SLOW_SAMPLE_TIME:
+        warnings.append(
+            f"time unit: the samples are {dt:.4g} s apart (T = {T:.4g} s): a force loop samples "
+            f"in milliseconds; is the time column in seconds (not ms)?")
     if tj.size > 1:
         shown = ", ".join(f"{v:.4g}" for v in tj[:5]) + (", ..." if tj.size > 5 else "")
         notes.append(f"the input changes {tj.size} times (t = {shown} s): all fitted "
@@ -974,6 +979,10 @@ def _residual_findings(t: np.ndarray, res: np.ndarray, noise: float, amplitude: 
     return out
 
 
+#: a sample interval above this (s) suggests a time column not in seconds
+SLOW_SAMPLE_TIME = 0.25
+
+
 def _design_findings(tj: np.ndarray, t_end: float, T: float, L: float, amplitude: float,
                      noise: float, checks: dict[str, Any]) -> list[str]:
     """Signal-to-noise ratio and record length after the step."""
@@ -996,6 +1005,12 @@ def _design_findings(tj: np.ndarray, t_end: float, T: float, L: float, amplitude
             f"record too short: {where}, less than {SETTLE_TIME_CONSTANTS:g} T + L = "
             f"{need:.3g} s (T = {T:.3g} s, L = {L:.3g} s): the final level is extrapolated"
         )
+        if T > stretch[i_long]:
+            out.append(
+                f"time unit: the time constant T = {T:.3g} s is longer than the whole "
+                f"response recorded ({stretch[i_long]:.3g} s): is the time column in seconds "
+                "(not ms)?"
+            )
     return out
 
 
@@ -1189,11 +1204,15 @@ def step_test(
     if not hasattr(plant, "step") or not hasattr(plant, "ts"):
         raise ValueError("plant must have a ts attribute and a step(u) method")
     ts = check_positive("plant.ts", plant.ts)
+    from pfcdob.loop import run_samples
+
+    n = run_samples(duration, ts) + 1  # refuses a record beyond the memory budget
+    if settle > 0:
+        run_samples(settle, ts)
     if reset:
         plant.reset()
     for _ in range(int(round(settle / ts))):
         plant.step(u0)
-    n = int(round(duration / ts)) + 1
     t = np.arange(n) * ts
     u = np.where(t >= t_step - 1e-9 * ts, u0 + amplitude, u0)
     y = np.empty(n)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import math
+import numbers
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -115,7 +116,10 @@ def reference_signal(reference: Any, n: int, ts: float) -> np.ndarray:
         non-finite values.
     """
     t = np.arange(n) * ts
-    if isinstance(reference, int | float | np.floating | np.integer):
+    if isinstance(reference, bool):
+        raise TypeError(f"reference must be a number, samples or a function of t, got "
+                        f"{reference!r}")
+    if isinstance(reference, numbers.Real):  # int, float, numpy, Decimal, Fraction
         r = np.full(n, float(reference))
     elif callable(reference):
         r = np.asarray(reference(t), dtype=float).reshape(-1)
@@ -124,7 +128,15 @@ def reference_signal(reference: Any, n: int, ts: float) -> np.ndarray:
         if r.size != n:
             raise ValueError("reference callable must return one value per time sample")
     else:
-        r = np.asarray(reference, dtype=float).reshape(-1)
+        try:
+            arr = np.asarray(reference, dtype=float)
+        except (TypeError, ValueError):
+            raise TypeError("reference must be a number, a 1-D array of samples or a "
+                            f"function of t, got {type(reference).__name__}") from None
+        if arr.ndim > 1 and max(arr.shape) != arr.size:
+            raise ValueError(f"reference array must be 1-D (one setpoint per sample), got "
+                             f"shape {arr.shape}")
+        r = arr.reshape(-1)
         if r.size < n:
             # hold the last value
             if r.size == 0:
@@ -496,6 +508,12 @@ def simulate(
         If the controller's ``ts`` differs from the plant's, or ``duration`` is not
         a number > 0 or gives more than :data:`MAX_SAMPLES` samples.
     """
+    for obj, what, needs in ((controller, "controller", ("ts", "step", "reset")),
+                             (plant, "plant", ("ts", "step", "reset", "output"))):
+        missing = [a for a in needs if not hasattr(obj, a)]
+        if missing:
+            raise TypeError(f"{what} must have {', '.join(needs)} (a pfcdob {what}), got "
+                            f"{type(obj).__name__} without {', '.join(missing)}")
     ts = float(plant.ts)
     if abs(controller.ts - ts) > 1e-12:
         raise ValueError(f"controller ts ({controller.ts!r}) differs from plant ts ({ts!r})")

@@ -293,7 +293,12 @@ def load_model(path: str | Path) -> FOPDT:
         (a ``ValueError``) if the file is missing, is not TOML, or a field is
         missing or invalid; the message starts with the field name.
     """
-    return _parse_model(_read_toml(path, "model", FORMAT, VERSION))
+    doc = _read_toml(path, "model", FORMAT, VERSION)
+    unknown = sorted(set(doc) - {"format", "version", "model", "fit", "source"})
+    if unknown:
+        raise ModelFileError(f"{unknown[0]}: unknown field (a model file has format, "
+                             "version, [model] and optionally [fit] and [source])")
+    return _parse_model(doc)
 
 
 # ---------------------------------------------------------------------------

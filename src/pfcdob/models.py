@@ -196,6 +196,10 @@ class FOPDT:
         return {"gain": self.gain, "time_constant": self.time_constant, "delay": self.delay}
 
 
+#: the longest dead time in samples a model may have (a delay line of 8 MB)
+MAX_DELAY_SAMPLES = 1_000_000
+
+
 def delay_samples(delay: float, ts: float, *, warn: bool = True) -> int:
     """The dead time in whole samples, ``round(delay/ts)``: the one rounding rule.
 
@@ -213,6 +217,10 @@ def delay_samples(delay: float, ts: float, *, warn: bool = True) -> int:
     if delay < 0.0:
         raise ValueError(f"delay must be >= 0, got {delay!r}")
     ratio = delay / ts
+    if ratio > MAX_DELAY_SAMPLES:
+        raise ValueError(f"delay {delay:g} s is {ratio:,.0f} samples at ts={ts:g} s, above the "
+                         f"limit of {MAX_DELAY_SAMPLES:,} samples (the delay line's memory "
+                         "budget, 8 MB)")
     d = int(round(ratio))
     if warn and abs(ratio - d) > 1e-6:
         warnings.warn(

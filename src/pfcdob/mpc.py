@@ -163,7 +163,7 @@ class MPCController:
         TypeError, ValueError
             If ``setpoint`` or ``y`` is not a finite number.
         """
-        _validate.check_sample(setpoint, y)
+        setpoint, y = _validate.check_sample(setpoint, y)
         x0 = self._x
         e = y - float(self._C @ x0)  # the model's x includes the delay chain
         # prediction of the plant output d samples ahead: model output after d steps of

@@ -331,7 +331,7 @@ class PFC:
             Future setpoints, ``preview[i]`` at k+i (held at its last value
             beyond its end); ``None`` holds the setpoint constant.
         """
-        check_sample(setpoint, y)
+        setpoint, y = check_sample(setpoint, y)
         if preview is not None:
             preview = check_preview(preview)
         u, self.prediction = self._impl.compute(setpoint, y, preview)
@@ -375,7 +375,7 @@ class PFC:
             For a setpoint or measurement that is not a finite number (the
             state is left unchanged).
         """
-        check_sample(setpoint, y)
+        setpoint, y = check_sample(setpoint, y)
         if preview is not None:
             preview = check_preview(preview)
         u, self.prediction = self._impl.step(setpoint, y, preview)

@@ -196,7 +196,7 @@ class PFCDOB:
             For a setpoint or measurement that is not a finite number (the
             state is left unchanged).
         """
-        check_sample(setpoint, y)
+        setpoint, y = check_sample(setpoint, y)
         if preview is not None:
             preview = check_preview(preview)
         u, self.d_hat, self.prediction = self._impl.step(setpoint, y, preview)

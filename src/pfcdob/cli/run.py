@@ -235,7 +235,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr))
     if not (math.isfinite(args.ts) and args.ts > 0):
         raise CLIError(f"--ts must be > 0, got {args.ts!r}")
+    if args.ts < MIN_TS and not args.force:  # before any step test at that rate
+        raise CLIError(f"--ts {args.ts:g} s is below {MIN_TS:g} s, faster than a Python loop "
+                       "can be paced (use --force to try anyway)")
     reference = parse_reference(args.reference)
+    _check_reference_range(args, reference)
     log = Path(args.log) if args.log else Path(time.strftime("run-%Y%m%d-%H%M%S.csv"))
     if log.exists() and not args.overwrite:
         raise CLIError(f"log {log} exists (append-only: choose a new name or --overwrite)")
@@ -330,6 +334,27 @@ def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say:
     if reason != "completed":
         return 1
     return 0 if res.report["verdict"]["ok"] else 1
+
+
+#: the shortest sample time pfcdob run paces (a controller step costs tens of us in Python)
+MIN_TS = 1e-4
+
+
+def _check_reference_range(args: argparse.Namespace, reference: Any) -> None:
+    """Refuse setpoints outside the valid measurement range [--y-min, --y-max]."""
+    from pfcdob.loop import Sinusoid, Step
+
+    if isinstance(reference, Step):
+        lo, hi = sorted((reference.amplitude, reference.initial))
+    elif isinstance(reference, Sinusoid):
+        lo, hi = reference.offset - abs(reference.amplitude), \
+            reference.offset + abs(reference.amplitude)
+    else:  # pragma: no cover - parse_reference gives only these
+        return
+    if lo < args.y_min or hi > args.y_max:
+        raise CLIError(f"--reference {args.reference}: setpoints from {lo:g} to {hi:g} N are "
+                       f"outside the valid measurement range [{args.y_min:g}, {args.y_max:g}] N "
+                       "(--y-min/--y-max)")
 
 
 def _config(args: argparse.Namespace, u_min: float, u_max: float) -> Any:

@@ -206,6 +206,8 @@ def run(args: Any) -> int:
     else:
         designs = (Design("pfc", args.tclrt, args.cutoff), Design("pfc_dob", args.tclrt,
                                                                    args.cutoff))
+    if args.seed < 0:
+        raise CLIError(f"--seed must be an integer >= 0, got {args.seed}")
     try:
         cfg = SweepConfig(scenarios=args.scenarios, duration=args.duration, seed=args.seed,
                           ts=args.ts, designs=designs, ranges=ranges, step=args.step)

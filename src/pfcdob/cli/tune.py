@@ -52,7 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the results of an earlier tune in --out")
-    p.add_argument("--ts", type=float, default=0.002, help="sample time [s]")
+    p.add_argument("--ts", type=float, default=None,
+                   help="sample time [s] (default 0.002; offline: the record's)")
     p.add_argument("--u-min", type=float, default=None, help="safe input minimum [MPa]")
     p.add_argument("--u-max", type=float, default=None, help="safe input maximum [MPa]")
     p.add_argument("--safe-command", type=float, default=0.0, help="rest input [MPa]")
@@ -145,7 +146,7 @@ def _offline(args: argparse.Namespace, forces: list[float]) -> Any:
     if not (args.step_csv and args.freq_csv):
         raise CLIError("offline tuning needs both --step-csv and --freq-csv")
     t, u, y = read_step_csv(args.step_csv)
-    ts = float(t[1] - t[0])
+    ts = _data_ts(t, args)
     fr_forces, freqs, G = read_freq_csv(args.freq_csv)
     if args.force_given and sorted(forces) != fr_forces:
         raise CLIError(f"--force {args.force}: {args.freq_csv} has operating points "
@@ -153,6 +154,27 @@ def _offline(args: argparse.Namespace, forces: list[float]) -> Any:
     return tune_from_records(StepTestData(t, u, y, ts), (freqs, G), fr_forces,
                              tclrt=args.tclrt, u_limits=_limits(args, None),
                              margin=args.margin, strict=not args.force_model)
+
+
+def _data_ts(t: Any, args: argparse.Namespace) -> float:
+    """The sample time of a record: the median interval, its jitter said, --ts compared."""
+    import sys
+
+    import numpy as np
+
+    dt = np.diff(np.asarray(t, dtype=float))
+    if dt.size == 0 or not np.all(dt > 0):
+        raise CLIError(f"{args.step_csv}: the time column must increase")
+    ts = float(np.median(dt))
+    jitter = float(np.max(np.abs(dt - ts))) / ts
+    if jitter > 0.01:
+        print(f"pfcdob tune: warning: {args.step_csv}: sample intervals vary by up to "
+              f"{100 * jitter:.3g} % of the median {ts:g} s; tuning at {ts:g} s",
+              file=sys.stderr)
+    if args.ts_given and abs(args.ts - ts) > 1e-6 * ts:
+        print(f"pfcdob tune: warning: --ts {args.ts:g} s differs from the record's "
+              f"{ts:g} s; the record's is used (the design runs at it)", file=sys.stderr)
+    return ts
 
 
 def _online(args: argparse.Namespace, forces: list[float], progress: Any) -> Any:
@@ -202,6 +224,8 @@ def _population(args: argparse.Namespace, plant: Any) -> list[Any]:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     forces = _floats(args.force, "--force")
+    args.ts_given = args.ts is not None
+    args.ts = 0.002 if args.ts is None else args.ts
     args.force_given = args.force != "1,2,3"
     if not (math.isfinite(args.margin) and args.margin > 0):
         raise CLIError(f"--margin must be > 0, got {args.margin!r}")
