@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import pfcdob
@@ -448,3 +449,68 @@ def test_main_maps_oserror_to_one_line(capsys, monkeypatch):
     monkeypatch.setattr(cli, "build_parser", build)
     line = one_line_error(capsys, ["simulate"])
     assert line == "pfcdob simulate: error: Input/output error: x.csv"
+
+
+# -- inputs beyond a memory budget, absurd values, wrong shapes (issue: hostile input) ----
+@pytest.mark.parametrize("argv, text", [
+    (["identify", "--virtual", "--duration", "1e9"], "samples per run"),
+    (["identify", "--virtual", "--ts", "1e-9"], "samples per run"),
+    (["simulate", "--delay", "1e7"], "delay line's memory budget"),
+    (["run", "--ts", "1e-6", "--duration", "1"], "below 0.0001 s"),
+    (["run", "--reference", "1e6", "--duration", "1"], "outside the valid measurement range"),
+    (["run", "--reference", "sin:2:100:1", "--duration", "1"], "outside the valid"),
+    (["sweep", "--seed", "-1", "--scenarios", "2"], "--seed must be an integer >= 0"),
+])
+def test_hostile_cli_inputs_are_one_line(capsys, argv, text):
+    assert text in one_line_error(capsys, argv)
+
+
+def test_a_huge_model_delay_is_one_line_in_export_c(tmp_path, capsys):
+    model = tmp_path / "m.toml"
+    model.write_text('format = "pfcdob-model"\nversion = 1\n[model]\ntype = "FOPDT"\n'
+                     "gain = 52.8\ntime_constant = 0.385\ndelay = 1e7\n")
+    assert "delay line's memory budget" in one_line_error(
+        capsys, ["export-c", "--model", str(model), "--tclrt", "0.1", "--out",
+                 str(tmp_path / "o")])
+
+
+def test_model_files_refuse_unknown_tables(tmp_path, capsys):
+    model = tmp_path / "m.toml"
+    model.write_text('format = "pfcdob-model"\nversion = 1\n[model]\ntype = "FOPDT"\n'
+                     "gain = 52.8\ntime_constant = 0.385\ndelay = 0.068\n[limitz]\nu_min = 1\n")
+    assert "limitz: unknown field" in one_line_error(capsys, ["identify", "--show", str(model)])
+
+
+def test_step_takes_any_real_and_refuses_absurd_values_unchanged():
+    from decimal import Decimal
+    from fractions import Fraction
+
+    a, b = (pfcdob.PFCDOB(MODEL, 0.002, 0.1) for _ in range(2))
+    assert a.step(Decimal("2.0"), Fraction(1, 10)) == b.step(2.0, 0.1)
+    assert a.step(np.float32(2.0), np.int64(0)) == b.step(2.0, 0.0)
+    with pytest.raises(ValueError, match="beyond any physical value"):
+        a.step(2.0, 1e300)
+    assert a.step(2.0, 0.3) == b.step(2.0, 0.3)  # the refused sample left no trace
+    with pytest.raises(TypeError, match="real numbers"):
+        a.step(True, 0.0)
+
+
+def test_simulate_names_a_missing_plant_and_a_2d_reference():
+    ctl = pfcdob.PFCDOB(MODEL, 0.002, 0.1)
+    with pytest.raises(TypeError, match="plant must have ts, step, reset, output"):
+        pfcdob.simulate(ctl, None, 2.0, 1.0)
+    with pytest.raises(ValueError, match="must be 1-D"):
+        pfcdob.simulate(ctl, pfcdob.BalloonFinger(), np.ones((100, 2)), 1.0)
+
+
+def test_identify_warns_when_the_time_column_looks_like_ms(tmp_path, capsys):
+    d = pfcdob.step_test(pfcdob.BalloonFinger(seed=0), 0.05)
+    path = tmp_path / "ms.csv"
+    path.write_text("t,u,y\n" + "".join(f"{1000 * float(t)!r},{float(u)!r},{float(y)!r}\n"
+                                        for t, u, y in zip(d.t, d.u, d.y, strict=True)))
+    assert main(["identify", str(path)]) == 0
+    cap = capsys.readouterr()
+    assert "is the time column in seconds (not ms)?" in cap.out + cap.err
+    assert main(["identify", "--virtual"]) == 0
+    cap = capsys.readouterr()
+    assert "time unit" not in cap.out + cap.err
