@@ -94,7 +94,93 @@ def tune_doc() -> str:
     return "\n".join(lines) + "\n"
 
 
-GENERATORS: dict[str, Callable[[], str]] = {"tune_readme": tune_readme, "tune_doc": tune_doc}
+def finger_table() -> str:
+    """docs/finger.md: the shipped finger's parameter table and derived figures."""
+    from pfcdob.finger import format_parameter_table
+
+    return format_parameter_table().rstrip("\n") + "\n"
+
+
+def dob_amplifies() -> str:
+    """docs/algorithms.md: where |1 - Q e^{-jwL}| first exceeds 1 with the paper's Q."""
+    from pfcdob.sweep import nominal_model
+
+    def first(L: float) -> float:
+        f = np.linspace(0.01, 50.0, 500001)
+        s = 2j * np.pi * f
+        wc = 60.0
+        q = wc * wc / (s * s + 2.0 * 0.7071067811865476 * wc * s + wc * wc)
+        return float(f[np.argmax(np.abs(1.0 - q * np.exp(-s * L)) > 1.0)])
+
+    L = nominal_model(0.002)[2]
+    return (f"it exceeds 1 from {first(0.01):.1f} Hz at L = 10 ms, {first(0.044):.1f} Hz at "
+            f"44 ms and {first(L):.1f} Hz at {1e3 * L:.0f} ms (the calibrated finger's "
+            "identified delay),\n")
+
+
+def identification_transient() -> str:
+    """docs/algorithms.md: the initial-transient fit on a finger not at rest."""
+    from pfcdob.finger import BalloonFinger
+    from pfcdob.identify import fit_fopdt, step_test
+
+    d = step_test(BalloonFinger(seed=3), 0.02, u0=0.02, t_step=0.5, settle=0.0)
+    with_t = fit_fopdt(d.t, d.u, d.y)
+    without = fit_fopdt(d.t, d.u, d.y, initial_transient=False)
+    r = step_test(BalloonFinger(seed=3), 0.02, u0=0.02, t_step=0.5, settle=5.0)
+    rest = fit_fopdt(r.t, r.u, r.y)
+    flag = ("which the residual checks flag" if without.warnings else
+            "which no check flags")
+    return (f"it gives K = {with_t.gain:.1f} N/MPa against {rest.gain:.1f} from rest "
+            f"({100 * (with_t.gain / rest.gain - 1):+.0f} %); without it K = "
+            f"{without.gain:.1f}, L = {1e3 * without.delay:.0f} ms (R^2 = "
+            f"{without.to_dict()['r2']:.3f}), {flag}.\n")
+
+
+def identification_residuals() -> str:
+    """docs/algorithms.md: the residual statistics of the shipped finger's step tests."""
+    from pfcdob.finger import BalloonFinger, FingerParams
+    from pfcdob.identify import fit_fopdt, step_test
+
+    def fit(finger: BalloonFinger):
+        d = step_test(finger, 0.05)
+        return fit_fopdt(d.t, d.u, d.y)
+
+    f0 = fit(BalloonFinger(seed=0))
+    c = f0.checks
+    quiet = fit(BalloonFinger(seed=0, noise_std=0.001, adc_step=0.000488281))
+    q = quiet.checks
+    seeds = sum(bool(fit(BalloonFinger(seed=i)).warnings) for i in range(3))
+    mc = sum(bool(fit(BalloonFinger(FingerParams().sample(np.random.default_rng(i), 0.2),
+                                    seed=i)).warnings) for i in range(12))
+    return (f"The nominal finger's default step test (0.05 MPa, 3 s) has `rms/sigma` = "
+            f"{c['residual_ratio']:.2f}, `r1` = {c['residual_r1']:.2f} and `e` = "
+            f"{100 * c['residual_excess'] / c['amplitude']:.1f} % of its "
+            f"{c['amplitude']:.1f} N response: {'a finding' if f0.warnings else 'no finding'} "
+            f"(seeds 0-2: {seeds} with findings; 12 fingers drawn about it: {mc}). A sensor "
+            f"10x less noisy (and a 10x finer ADC) exposes the "
+            f"{100 * q['residual_excess'] / q['amplitude']:.1f} % structure error as "
+            f"`rms/sigma` = {q['residual_ratio']:.1f} and `r1` = {q['residual_r1']:.2f}, "
+            + ("which the 2 % gate keeps from becoming a finding.\n" if not quiet.warnings
+               else "a finding.\n"))
+
+
+def strict_amplitude() -> str:
+    """docs/algorithms.md: a step test beyond the regulator's range."""
+    from pfcdob.finger import BalloonFinger
+    from pfcdob.identify import fit_fopdt, step_test
+    from pfcdob.sweep import nominal_model
+
+    f = BalloonFinger(seed=0)
+    d = step_test(f, 5.0)
+    fit = fit_fopdt(d.t, d.u, d.y, u_limits=(f.u_min, f.u_max))
+    return (f"(5 MPa is beyond the regulator's {f.u_max:.3f} MPa: K = {fit.gain:.2f} N/MPa "
+            f"instead of about {nominal_model(0.002)[0]:.0f}).\n")
+
+
+GENERATORS: dict[str, Callable[[], str]] = {
+    "dob_amplifies": dob_amplifies, "identification_transient": identification_transient,
+    "identification_residuals": identification_residuals, "strict_amplitude": strict_amplitude,"tune_readme": tune_readme, "tune_doc": tune_doc,
+                                            "finger_table": finger_table}
 
 
 def render(text: str) -> str:
