@@ -14,6 +14,7 @@ $(BIN)/python:
 
 $(VENV)/.installed: $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pfcdob._warmup  # compile the numba kernels now, not in the first run
 	touch $@
 
 venv: $(VENV)/.installed

@@ -1,0 +1,46 @@
+"""Compile every numba kernel once, into the on-disk cache: ``python -m pfcdob._warmup``.
+
+The kernels compile at their first call and are cached (``cache=True``); the
+first run on a fresh install would otherwise pay for it (about 10 s on a
+2-core machine). ``make venv`` (and so ``make demo`` and ``make test``) runs
+this right after installing, so that the first ``pfcdob reproduce`` is as fast
+as the second. It calls each kernel with the argument types the package uses.
+"""
+
+from __future__ import annotations
+
+import time
+
+
+def warm_up() -> float:
+    """Compile (or load) every kernel; returns the seconds taken."""
+    import numpy as np
+
+    from pfcdob import batch
+    from pfcdob.dob import DisturbanceObserver
+    from pfcdob.finger import BalloonFinger
+    from pfcdob.models import FOPDT
+    from pfcdob.pfc import PFC
+    from pfcdob.pfc_dob import PFCDOB
+
+    t0 = time.perf_counter()
+    m = FOPDT(30.0, 0.15, 0.02)
+    for dob in (True, False):
+        c = PFCDOB(m, 0.002, 0.1, dob=dob, u_min=-0.4, u_max=0.2)
+        c.step(1.0, 0.0)
+        c.step(1.0, 0.0, np.ones(c.preview_horizon))
+    p = PFC(m, 0.002, 0.1)
+    p.step(1.0, 0.0)
+    p.step(1.0, 0.0, np.ones(p.preview_horizon))
+    p.compute(1.0, 0.0)
+    p.update(0.0)
+    DisturbanceObserver(m, 0.002, 9.5).step(0.0, 0.0)
+    f = BalloonFinger(seed=0)
+    f.step(0.01)
+    f.reset()
+    batch.compile_engine()
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":
+    print(f"pfcdob: kernels compiled and cached in {warm_up():.1f} s")
