@@ -118,3 +118,45 @@ def test_run_report_gives_the_start_up_time(tmp_path, capsys):
     out = capsys.readouterr().out
     startup = json.loads(rep.read_text())["startup_s"]
     assert 0 < startup < 600 and f"first paced sample {startup:.3f} s after launch" in out
+
+
+_COUNT_COMPILES = """
+import sys
+from numba.core import event as ev
+names = set()
+class Seen(ev.Listener):
+    def on_start(self, event):
+        d = event.data.get("dispatcher") if isinstance(event.data, dict) else None
+        if getattr(getattr(d, "py_func", None), "__module__", "").startswith("pfcdob"):
+            names.add(d.py_func.__qualname__)
+    def on_end(self, event):
+        pass
+ev.register("numba:compile", Seen())
+from pfcdob.cli import main
+rc = main(sys.argv[1:])
+print("COMPILED", ",".join(sorted(names)))
+sys.exit(rc)
+"""
+
+
+def test_the_install_time_warm_up_leaves_nothing_to_compile_in_the_first_run(tmp_path):
+    """make venv's ``python -m pfcdob._warmup`` into an empty NUMBA_CACHE_DIR: the first
+    reproduce compiles no pfcdob kernel (without the warm-up it compiles a dozen)."""
+    import os
+    import subprocess
+    import sys
+
+    def first_run(cache: str, warm: bool) -> list[str]:
+        env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / cache), "MPLBACKEND": "Agg"}
+        if warm:
+            subprocess.run([sys.executable, "-m", "pfcdob._warmup"], env=env, check=True,
+                           capture_output=True)
+        proc = subprocess.run([sys.executable, "-c", _COUNT_COMPILES, "reproduce", "--quick",
+                               "--population", "10", "--out", str(tmp_path / cache / "out")],
+                              env=env, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("COMPILED"))
+        return [n for n in line.split(" ", 1)[1].split(",") if n]
+
+    assert first_run("cold", warm=False)  # the premise: a fresh cache compiles kernels
+    assert first_run("warm", warm=True) == []
