@@ -470,3 +470,36 @@ def test_udp_run_after_the_plant_died_reports_the_safe_command_unacknowledged():
     assert rep["stop_reason"].startswith("fault: timeout")
     assert rep["safe_command_written"] is False
     assert "safe command written: False" in rt.format_report(rep)
+
+
+def test_serial_over_a_socket_url_drains_every_line_that_arrived():
+    """socket:// URLs report in_waiting 0 or 1: reading only that many bytes drained one
+    byte per poll and held most samples. A burst of lines is all read in one poll."""
+    import socket
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+    burst = b"".join(_line("M", i, 0, 0.01 * i) for i in range(1, 301))
+
+    def board() -> None:
+        conn, _ = srv.accept()
+        conn.sendall(_line("M", 0, 0, 0.0))  # the connect handshake's first M line
+        time.sleep(0.2)
+        conn.sendall(burst)
+        time.sleep(1.0)
+        conn.close()
+
+    th = threading.Thread(target=board, daemon=True)
+    th.start()
+    try:
+        b = SerialBackend(f"socket://127.0.0.1:{port}", connect_timeout=2.0)
+        b.read(0.5)  # the first line
+        time.sleep(0.4)  # the whole burst is in the socket buffer now
+        b._drain()  # one poll
+        assert b.read(0.0) == pytest.approx(3.0)  # the newest of the burst, at once
+        b.close()
+    finally:
+        th.join(3)
+        srv.close()

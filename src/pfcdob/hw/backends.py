@@ -636,6 +636,8 @@ sample period (free-running, or once per C line) and applies each C/S line at
 once; it should also apply the safe command by itself when no C line arrives
 for a few sample periods (its own watchdog).
 """
+#: bytes asked of the port per poll (all that is there, up to this)
+_READ_CHUNK = 4096
 _MAX_LINE = 64
 
 
@@ -738,9 +740,11 @@ class SerialBackend:
                                ) from None
 
     def _drain(self) -> None:
+        """Parse every whole line that has arrived (non-blocking)."""
         try:
-            n = self.dev.in_waiting
-            data = self.dev.read(n) if n else b""
+            # read what is there (timeout 0: never waits); not just in_waiting bytes, which
+            # on socket:// URLs is 0 or 1 and would drain one byte per poll
+            data = self.dev.read(max(self.dev.in_waiting, _READ_CHUNK))
         except (self._serial_mod.SerialException, OSError) as exc:
             raise BackendError(f"serial read failed (disconnected?): {exc}") from None
         if not data:
