@@ -491,7 +491,7 @@ def test_step_takes_any_real_and_refuses_absurd_values_unchanged():
     with pytest.raises(ValueError, match="beyond any physical value"):
         a.step(2.0, 1e300)
     assert a.step(2.0, 0.3) == b.step(2.0, 0.3)  # the refused sample left no trace
-    with pytest.raises(TypeError, match="real numbers"):
+    with pytest.raises(TypeError, match="setpoint must be a real number"):
         a.step(True, 0.0)
 
 

@@ -177,7 +177,69 @@ def strict_amplitude() -> str:
             f"instead of about {nominal_model(0.002)[0]:.0f}).\n")
 
 
+@functools.cache
+def _reproduce() -> dict:
+    """metrics.json of the default ``pfcdob reproduce`` (no figures)."""
+    import tempfile
+
+    from pfcdob.paper.config import ExperimentConfig
+    from pfcdob.paper.experiments import run_reproduce
+
+    with tempfile.TemporaryDirectory() as d:
+        return run_reproduce(ExperimentConfig(), d, figures=False).metrics
+
+
+def finger_o3() -> str:
+    """docs/finger.md: the O3 bullet, from the reproduction's O3 readings."""
+    o3 = _reproduce()["o3"]
+    rows = o3["tclrt"]
+    tcs = sorted(rows, key=float)
+    osc = [tc for tc in tcs if any(r["oscillatory"] for r in rows[tc])]
+    ripple = max(r["ripple"] for tc in tcs for r in rows[tc]) / o3["noise_std"]
+    std = {tc: float(np.mean([r["input_std"] for r in rows[tc]])) for tc in tcs}
+    held = ("holds in neither reading" if not (o3["deterministic"] or o3["noise"]) else
+            "holds in the " + " and ".join(k for k in ("deterministic", "noise") if o3[k])
+            + " reading")
+    return (f"- **O3 {held}.** "
+            + (f"No step is oscillatory at any T_CLRT down to {float(tcs[0]):g} s"
+               if not osc else f"Steps oscillate at T_CLRT {', '.join(osc)} s")
+            + f", and the force ripple stays within {ripple:.1f}x the sensor noise: the "
+            f"input's standard deviation grows as T_CLRT falls (about "
+            f"{std[tcs[0]] / std[tcs[-1]]:.1f}x from {float(tcs[-1]):g} to {float(tcs[0]):g} "
+            "s), but the balloon's fill time filters it before it reaches the force. The "
+            "report shows both readings.\n")
+
+
+def finger_dob() -> str:
+    """docs/finger.md: the PFC+DOB bullet, from the reproduction's metrics."""
+    m = _reproduce()
+    st = m["step"]
+    ov = {c: [st[k][c]["overshoot_pct"] for k in st] for c in ("pfc", "pfc_dob")}
+    settle = {c: [st[k][c]["settling_time"] for k in st] for c in ("pfc", "pfc_dob")}
+    every = all(v is not None and math.isfinite(v) for v in settle["pfc_dob"])
+    sooner = np.mean(settle["pfc_dob"]) < np.mean(settle["pfc"]) if every else False
+    sin = m["sinusoid"]["pfc_dob"]["max_error"] / m["sinusoid"]["pfc"]["max_error"]
+    ref = float(m["step_references"][m["prediction_experiment"].split("_")[-1]]) \
+        if m.get("prediction_experiment") else 2.0
+    o2 = {c: 100 * abs(m["prediction"][c]["model_output_final_error"]) / ref
+          for c in ("pfc", "pfc_dob")}
+    return (
+        "- **PFC+DOB (a prediction, measured, not tuned).** With the paper's Q (60 rad/s) "
+        f"PFC+DOB {'settles on every step' if every else 'does not settle on every step'}"
+        + (", sooner than PFC alone" if sooner else "")
+        + f" (mean {np.mean(settle['pfc_dob']):.2f} s against {np.mean(settle['pfc']):.2f} "
+        f"s; the paper's 0.7 s): it overshoots more ({min(ov['pfc_dob']):.0f}-"
+        f"{max(ov['pfc_dob']):.0f} % against {min(ov['pfc']):.0f}-{max(ov['pfc']):.0f} %), "
+        f"and the ±5 % band waits for the overshoot to decay. Its sinusoid error is "
+        f"{100 * sin:.0f} % of PFC's (the paper: \"over 40 %\" less), and its model output "
+        f"coincides with the measurement (O2's error falls from {o2['pfc']:.1f} % to "
+        f"{o2['pfc_dob']:.2f} % of the step). The report gives every number beside the "
+        "paper's, and the fraction of a population of 1000 fingers about the experiment "
+        "plant on which the DOB helps.\n")
+
+
 GENERATORS: dict[str, Callable[[], str]] = {
+    "finger_o3": finger_o3, "finger_dob": finger_dob,
     "dob_amplifies": dob_amplifies, "identification_transient": identification_transient,
     "identification_residuals": identification_residuals, "strict_amplitude": strict_amplitude,"tune_readme": tune_readme, "tune_doc": tune_doc,
                                             "finger_table": finger_table}

@@ -50,23 +50,32 @@ def check_sample(setpoint: Any, y: Any) -> tuple[float, float]:
     ValueError
         If either is nan or infinite, or larger in magnitude than :data:`MAX_SIGNAL`.
     """
-    try:
-        sp, yy = float(setpoint), float(y)
-    except (TypeError, ValueError):
-        bad = "setpoint" if not isinstance(setpoint, numbers.Real) else "measurement y"
-        raise TypeError(f"{bad} must be a real number, got setpoint={setpoint!r}, "
-                        f"y={y!r}") from None
-    if isinstance(setpoint, bool | str) or isinstance(y, bool | str):
-        raise TypeError(f"setpoint and y must be real numbers, got setpoint={setpoint!r}, "
-                        f"y={y!r}")
+    if type(setpoint) is float and type(y) is float:  # the common case, fast
+        sp, yy = setpoint, y
+    else:
+        sp, yy = _reals(setpoint, y)
+    if -MAX_SIGNAL <= sp <= MAX_SIGNAL and -MAX_SIGNAL <= yy <= MAX_SIGNAL:
+        return sp, yy  # (nan fails the comparisons)
     if not (math.isfinite(yy) and math.isfinite(sp)):
         what = "measurement y" if not math.isfinite(yy) else "setpoint"
         raise ValueError(f"non-finite {what}: setpoint={setpoint!r}, y={y!r}")
-    if abs(yy) > MAX_SIGNAL or abs(sp) > MAX_SIGNAL:
-        what = "measurement y" if abs(yy) > MAX_SIGNAL else "setpoint"
-        raise ValueError(f"{what} beyond any physical value (|value| > {MAX_SIGNAL:g}): "
-                         f"setpoint={setpoint!r}, y={y!r}; refused, the state is unchanged")
-    return sp, yy
+    what = "measurement y" if abs(yy) > MAX_SIGNAL else "setpoint"
+    raise ValueError(f"{what} beyond any physical value (|value| > {MAX_SIGNAL:g}): "
+                     f"setpoint={setpoint!r}, y={y!r}; refused, the state is unchanged")
+
+
+def _reals(setpoint: Any, y: Any) -> tuple[float, float]:
+    """Any real (int, numpy scalar, Decimal, Fraction) as float; TypeError otherwise."""
+    for name, v in (("setpoint", setpoint), ("measurement y", y)):
+        if isinstance(v, bool) or not isinstance(v, numbers.Real | np.generic):
+            try:  # a real the numbers ABCs do not know (a numpy 0-d array, say) is fine
+                if isinstance(v, bool | str | bytes):
+                    raise TypeError
+                float(v)
+            except (TypeError, ValueError):
+                raise TypeError(f"{name} must be a real number, got setpoint={setpoint!r}, "
+                                f"y={y!r}") from None
+    return float(setpoint), float(y)
 
 
 def check_preview(preview: Sequence[float]) -> np.ndarray:
