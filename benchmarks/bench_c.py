@@ -1,7 +1,8 @@
 """Per-step cost of the exported C controller beside ``PFCDOB.step``, in one process.
 
-Exports the reproduction's design (FOPDT K 38, T 0.42 s, L 44 ms; T_CLRT 0.1 s;
-DOB at 60 rad/s; the virtual finger's input limits), compiles it on the host
+Exports the reproduction's design (the FOPDT the virtual finger's step test
+identifies, ``pfcdob.sweep.nominal_model``; T_CLRT 0.1 s; DOB at 60 rad/s; the
+virtual finger's input limits), compiles it on the host
 with the checked flags (``-std=c99 -O2 ...``), and times a tight loop of
 ``pfcdob_step`` in C (one ctypes call runs all the steps) against
 ``PFCDOB.step`` called from Python on the same measurements, the two
@@ -29,9 +30,16 @@ from pfcdob.hw import c_export as ce
 TS = 0.002
 
 
+def model() -> pfcdob.FOPDT:
+    """The model the reproduction identifies on the virtual finger."""
+    from pfcdob.sweep import nominal_model
+
+    return pfcdob.FOPDT(*nominal_model(TS)).rounded(TS)
+
+
 def design(dob: bool = True) -> pfcdob.PFCDOB:
     f = pfcdob.BalloonFinger()
-    return pfcdob.PFCDOB(pfcdob.FOPDT(38.0, 0.42, 0.044).rounded(TS), TS, 0.1,
+    return pfcdob.PFCDOB(model(), TS, 0.1,
                          cutoff_hz=60.0 / (2.0 * math.pi), dob=dob, u_min=f.u_min,
                          u_max=f.u_max)
 
@@ -80,8 +88,10 @@ def main() -> None:
                 py, c = interleaved(ctl, h, ys_list, args.steps, args.repeats)
                 flops = ce.render_c(ctl, single_precision=single).flops
                 rows.append((f"{label}, C {real}", c, py, flops, out))
-        print("design: FOPDT K=38, T=0.42 s, L=0.044 s (22 samples); T_CLRT 0.1 s; "
-              "DOB 60 rad/s; finger input limits")
+        m = model()
+        print(f"design: FOPDT K={m.gain:.4g}, T={m.time_constant:.4g} s, L={m.delay:.4g} s "
+              f"({m.delay_samples(TS)} samples); T_CLRT 0.1 s; DOB 60 rad/s; finger input "
+              "limits")
         print(f"{'controller':22s} {'C ns/step':>10s} {'PFCDOB.step ns':>15s} {'x cheaper':>10s} "
               f"{'flops':>6s} {'Gflop/s':>8s}")
         for name, c, py, flops, _ in rows:

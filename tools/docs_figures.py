@@ -238,20 +238,72 @@ def finger_dob() -> str:
         "plant on which the DOB helps.\n")
 
 
+class Unavailable(Exception):
+    """A block whose tool is not installed here (it is left as it is, and said so)."""
+
+
+def embedded_sizes() -> str:
+    """docs/embedded.md: flash, RAM and stack on a Cortex-M4F of the reproduction's design."""
+    import shutil
+    import tempfile
+
+    from pfcdob.finger import BalloonFinger
+    from pfcdob.hw import c_export as ce
+    from pfcdob.models import FOPDT
+    from pfcdob.pfc_dob import PFCDOB
+    from pfcdob.sweep import nominal_model
+
+    if not (shutil.which("arm-none-eabi-gcc") and shutil.which("arm-none-eabi-size")):
+        raise Unavailable("arm-none-eabi-gcc (Debian: gcc-arm-none-eabi)")
+    f = BalloonFinger()
+    m = FOPDT(*nominal_model(0.002)).rounded(0.002)
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        for label, dob, single in (("PFC+DOB, float", True, True), ("PFC, float", False, True),
+                                   ("PFC+DOB, double", True, False)):
+            ctl = PFCDOB(m, 0.002, 0.1, cutoff_hz=60.0 / (2.0 * math.pi), dob=dob,
+                         u_min=f.u_min, u_max=f.u_max)
+            out = Path(d) / label.replace(", ", "_").replace("+", "")
+            ce.export_c(ctl, out, single_precision=single, date="2026-01-01")
+            sz = ce.target_size(out, out / "size")
+            flash = f"{sz['text']} B" + ("" if single else
+                                         " + about 2 KB of libgcc's software double")
+            rows.append(f"| {label} | {flash} | {sz['state']} B | {sz['stack']} B |")
+    return (f"Size on a Cortex-M4F (`arm-none-eabi-size`, `-O2`, the reproduction's design: "
+            f"FOPDT with a {m.delay_samples(0.002)}-sample delay, DOB at 60 rad/s, input "
+            "limits; `python benchmarks/bench_c.py` prints the same):\n\n"
+            "| export | flash (code + constants) | RAM (`struct pfcdob_state`) | stack of the "
+            "step |\n|---|---|---|---|\n" + "\n".join(rows) + "\n")
+
+
 GENERATORS: dict[str, Callable[[], str]] = {
-    "finger_o3": finger_o3, "finger_dob": finger_dob,
-    "dob_amplifies": dob_amplifies, "identification_transient": identification_transient,
-    "identification_residuals": identification_residuals, "strict_amplitude": strict_amplitude,"tune_readme": tune_readme, "tune_doc": tune_doc,
-                                            "finger_table": finger_table}
+    "embedded_sizes": embedded_sizes,
+    "finger_o3": finger_o3,
+    "finger_dob": finger_dob,
+    "dob_amplifies": dob_amplifies,
+    "identification_transient": identification_transient,
+    "identification_residuals": identification_residuals,
+    "strict_amplitude": strict_amplitude,
+    "tune_readme": tune_readme,
+    "tune_doc": tune_doc,
+    "finger_table": finger_table,
+}
+
+
+SKIPPED: list[str] = []
 
 
 def render(text: str) -> str:
-    """``text`` with every figures block regenerated."""
+    """``text`` with every figures block regenerated (blocks whose tool is missing kept)."""
     def fill(m: re.Match[str]) -> str:
         name = m.group(2)
         if name not in GENERATORS:
             raise SystemExit(f"unknown figures block {name!r}")
-        return m.group(1) + GENERATORS[name]() + m.group(4)
+        try:
+            return m.group(1) + GENERATORS[name]() + m.group(4)
+        except Unavailable as exc:
+            SKIPPED.append(f"{name} (needs {exc})")
+            return m.group(0)
 
     return BLOCK.sub(fill, text)
 
@@ -275,6 +327,8 @@ def main() -> int:
         print(f"stale figures in {', '.join(stale)}: run tools/docs_figures.py", file=sys.stderr)
         return 1
     print(("stale: " if args.check else "updated: ") + (", ".join(stale) or "none"))
+    if SKIPPED:
+        print("not generated here: " + ", ".join(SKIPPED), file=sys.stderr)
     return 0
 
 

@@ -1,7 +1,7 @@
 """Compile every numba kernel once, into the on-disk cache: ``python -m pfcdob._warmup``.
 
 The kernels compile at their first call and are cached (``cache=True``); the
-first run on a fresh install would otherwise pay for it (about 10 s on a
+first run on a fresh install would otherwise pay for it (about 14 s on a
 2-core machine). ``make venv`` (and so ``make demo`` and ``make test``) runs
 this right after installing, so that the first ``pfcdob reproduce`` is as fast
 as the second. It calls each kernel with the argument types the package uses.

@@ -8,9 +8,8 @@ compiled (numba, cached) loop. Scenarios are stepped together in blocks of
 :data:`BLOCK`: per sample, the controller kernel runs for each scenario of the
 block, then the finger kernel for the whole block, structure-of-arrays (its
 loops over the block's fingers vectorise); blocks run in parallel over the
-machine's cores (a thread per core over the compiled block, which releases
-the GIL). Given the same controllers, fingers and seeds, :func:`run_batch`
-reproduces :func:`pfcdob.simulate` sample for sample
+machine's cores (``numba.prange``). Given the same controllers, fingers and
+seeds, :func:`run_batch` reproduces :func:`pfcdob.simulate` sample for sample
 (tests check agreement to 1e-12). numba's on-disk cache of this module does
 not notice changes to the kernels it inlines: after editing ``_kernels.py`` or
 ``_finger_kernel.py``, delete the cache (``find src -name '*.nb[ic]' -delete``).
@@ -145,7 +144,7 @@ def _settling(last_outside, k0, k1, ts):
     return (last_outside + 1) * ts - k0 * ts
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _block(a, b, CS, CP, FP, UI, Z, ref, H, win, out, YR, UR, DR, PR, record):
     """Closed loops ``a..b-1`` stepped together; metrics into ``out``, traces if ``record``."""
     m = b - a
@@ -303,22 +302,18 @@ def _block(a, b, CS, CP, FP, UI, Z, ref, H, win, out, YR, UR, DR, PR, record):
         o[M_PRED] = math.sqrt(acc[5, i] / (n - dd[i])) if n > dd[i] else nan
 
 
-def _run_blocks(args: tuple[Any, ...], starts: np.ndarray, parallel: bool) -> None:
-    """Every block through the compiled :func:`_block`, on a thread per core when ``parallel``.
+@numba.njit(cache=True, parallel=True)
+def _run_parallel(CS, CP, FP, UI, Z, ref, H, win, out, YR, UR, DR, PR, record, starts):
+    for q in numba.prange(starts.shape[0] - 1):
+        _block(starts[q], starts[q + 1], CS, CP, FP, UI, Z, ref, H, win, out, YR, UR, DR, PR,
+               record)
 
-    ``_block`` releases the GIL (``nogil``), so the threads run on all cores; the
-    blocks write disjoint rows. (One compiled function: a ``prange`` loop around
-    it would cost seconds more to compile at the first run, for the same speed.)
-    """
-    bounds = [(int(starts[q]), int(starts[q + 1])) for q in range(len(starts) - 1)]
-    threads = min(len(bounds), max(1, numba.config.NUMBA_NUM_THREADS)) if parallel else 1
-    if threads <= 1:
-        for a, b in bounds:
-            _block(a, b, *args)
-        return
-    with ThreadPoolExecutor(threads) as ex:
-        for f in [ex.submit(_block, a, b, *args) for a, b in bounds]:
-            f.result()
+
+@numba.njit(cache=True)
+def _run_serial(CS, CP, FP, UI, Z, ref, H, win, out, YR, UR, DR, PR, record, starts):
+    for q in range(starts.shape[0] - 1):
+        _block(starts[q], starts[q + 1], CS, CP, FP, UI, Z, ref, H, win, out, YR, UR, DR, PR,
+               record)
 
 
 def _block_starts(FP: np.ndarray, block: int) -> np.ndarray:
@@ -743,7 +738,7 @@ def run_vectors(CS: np.ndarray, CP: np.ndarray, FP: np.ndarray, UI: np.ndarray,
     record : bool
         Also return the traces.
     parallel : bool
-        Run blocks in parallel over the cores (a thread each; the block releases the GIL).
+        Run blocks in parallel over the cores (``numba.prange``).
     block : int
         Scenarios stepped together at most (structure-of-arrays); a block also
         ends where the finger's ``n_sub`` changes.
@@ -775,10 +770,11 @@ def run_vectors(CS: np.ndarray, CP: np.ndarray, FP: np.ndarray, UI: np.ndarray,
         PR = np.full((N, n), np.nan)
     else:
         YR = UR = DR = PR = np.zeros((1, 1))
-    args = (np.ascontiguousarray(CS), np.ascontiguousarray(CP), np.ascontiguousarray(FP),
-            np.ascontiguousarray(UI, dtype=float), np.ascontiguousarray(Z),
-            np.ascontiguousarray(ref, dtype=float), H, win, out, YR, UR, DR, PR, record)
-    _run_blocks(args, _block_starts(FP, block), parallel)
+    fn = _run_parallel if parallel else _run_serial
+    fn(np.ascontiguousarray(CS), np.ascontiguousarray(CP), np.ascontiguousarray(FP),
+       np.ascontiguousarray(UI, dtype=float), np.ascontiguousarray(Z),
+       np.ascontiguousarray(ref, dtype=float), H, win, out, YR, UR, DR, PR, record,
+       _block_starts(FP, block))
     return out, ((YR, UR, DR, PR) if record else None)
 
 
@@ -822,7 +818,7 @@ def run_batch(
     record : bool
         Keep full traces (memory N x n x 4 floats).
     parallel : bool
-        Spread scenarios over the cores (threads; the compiled block releases the GIL).
+        Spread scenarios over the cores (``numba.prange``).
     chunk : int
         Scenarios per call of the engine (bounds the noise memory).
     progress : callable, optional
