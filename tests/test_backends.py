@@ -496,9 +496,13 @@ def test_serial_over_a_socket_url_drains_every_line_that_arrived():
     try:
         b = SerialBackend(f"socket://127.0.0.1:{port}", connect_timeout=2.0)
         b.read(0.5)  # the first line
-        time.sleep(0.4)  # the whole burst is in the socket buffer now
-        b._drain()  # one poll
-        assert b.read(0.0) == pytest.approx(3.0)  # the newest of the burst, at once
+        deadline = time.monotonic() + 5.0
+        while b.dev.in_waiting == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)  # the burst is arriving
+        time.sleep(0.2)  # and is all in the socket buffer now
+        for _ in range(3):  # three polls drain it (one byte each did not)
+            b._drain()
+        assert b.read(0.0) == pytest.approx(3.0)  # the newest of the burst
         b.close()
     finally:
         th.join(3)

@@ -221,7 +221,7 @@ BASE = dumps_model(pfcdob.FOPDT(30.0, 0.15, 0.02))
         (lambda s: s.replace("gain = 30.0\n", ""), "model.gain: missing"),
         (lambda s: s.replace("delay = 0.02", "delay = -1.0"), "model.delay"),
         (lambda s: s.replace('type = "FOPDT"', 'type = "SOPDT"'), "model.type"),
-        (lambda s: s.replace("[model]", "[modle]"), "model: missing"),
+        (lambda s: s.replace("[model]", "[modle]"), "modle: unknown field"),  # the typo named
         (lambda s: s.replace('format = "pfcdob-model"', 'format = "other"'), "format"),
         (lambda s: s.replace("version = 1", "version = 9"), "version"),
         (lambda s: s + "\n[model.extra]\nx = 1\n", "model.extra"),

@@ -456,7 +456,7 @@ def test_main_maps_oserror_to_one_line(capsys, monkeypatch):
     (["identify", "--virtual", "--duration", "1e9"], "samples per run"),
     (["identify", "--virtual", "--ts", "1e-9"], "samples per run"),
     (["simulate", "--delay", "1e7"], "delay line's memory budget"),
-    (["run", "--ts", "1e-6", "--duration", "1"], "below 0.0001 s"),
+    (["run", "--ts", "1e-6", "--duration", "1"], "cannot be paced below 0.0001 s"),
     (["run", "--reference", "1e6", "--duration", "1"], "outside the valid measurement range"),
     (["run", "--reference", "sin:2:100:1", "--duration", "1"], "outside the valid"),
     (["sweep", "--seed", "-1", "--scenarios", "2"], "--seed must be an integer >= 0"),
@@ -514,3 +514,42 @@ def test_identify_warns_when_the_time_column_looks_like_ms(tmp_path, capsys):
     assert main(["identify", "--virtual"]) == 0
     cap = capsys.readouterr()
     assert "time unit" not in cap.out + cap.err
+
+
+def test_errors_name_the_argument_or_the_data_at_fault(tmp_path, capsys):
+    t = np.arange(1500) * 0.002
+    path = tmp_path / "huge.csv"
+    path.write_text("t,u,y\n" + "".join(
+        f"{float(a)!r},{float(b)!r},{float(c)!r}\n" for a, b, c in
+        zip(t, np.where(t >= 0.5, 0.05, 0.0), 1e200 * np.minimum(t, 1.0), strict=True)))
+    line = one_line_error(capsys, ["identify", str(path)])
+    assert "column 'y' has values up to 1e+200" in line and "--u-min" not in line
+    assert "--disturbance must be a finite number" in one_line_error(
+        capsys, ["simulate", "--disturbance", "nan"])
+    assert "--u-min must be a finite number" in one_line_error(
+        capsys, ["identify", "--virtual", "--u-min", "nan"])
+
+
+def test_an_interrupt_python_cannot_raise_is_delivered_again_quietly(capsys, monkeypatch):
+    """A KeyboardInterrupt in a finalizer is 'unraisable': no traceback, the run still stops."""
+    import pfcdob.cli as cli
+
+    class Finalized:
+        def __del__(self):
+            raise KeyboardInterrupt
+
+    def command(args):
+        Finalized()  # finalized at once, where the interrupt cannot propagate
+        for _ in range(200):
+            time.sleep(0.01)
+        return 0
+
+    real = cli.build_parser
+
+    def build():
+        p = real()
+        p._subparsers._group_actions[0].choices["simulate"].set_defaults(func=command)
+        return p
+
+    monkeypatch.setattr(cli, "build_parser", build)
+    assert one_line_error(capsys, ["simulate"], status=130) == "pfcdob simulate: interrupted"

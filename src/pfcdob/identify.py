@@ -1005,12 +1005,6 @@ def _design_findings(tj: np.ndarray, t_end: float, T: float, L: float, amplitude
             f"record too short: {where}, less than {SETTLE_TIME_CONSTANTS:g} T + L = "
             f"{need:.3g} s (T = {T:.3g} s, L = {L:.3g} s): the final level is extrapolated"
         )
-        if T > stretch[i_long]:
-            out.append(
-                f"time unit: the time constant T = {T:.3g} s is longer than the whole "
-                f"response recorded ({stretch[i_long]:.3g} s): is the time column in seconds "
-                "(not ms)?"
-            )
     return out
 
 

@@ -234,22 +234,46 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 class _InterruptFlag:
-    """Record SIGINT (then raise KeyboardInterrupt as usual) while :func:`main` runs."""
+    """Record SIGINT (then raise KeyboardInterrupt as usual) while :func:`main` runs.
+
+    A KeyboardInterrupt that lands where Python cannot raise it (a finalizer run
+    by the garbage collector in the middle of an import, say) would be printed as
+    "Exception ignored" with a traceback, and lost: the hook keeps it quiet and
+    delivers the interrupt to the main thread again, where it can be raised.
+    """
 
     def __init__(self) -> None:
         self.received = False
         self._old: Any = None
+        self._old_hook: Any = None
         if threading.current_thread() is threading.main_thread():
             self._old = signal.signal(signal.SIGINT, self._handler)
+            self._old_hook = sys.unraisablehook
+            sys.unraisablehook = self._unraisable
 
     def _handler(self, signum: int, frame: Any) -> None:
         self.received = True
         raise KeyboardInterrupt
 
+    def _unraisable(self, info: Any) -> None:
+        if isinstance(info.exc_value, KeyboardInterrupt):
+            import _thread
+
+            # from another thread, so that it is raised at the main thread's next step,
+            # not here (where it would be unraisable again)
+            timer = threading.Timer(0.01, _thread.interrupt_main)
+            timer.daemon = True
+            timer.start()
+            return
+        (self._old_hook or sys.__unraisablehook__)(info)
+
     def restore(self) -> None:
         if self._old is not None:
             signal.signal(signal.SIGINT, self._old)
             self._old = None
+        if self._old_hook is not None:
+            sys.unraisablehook = self._old_hook
+            self._old_hook = None
 
 
 if __name__ == "__main__":  # pragma: no cover

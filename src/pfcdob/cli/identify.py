@@ -261,16 +261,24 @@ def _fit(args: argparse.Namespace, t: np.ndarray, u: np.ndarray, y: np.ndarray,
     """Check the limits and fit; every failure becomes a one-line :class:`CLIError`."""
     y_limits = (args.y_min, args.y_max)
     for (lo, hi), what in ((u_limits, "u"), (y_limits, "y")):
+        for v, end in ((lo, "min"), (hi, "max")):
+            if v is not None and not np.isfinite(v):
+                raise CLIError(f"--{what}-{end} must be a finite number, got {v!r}")
         if lo is not None and hi is not None and not lo < hi:
             raise CLIError(f"--{what}-min ({lo:g}) must be below --{what}-max ({hi:g})")
     where = "" if args.virtual else f"{args.data}: "
+    for name, v in (("t", t), ("u", u), ("y", y)):
+        big = float(np.max(np.abs(v))) if len(v) else 0.0
+        if big > 1e100:
+            raise CLIError(f"{where}column {name!r} has values up to {big:.3g}: beyond any "
+                           "physical value")
     try:
         return fit_fopdt(t, u, y, loss=args.loss, u_limits=u_limits, y_limits=y_limits,
                          strict=args.strict)
     except IdentificationError as exc:
         raise CLIError(f"{where}{exc}") from None
-    except ValueError as exc:  # a NaN limit
-        raise CLIError(f"--u-min/--u-max/--y-min/--y-max: {exc}") from None
+    except ValueError as exc:  # the data: the limits were checked above
+        raise CLIError(f"{where or 'the step test: '}cannot fit the data: {exc}") from None
 
 
 def _save_plot(fit: FitResult, path: str) -> None:

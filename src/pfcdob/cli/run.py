@@ -236,8 +236,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.ts) and args.ts > 0):
         raise CLIError(f"--ts must be > 0, got {args.ts!r}")
     if args.ts < MIN_TS and not args.force:  # before any step test at that rate
-        raise CLIError(f"--ts {args.ts:g} s is below {MIN_TS:g} s, faster than a Python loop "
-                       "can be paced (use --force to try anyway)")
+        raise CLIError(f"--ts {args.ts:g} s is below what this machine can do: a Python loop "
+                       f"cannot be paced below {MIN_TS:g} s (use --force to try anyway)")
     reference = parse_reference(args.reference)
     _check_reference_range(args, reference)
     log = Path(args.log) if args.log else Path(time.strftime("run-%Y%m%d-%H%M%S.csv"))

@@ -37,6 +37,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import pfcdob
 
+    for name in ("gain", "time_constant", "delay", "true_gain_factor", "disturbance",
+                 "setpoint", "tclrt", "cutoff_hz", "ts", "duration"):
+        v = getattr(args, name, None)
+        if v is not None and not math.isfinite(v):
+            raise CLIError(f"--{name.replace('_', '-')} must be a finite number, got {v!r}")
+
     try:
         nominal = pfcdob.FOPDT(args.gain, args.time_constant, args.delay)
         true = pfcdob.FOPDT(args.gain * args.true_gain_factor, args.time_constant, args.delay)
