@@ -17,6 +17,7 @@ import argparse
 import functools
 import math
 import re
+import shutil
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -242,6 +243,17 @@ class Unavailable(Exception):
     """A block whose tool is not installed here (it is left as it is, and said so)."""
 
 
+def _arm_version() -> str:
+    import subprocess
+
+    return subprocess.run(["arm-none-eabi-gcc", "-dumpversion"], capture_output=True,
+                          text=True, check=True).stdout.strip()
+
+
+#: blocks whose figures depend on a tool's version: checked only with the version they name
+VERSIONED = {"embedded_sizes": lambda: f"arm-none-eabi-gcc {_arm_version()},"}
+
+
 def embedded_sizes() -> str:
     """docs/embedded.md: flash, RAM and stack on a Cortex-M4F of the reproduction's design."""
     import shutil
@@ -255,6 +267,7 @@ def embedded_sizes() -> str:
 
     if not (shutil.which("arm-none-eabi-gcc") and shutil.which("arm-none-eabi-size")):
         raise Unavailable("arm-none-eabi-gcc (Debian: gcc-arm-none-eabi)")
+    version = _arm_version()
     f = BalloonFinger()
     m = FOPDT(*nominal_model(0.002)).rounded(0.002)
     rows = []
@@ -269,7 +282,8 @@ def embedded_sizes() -> str:
             flash = f"{sz['text']} B" + ("" if single else
                                          " + about 2 KB of libgcc's software double")
             rows.append(f"| {label} | {flash} | {sz['state']} B | {sz['stack']} B |")
-    return (f"Size on a Cortex-M4F (`arm-none-eabi-size`, `-O2`, the reproduction's design: "
+    return (f"Size on a Cortex-M4F (arm-none-eabi-gcc {version}, `-O2`, `arm-none-eabi-size`; "
+            "the reproduction's design: "
             f"FOPDT with a {m.delay_samples(0.002)}-sample delay, DOB at 60 rad/s, input "
             "limits; `python benchmarks/bench_c.py` prints the same):\n\n"
             "| export | flash (code + constants) | RAM (`struct pfcdob_state`) | stack of the "
@@ -293,13 +307,19 @@ GENERATORS: dict[str, Callable[[], str]] = {
 SKIPPED: list[str] = []
 
 
-def render(text: str) -> str:
-    """``text`` with every figures block regenerated (blocks whose tool is missing kept)."""
+def render(text: str, check: bool = False) -> str:
+    """``text`` with every figures block regenerated (blocks whose tool is missing kept;
+    with ``check``, also versioned blocks written with another version of their tool)."""
     def fill(m: re.Match[str]) -> str:
         name = m.group(2)
         if name not in GENERATORS:
             raise SystemExit(f"unknown figures block {name!r}")
         try:
+            if check and name in VERSIONED:
+                if not shutil.which("arm-none-eabi-gcc"):
+                    raise Unavailable("arm-none-eabi-gcc (Debian: gcc-arm-none-eabi)")
+                if VERSIONED[name]() not in m.group(3):
+                    raise Unavailable(f"{VERSIONED[name]().rstrip(',')} (written with another)")
             return m.group(1) + GENERATORS[name]() + m.group(4)
         except Unavailable as exc:
             SKIPPED.append(f"{name} (needs {exc})")
@@ -318,7 +338,7 @@ def main() -> int:
         text = path.read_text(encoding="utf-8")
         if not BLOCK.search(text):
             continue
-        new = render(text)
+        new = render(text, check=args.check)
         if new != text:
             stale.append(rel)
             if not args.check:
