@@ -145,7 +145,7 @@ def test_a_staged_directory_replaces_only_its_own_results(tmp_path):
             raise KeyboardInterrupt
     assert json.loads((out / "metrics.json").read_text()) == {"second": 1}
     assert json.loads(Path(f"{out}.interrupted", "metrics.json").read_text()) == {"third": 1}
-    assert not [p for p in tmp_path.iterdir() if ".staging-" in p.name]
+    assert not [p for p in (*tmp_path.iterdir(), *out.iterdir()) if ".staging-" in p.name]
 
 
 def test_concurrent_staged_commits_leave_one_whole_result(tmp_path):
@@ -180,3 +180,62 @@ def test_reproduce_refuses_a_reused_out_without_overwrite(tmp_path, capsys):
     assert main([*args, "--seed", "5", "--references", "2", "--overwrite"]) == 0
     runs = sorted(p.name for p in (out / "runs").glob("step_*.csv"))
     assert runs and all(n.startswith("step_2") for n in runs)  # no stale step_1 runs
+
+
+def test_a_commit_that_cannot_finish_does_not_start(tmp_path):
+    """Something in the way (a user's folder where a result file goes, a user's file where a
+    results folder goes): refused before anything is moved or removed."""
+    out = tmp_path / "out"
+    with staged_output(out) as stage:
+        (stage / "old.json").write_text("old")
+    (out / "report.html").mkdir()  # the user's folder, named like a result
+    with pytest.raises(OutputExists, match=r"report\.html is a folder"):
+        with staged_output(out, overwrite=True) as stage:
+            (stage / "report.html").write_text("new")
+    assert (out / "old.json").read_text() == "old" and (out / "report.html").is_dir()
+    (out / "runs").write_text("a user's file")
+    with pytest.raises(OutputExists, match="runs is a file"):
+        with staged_output(out, overwrite=True) as stage:
+            (stage / "runs").mkdir()
+            (stage / "runs" / "a.csv").write_text("a")
+    assert (out / "old.json").read_text() == "old" and (out / "runs").read_text()
+
+
+def test_a_foreign_manifest_cannot_reach_outside_the_directory(tmp_path):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / ".pfcdob-manifest.json").write_text(json.dumps(
+        {"files": [str(victim), "../victim.txt", "ok.txt"]}))
+    (out / "ok.txt").write_text("old result")
+    with staged_output(out, overwrite=True) as stage:
+        (stage / "new.txt").write_text("new")
+    assert victim.read_text() == "keep" and not (out / "ok.txt").exists()
+
+
+def test_out_dot_and_a_symlinked_out(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(KeyboardInterrupt):
+        with staged_output(".") as stage:
+            (stage / "a.txt").write_text("half")
+            raise KeyboardInterrupt
+    assert Path(f"{tmp_path}.interrupted", "a.txt").read_text() == "half"
+    real = tmp_path / "real"
+    real.mkdir()
+    link = tmp_path / "link"
+    link.symlink_to(real)
+    with staged_output(link) as stage:
+        (stage / "r.txt").write_text("r")
+    assert link.is_symlink() and (real / "r.txt").read_text() == "r"
+
+
+def test_declared_outputs_the_run_did_not_write_are_removed(tmp_path):
+    """A tune that verified nothing leaves no design.toml behind, even one pfcdob's
+    manifest does not list (written by hand, or by an older version)."""
+    out = tmp_path / "tuned"
+    out.mkdir()
+    (out / "design.toml").write_text("an old design")
+    with staged_output(out, overwrite=True, names=("design.toml", "tune.json")) as stage:
+        (stage / "tune.json").write_text("{}")
+    assert not (out / "design.toml").exists() and (out / "tune.json").exists()

@@ -167,6 +167,7 @@ def test_failed_chunk_is_reported_not_dropped(dask_client, monkeypatch):
 
 @pytest.mark.parametrize("delay", [2.0, 3.5])
 def test_ctrl_c_on_a_local_dask_sweep_is_one_line_and_130(tmp_path, delay):
+    import os
     import signal
     import subprocess
     import sys
@@ -177,11 +178,13 @@ def test_ctrl_c_on_a_local_dask_sweep_is_one_line_and_130(tmp_path, delay):
     script = Path(sys.executable).with_name("pfcdob")
     if not script.exists():  # pragma: no cover
         pytest.skip("no pfcdob console script next to the interpreter")
+    # its own process group, signalled as a terminal's Ctrl-C is: every process in it
     p = subprocess.Popen([sys.executable, str(script), "sweep", "--scenarios", "200000",
                           "--workers", "2", "--no-progress"], stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+                         stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                         start_new_session=True)
     time.sleep(delay)
-    p.send_signal(signal.SIGINT)
+    os.killpg(p.pid, signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     assert err.strip() == "pfcdob sweep: interrupted", err

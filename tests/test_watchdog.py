@@ -181,3 +181,12 @@ def test_the_runner_starts_bumpless_at_the_start_input():
         first[bumpless] = float(np.max(np.abs(res.result.u[:50] - u0)))
         assert (res.report["start"] is not None) == bumpless
     assert first[True] < 0.01 < first[False]
+
+
+def test_a_skipped_deadline_does_not_leave_an_old_sample_in_the_window():
+    """The pacer skips missed deadlines (k jumps): the slot's old sample must leave the sums."""
+    w = Watchdog(TS)
+    w.update(0, 5.0, 0.0, False)  # e^2 = 25 in slot 0
+    w.update(w.n, 0.0, 0.0, True)  # the same slot, a window later (k skipped ahead)
+    assert w.sum_e2 == pytest.approx(float(np.sum(w.e2))) == 0.0
+    assert w.n_held == int(np.sum(w.held)) == 1

@@ -19,14 +19,24 @@ import sys as _sys
 
 def _interrupted_at_start(signum: int, frame: object) -> None:
     """SIGINT before the ``pfcdob`` command's main() runs: nothing started, nothing to undo."""
+    try:
+        _sys.stdout.flush()
+    except Exception:  # a closed pipe: nothing more to say
+        pass
     _os.write(2, b"pfcdob: interrupted\n")
     _os._exit(130)
 
 
+def _is_the_command() -> bool:
+    """This process is the ``pfcdob`` console script itself (not a worker it spawned: a
+    spawned process inherits ``sys.argv``, but its interpreter's own command line differs)."""
+    argv = getattr(_sys, "orig_argv", _sys.argv)
+    return any(_os.path.basename(a).removesuffix(".exe") == "pfcdob" for a in argv[:2])
+
+
 # the command line tool (the console script named pfcdob): Ctrl-C during its imports is one
 # line and status 130, like Ctrl-C later (pfcdob.cli.main installs its own handler)
-if _sys.argv and _os.path.basename(_sys.argv[0]).removesuffix(".exe") == "pfcdob" \
-        and _signal.getsignal(_signal.SIGINT) is _signal.default_int_handler:
+if _is_the_command() and _signal.getsignal(_signal.SIGINT) is _signal.default_int_handler:
     try:
         _signal.signal(_signal.SIGINT, _interrupted_at_start)
     except ValueError:  # not the main thread

@@ -60,6 +60,16 @@ def dumps(obj: Any, **kwargs: Any) -> str:
 _fdopen = os.fdopen
 
 
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+#: the process's umask, read once at import (reading it sets it: not from threads later)
+_UMASK = _read_umask()
+
+
 def writable_target(path: str | Path) -> Path:
     """The file a write to ``path`` replaces: ``path``, or a symlink's final target.
 
@@ -109,9 +119,7 @@ def atomic_open(path: str | Path, mode: str = "w", **kwargs: Any) -> Iterator[IO
         try:
             mode_bits = stat.S_IMODE(target.stat().st_mode)  # keep an existing file's mode
         except FileNotFoundError:
-            umask = os.umask(0)
-            os.umask(umask)
-            mode_bits = 0o666 & ~umask
+            mode_bits = 0o666 & ~_UMASK
         os.fchmod(fd, mode_bits)
         with _fdopen(fd, mode, **kwargs) as fh:
             yield fh

@@ -66,15 +66,16 @@ def check_sample(setpoint: Any, y: Any) -> tuple[float, float]:
 
 def _reals(setpoint: Any, y: Any) -> tuple[float, float]:
     """Any real (int, numpy scalar, Decimal, Fraction) as float; TypeError otherwise."""
+    import decimal  # a Decimal is a number but not a numbers.Real
+
     for name, v in (("setpoint", setpoint), ("measurement y", y)):
-        if isinstance(v, bool) or not isinstance(v, numbers.Real | np.generic):
-            try:  # a real the numbers ABCs do not know (a numpy 0-d array, say) is fine
-                if isinstance(v, bool | str | bytes):
-                    raise TypeError
-                float(v)
-            except (TypeError, ValueError):
-                raise TypeError(f"{name} must be a real number, got setpoint={setpoint!r}, "
-                                f"y={y!r}") from None
+        ok = (isinstance(v, numbers.Real | decimal.Decimal)
+              and not isinstance(v, bool | np.bool_))
+        if not ok and isinstance(v, np.ndarray) and v.ndim == 0:
+            ok = np.issubdtype(v.dtype, np.integer) or np.issubdtype(v.dtype, np.floating)
+        if not ok:  # strings, bytes, bools, complex numbers, None, ...
+            raise TypeError(f"{name} must be a real number, got setpoint={setpoint!r}, "
+                            f"y={y!r}")
     return float(setpoint), float(y)
 
 

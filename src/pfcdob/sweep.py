@@ -498,7 +498,7 @@ def settled_summary(settling: np.ndarray, duration: float) -> dict[str, Any]:
 
     Returns ``settled_fraction`` and ``median_all``: the median over every run,
     a run that did not settle counting as longer than ``duration`` (None when
-    the median itself is such a run: more than half did not settle), and
+    the median itself is such a run: half of them or more did not settle), and
     ``median_all_text`` for tables (``"> 10 s"`` then). The plain ``median``
     and percentiles of :meth:`SweepResult.summary` are over the settled runs
     only.

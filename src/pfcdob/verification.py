@@ -380,8 +380,9 @@ def choose(verdicts: Sequence[Verdict]) -> tuple[Verdict | None, tuple[Verdict, 
 
     The cost of a verified candidate is ``(settling/best) (sine_rms/best)
     (input_std/best)``, each divided by the best (smallest) value among the
-    verified candidates (so the best possible cost is 1); ties go to the
-    earlier candidate. Unverified
+    verified candidates (so the best possible cost is 1), each figure counted
+    from a floor of 1 % of its median over the verified candidates (a figure
+    near zero cannot decide alone); ties go to the earlier candidate. Unverified
     candidates keep a nan cost.
 
     Returns
@@ -394,15 +395,16 @@ def choose(verdicts: Sequence[Verdict]) -> tuple[Verdict | None, tuple[Verdict, 
     ok = [v for v in verdicts if v.verified]
     if not ok:
         return None, tuple(verdicts)
-    tiny = 1e-12
-    best = [max(min(getattr(v, k) for v in ok), tiny)
-            for k in ("settling_time", "sine_rms", "input_std")]
+    keys = ("settling_time", "sine_rms", "input_std")
+    # each figure counts from a floor of 1 % of its median over the verified candidates:
+    # a figure near zero (a noise-free plant's input std, say) cannot decide alone
+    floor = {k: max(0.01 * float(np.median([getattr(v, k) for v in ok])), 1e-12)
+             for k in keys}
+    best = {k: max(min(getattr(v, k) for v in ok), floor[k]) for k in keys}
     out = []
     for v in verdicts:
         if v.verified:
-            cost = math.prod(max(getattr(v, k), tiny) / b for k, b in
-                             zip(("settling_time", "sine_rms", "input_std"), best,
-                                 strict=True))
+            cost = math.prod(max(getattr(v, k), floor[k]) / best[k] for k in keys)
             v = Verdict(**{**v.__dict__, "cost": float(cost)})
         out.append(v)
     chosen = min((v for v in out if v.verified), key=lambda v: v.cost)

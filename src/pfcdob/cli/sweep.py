@@ -127,13 +127,20 @@ def _client(args: Any) -> tuple[Any, Any]:
         if args.workers < 1:
             raise CLIError(f"--workers must be >= 1, got {args.workers}")
         import logging
+        import signal
 
-        # silence_logs: on Ctrl-C the workers log cancelled tasks and closed heartbeats
-        # (with tracebacks); task errors still reach the client and the user
-        cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", scheduler_port=0,
-                               dashboard_address="127.0.0.1:0",  # any free port, never 8787
-                               silence_logs=logging.CRITICAL)
+        # A terminal's Ctrl-C reaches every process of the group: the worker processes,
+        # started while SIGINT is ignored, inherit that and leave the interrupt to this
+        # one, which shuts them down. silence_logs: their cancelled tasks and closed
+        # heartbeats on shutdown are not the user's; task errors still reach the client.
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1,
+                                   processes=True, host="127.0.0.1", scheduler_port=0,
+                                   dashboard_address="127.0.0.1:0",  # a free port, not 8787
+                                   silence_logs=logging.CRITICAL)
+        finally:
+            signal.signal(signal.SIGINT, old)
         return Client(cluster), cluster
     if not (math.isfinite(args.timeout) and args.timeout > 0):
         raise CLIError(f"--timeout must be > 0 s, got {args.timeout!r}")

@@ -1050,7 +1050,8 @@ class HostController:
     def reset(self, u0: float | None = None, y0: float | None = None) -> None:
         """``pfcdob_reset``, or ``pfcdob_reset_at(u0, y0)`` when ``u0`` or ``y0`` is given.
 
-        ``y0`` defaults to 0 and ``u0`` to 0 (the C function takes both).
+        The C function takes both: a missing one is 0 here (unlike
+        :meth:`pfcdob.PFCDOB.reset`, whose ``y0`` defaults to ``K u0``).
         """
         if u0 is None and y0 is None:
             self._lib.h_reset()

@@ -388,10 +388,11 @@ def run_realtime(
     r_all = reference_signal(reference, config.n_samples, ts)
     runlog = _open_log(log, controller, backend, config, model, extra_config, clock, overwrite)
     run = _Run(controller, backend, config, r_all, runlog, clock)
-    run.on_watchdog, error = on_watchdog, None
+    run.on_watchdog, error, printer = on_watchdog, None, None
     base = _start_baseline(config, run.warnings) if (paced and baseline) else None
-    printer = _StatusThread(status, run, status_interval) if status is not None else None
     try:
+        if status is not None:
+            printer = _StatusThread(status, run, status_interval)
         run.loop(Pacer(ts, config.spin, clock=clock, sleep=sleep), paced, base, progress)
     except BaseException as exc:  # the actuator goes safe whatever happened
         run.stop_reason, error = f"error: {type(exc).__name__}: {exc}", exc
@@ -647,7 +648,8 @@ class _Run:
         t = np.arange(m) * ts
         y = self.rec.result(self.r_all, ts, samples=m, label="run").y if m else np.empty(0)
         rep["verdict"] = verdict(t, self.r_all[:m], y, self.held_flags, self.watch.events,
-                                 grace=self.config.watchdog.grace)
+                                 grace=self.config.watchdog.grace,
+                                 jump=self.config.watchdog.jump)
         rep["start"] = self.start_note
         if timing and base_stats:
             rep["added_misses"] = timing["deadline_misses"] - base_stats["deadline_misses"]

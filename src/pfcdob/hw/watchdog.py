@@ -1,7 +1,9 @@
 """An online watchdog for a running loop, and the end-of-run verdict.
 
-:class:`Watchdog` is fed every sample (``update(k, r, y, held)``, O(1) work)
-and trips on three kinds of failure, each judged over a sliding window:
+:class:`Watchdog` is fed every sample (``update(k, r, y, held)``)
+and trips on three kinds of failure, each judged over a sliding window (a
+running sum and ring buffers; the setpoint's scale is a maximum over the
+window, a few microseconds at 2 ms):
 
 - ``tracking``: the RMS of the error ``r - y`` over the last
   :attr:`WatchdogConfig.window` s exceeds ``max(abs_tol, rel_tol max|r|)``
@@ -148,9 +150,8 @@ class Watchdog:
     def update(self, k: int, r: float, y: float, held: bool) -> list[WatchdogEvent]:
         """Feed sample ``k``; the events of the kinds of failure that trip now (often none)."""
         c, i = self.config, k % self.n
-        if self.count >= self.n:
-            self.sum_e2 -= self.e2[i]
-            self.n_held -= int(self.held[i])
+        self.sum_e2 -= self.e2[i]  # the slot's old sample leaves the window (0 at first)
+        self.n_held -= int(self.held[i])
         e = r - y if (math.isfinite(y) and not held) else 0.0
         self.e2[i] = e * e
         self.r_abs[i] = abs(r)
@@ -202,7 +203,7 @@ class Watchdog:
 
 
 def verdict(t: Any, r: Any, y: Any, held: Any, events: list[WatchdogEvent],
-            grace: float = 2.0, max_held: float = 0.1) -> dict[str, Any]:
+            grace: float = 2.0, max_held: float = 0.1, jump: float = 0.05) -> dict[str, Any]:
     """The end-of-run verdict of a record (module docstring).
 
     Parameters
@@ -218,6 +219,8 @@ def verdict(t: Any, r: Any, y: Any, held: Any, events: list[WatchdogEvent],
         reference jump.
     max_held : float
         Largest fraction of held samples of a good run.
+    jump : float
+        A reference change larger than this in one sample is a step (N).
 
     Returns
     -------
@@ -238,7 +241,7 @@ def verdict(t: Any, r: Any, y: Any, held: Any, events: list[WatchdogEvent],
                            "watchdog": [e.to_dict() for e in events]}
     if n == 0:
         return out
-    jumps = np.flatnonzero(np.abs(np.diff(r)) > 0.05) + 1
+    jumps = np.flatnonzero(np.abs(np.diff(r)) > jump) + 1
     k0 = int(jumps[-1]) if len(jumps) else 0
     seg = slice(k0, n)
     r_seg = r[seg]
