@@ -472,38 +472,35 @@ def test_udp_run_after_the_plant_died_reports_the_safe_command_unacknowledged():
     assert "safe command written: False" in rt.format_report(rep)
 
 
-def test_serial_over_a_socket_url_drains_every_line_that_arrived():
-    """socket:// URLs report in_waiting 0 or 1: reading only that many bytes drained one
-    byte per poll and held most samples. A burst of lines is all read in one poll."""
-    import socket
+def test_serial_over_a_socket_url_drains_every_line_that_arrived(monkeypatch):
+    """pyserial's socket:// ports report in_waiting as 0 or 1 (a select, not a count):
+    reading only in_waiting bytes drained one byte per poll and held most samples. A port
+    that behaves so, with 301 lines waiting: one poll takes them all."""
+    import serial
 
-    srv = socket.socket()
-    srv.bind(("127.0.0.1", 0))
-    srv.listen(1)
-    port = srv.getsockname()[1]
-    burst = b"".join(_line("M", i, 0, 0.01 * i) for i in range(1, 301))
+    class SocketLikePort:
+        def __init__(self, data: bytes) -> None:
+            self.data = bytearray(data)
 
-    def board() -> None:
-        conn, _ = srv.accept()
-        conn.sendall(_line("M", 0, 0, 0.0))  # the connect handshake's first M line
-        time.sleep(0.2)
-        conn.sendall(burst)
-        time.sleep(1.0)
-        conn.close()
+        @property
+        def in_waiting(self) -> int:
+            return 1 if self.data else 0  # what a socket:// URL answers
 
-    th = threading.Thread(target=board, daemon=True)
-    th.start()
-    try:
-        b = SerialBackend(f"socket://127.0.0.1:{port}", connect_timeout=2.0)
-        b.read(0.5)  # the first line
-        deadline = time.monotonic() + 5.0
-        while b.dev.in_waiting == 0 and time.monotonic() < deadline:
-            time.sleep(0.01)  # the burst is arriving
-        time.sleep(0.2)  # and is all in the socket buffer now
-        for _ in range(3):  # three polls drain it (one byte each did not)
-            b._drain()
-        assert b.read(0.0) == pytest.approx(3.0)  # the newest of the burst
-        b.close()
-    finally:
-        th.join(3)
-        srv.close()
+        def read(self, n: int) -> bytes:  # timeout 0: what is there, up to n
+            out = bytes(self.data[:n])
+            del self.data[:n]
+            return out
+
+        def write(self, b: bytes) -> int:
+            return len(b)
+
+        def close(self) -> None:
+            pass
+
+    lines = b"".join(_line("M", i, 0, 0.01 * i) for i in range(301))
+    port = SocketLikePort(lines)
+    monkeypatch.setattr(serial, "serial_for_url", lambda *a, **k: port)
+    b = SerialBackend("socket://board:4000", connect_timeout=1.0)
+    assert not port.data  # every line read by the first poll (the connect's)
+    assert b.read(0.0) == pytest.approx(3.0)  # the newest, seq 300
+    assert b.events["superseded"] == 300

@@ -742,9 +742,14 @@ class SerialBackend:
     def _drain(self) -> None:
         """Parse every whole line that has arrived (non-blocking)."""
         try:
-            # read what is there (timeout 0: never waits); not just in_waiting bytes, which
-            # on socket:// URLs is 0 or 1 and would drain one byte per poll
-            data = self.dev.read(max(self.dev.in_waiting, _READ_CHUNK))
+            # read all that is there (timeout 0: never waits); not just in_waiting bytes,
+            # which on socket:// URLs is 0 or 1 and would drain one byte per poll
+            data = b""
+            while True:
+                chunk = self.dev.read(max(self.dev.in_waiting, _READ_CHUNK))
+                data += chunk
+                if len(chunk) < _READ_CHUNK:
+                    break
         except (self._serial_mod.SerialException, OSError) as exc:
             raise BackendError(f"serial read failed (disconnected?): {exc}") from None
         if not data:
