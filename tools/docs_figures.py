@@ -290,7 +290,37 @@ def embedded_sizes() -> str:
             "step |\n|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
+def analysis_margins() -> str:
+    """docs/analysis.md: the loop margins of the shipped designs on the identified model."""
+    from pfcdob.analysis import loop
+    from pfcdob.models import FOPDT
+    from pfcdob.pfc_dob import PFCDOB
+    from pfcdob.sweep import nominal_model
+
+    m = FOPDT(*nominal_model(0.002)).rounded(0.002)
+    rows = []
+    for label, kw in (("PFC, T_CLRT 0.1 s", {"dob": False}),
+                      ("PFC+DOB, T_CLRT 0.1 s, Q 9.549 Hz (eq. 11 as printed)",
+                       {"cutoff_hz": 9.549}),
+                      ("PFC+DOB, T_CLRT 0.1 s, Q 60 Hz", {"cutoff_hz": 60.0}),
+                      ("PFC+DOB, T_CLRT 0.1 s, Q 2 Hz (tune's design)", {"cutoff_hz": 2.0})):
+        a = loop(PFCDOB(m, 0.002, 0.1, **kw), m).to_dict()
+
+        def f(v: float | None, fmt: str) -> str:
+            return "none" if v is None else format(v, fmt)
+
+        rows.append(f"| {label} | {'yes' if a['stable'] else 'no'} | "
+                    f"{f(a['gain_margin_db'], '.1f')} | {f(a['phase_margin_deg'], '.1f')} | "
+                    f"{f(a['delay_margin_ms'], '.0f')} | {a['ms']:.2f} | {a['mt']:.2f} | "
+                    f"{a['disk_margin']:.2f} |")
+    return (f"On the identified model (K {m.gain:.3g} N/MPa, T {m.time_constant:.3g} s, "
+            f"L {1e3 * m.delay:.0f} ms):\n\n"
+            "| design | stable | GM [dB] | PM [deg] | delay margin [ms] | Ms | Mt | disk "
+            "margin |\n|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+
+
 GENERATORS: dict[str, Callable[[], str]] = {
+    "analysis_margins": analysis_margins,
     "embedded_sizes": embedded_sizes,
     "finger_o3": finger_o3,
     "finger_dob": finger_dob,

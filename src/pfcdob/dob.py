@@ -245,6 +245,16 @@ class DisturbanceObserver:
         self.d_hat = d
         return d
 
+    def to_lti(self) -> Any:
+        """The linear part as a discrete python-control ``StateSpace`` at Ts (limits ignored).
+
+        See :func:`pfcdob.analysis.to_lti`: inputs ``(r, y)`` (the observer:
+        ``(u_prev, y)``), one output.
+        """
+        from pfcdob.analysis import to_lti
+
+        return to_lti(self)
+
     def __copy__(self) -> DisturbanceObserver:
         # a copy is an independent observer: same design, its own state
         return copy.deepcopy(self)

@@ -227,6 +227,16 @@ class PFCDOB:
             )
         return np.zeros_like(self._impl.s), self._impl.params.copy()
 
+    def to_lti(self) -> Any:
+        """The linear part as a discrete python-control ``StateSpace`` at Ts (limits ignored).
+
+        See :func:`pfcdob.analysis.to_lti`: inputs ``(r, y)`` (the observer:
+        ``(u_prev, y)``), one output.
+        """
+        from pfcdob.analysis import to_lti
+
+        return to_lti(self)
+
     def __copy__(self) -> PFCDOB:
         # a copy is an independent controller: same design, its own state
         return copy.deepcopy(self)

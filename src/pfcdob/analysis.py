@@ -1,0 +1,356 @@
+"""Loop analysis: the controllers as LTI objects, and the margins of the closed loop.
+
+:func:`to_lti` gives the linear part of :class:`pfcdob.PFC`,
+:class:`pfcdob.DisturbanceObserver` or :class:`pfcdob.PFCDOB` (limits ignored,
+setpoint held) as a discrete python-control ``StateSpace`` at Ts, built from the
+very numbers ``step()`` uses; the controllers' ``to_lti()`` methods call it.
+
+- PFC (inputs ``r, y``, output ``u``): the parallel model ``x+ = A x + B u``, a
+  delay line of its output ``C x`` over d samples, the model error
+  ``e = y - C x(k-d)`` (and its history when ``error_degree > 0``), and the law
+  ``u = vx . x + sum_w eg_w e(k-w) + k0 r``.
+- DisturbanceObserver (inputs ``u_prev, y``, output ``d^``): the residual
+  ``s = D(z^-1) y - N(z^-1) z^-(d+r-1) u_prev`` filtered by ``Qn / (Qd N)``.
+- PFCDOB: ``u = u_pfc - d^``, the PFC's model fed ``u_pfc``, the observer fed
+  ``u(k-1)``: ``u = (1 + F_u z^-1)^-1 (P_r r + (P_y - F_y) y)``.
+
+:func:`loop` closes the loop around an LTI plant model (an FOPDT, with its dead
+time, or any python-control object) and returns :class:`LoopAnalysis`. See
+docs/analysis.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["LoopAnalysis", "loop", "to_lti"]
+
+
+def _pfc_ss(pfc: Any) -> Any:
+    """The PFC's law as a StateSpace with inputs (r, y) and output u (its model input)."""
+    import control
+
+    dm, g = pfc.model, pfc.gains
+    A, B, C = (np.atleast_2d(np.asarray(dm.A, dtype=float)),
+               np.asarray(dm.B, dtype=float).reshape(-1),
+               np.asarray(dm.C, dtype=float).reshape(-1))
+    n, d = A.shape[0], int(dm.delay)
+    vx = np.asarray(g.vx, dtype=float).reshape(-1)
+    eg = np.asarray(g.error_gains, dtype=float).reshape(-1)
+    k0 = float(g.k0)
+    W = eg.size
+    # states: x (n), w_1..w_d (w_j(k) = C x(k-j)), h_1..h_{W-1} (h_j(k) = e(k-j))
+    N = n + d + (W - 1)
+    iw = n  # w_1 at iw, w_d at iw + d - 1
+    ih = n + d
+    # e(k) = y - C x(k-d): as a row on the state (and +1 on y)
+    e_state = np.zeros(N)
+    if d == 0:
+        e_state[:n] = -C
+    else:
+        e_state[iw + d - 1] = -1.0
+    # u = vx . x + eg_0 e(k) + sum_{w>=1} eg_w h_w + k0 r
+    u_state = np.zeros(N)
+    u_state[:n] = vx
+    u_state += eg[0] * e_state
+    for w in range(1, W):
+        u_state[ih + w - 1] += eg[w]
+    u_in = np.array([k0, eg[0]])  # on (r, y)
+    Am = np.zeros((N, N))
+    Bm = np.zeros((N, 2))
+    Am[:n, :n] = A
+    Am[:n, :] += np.outer(B, u_state)  # x+ = A x + B u
+    Bm[:n, :] = np.outer(B, u_in)
+    if d > 0:
+        Am[iw, :n] = C  # w_1+ = C x
+        for j in range(1, d):
+            Am[iw + j, iw + j - 1] = 1.0
+    if W > 1:
+        Am[ih, :] = e_state  # h_1+ = e(k)
+        Bm[ih, 1] = 1.0
+        for j in range(1, W - 1):
+            Am[ih + j, ih + j - 1] = 1.0
+    return control.ss(Am, Bm, u_state.reshape(1, -1), u_in.reshape(1, -1), pfc.ts)
+
+
+def _zpoly_tf(num_zinv: Any, den_zinv: Any, ts: float) -> Any:
+    """``num(z^-1) / den(z^-1)`` as a python-control TransferFunction in z."""
+    import control
+
+    num = np.asarray(num_zinv, dtype=float)
+    den = np.asarray(den_zinv, dtype=float)
+    m = max(num.size, den.size)
+    num = np.concatenate([num, np.zeros(m - num.size)])
+    den = np.concatenate([den, np.zeros(m - den.size)])
+    return control.tf(num, den, ts)  # both padded to the same degree: z^(m-1) cancels
+
+
+def _dob_tf(dob: Any) -> tuple[Any, Any]:
+    """The observer as two transfer functions: d^ = F_u u_prev + F_y y."""
+    fnum = np.asarray(dob._fnum, dtype=float)
+    fden = np.concatenate([[1.0], np.asarray(dob._fden, dtype=float)])
+    D = np.asarray(dob._D, dtype=float)
+    Nn = np.asarray(dob._N, dtype=float)
+    lag = int(dob._u_lag)
+    F_y = _zpoly_tf(np.convolve(fnum, D), fden, dob.ts)
+    # u(k-1-lag-i) from u_prev = u(k-1): z^-(lag+i) on u_prev
+    nu = np.concatenate([np.zeros(lag), Nn])
+    F_u = _zpoly_tf(-np.convolve(fnum, nu), fden, dob.ts)
+    return F_u, F_y
+
+
+def _row(a: Any, b: Any, ts: float) -> Any:
+    """The 1 x 2 StateSpace ``[a, b]`` of two SISO systems (no MIMO conversion needed)."""
+    import control
+    from scipy.linalg import block_diag
+
+    sa, sb = control.ss(a), control.ss(b)
+    A = block_diag(sa.A, sb.A) if sa.nstates + sb.nstates else np.zeros((0, 0))
+    B = block_diag(sa.B, sb.B) if sa.nstates + sb.nstates else np.zeros((0, 2))
+    C = np.hstack([sa.C, sb.C])
+    D = np.hstack([sa.D, sb.D])
+    return control.ss(A, B.reshape(A.shape[0], 2), C.reshape(1, -1), D.reshape(1, 2), ts)
+
+
+def to_lti(controller: Any) -> Any:
+    """The controller's linear part as a discrete python-control ``StateSpace`` at Ts.
+
+    Parameters
+    ----------
+    controller : PFC, DisturbanceObserver or PFCDOB
+        A designed controller (its limits, rate limit and clipping are ignored:
+        the result is what ``step()`` computes while no limit is active, with
+        the setpoint held).
+
+    Returns
+    -------
+    control.StateSpace
+        PFC and PFCDOB: inputs ``(r, y)``, output ``u``. DisturbanceObserver:
+        inputs ``(u_prev, y)``, output ``d^``. Zero initial state is
+        ``reset()``.
+
+    Raises
+    ------
+    TypeError
+        For another kind of controller.
+    """
+    import control
+
+    # told apart by what they hold (the controller classes call this: no import back)
+    kinds = {c.__name__ for c in type(controller).__mro__}
+    if "PFC" in kinds and hasattr(controller, "gains"):
+        return _pfc_ss(controller)
+    if "DisturbanceObserver" in kinds and hasattr(controller, "_fnum"):
+        F_u, F_y = _dob_tf(controller)
+        return _row(F_u, F_y, controller.ts)
+    if "PFCDOB" in kinds and hasattr(controller, "pfc"):
+        P = _pfc_ss(controller.pfc)
+        if controller.dob is None:
+            return P
+        ts = controller.ts
+        F_u, F_y = _dob_tf(controller.dob)
+        zinv = control.tf([1.0], [1.0, 0.0], ts)
+        one = control.tf([1.0], [1.0], ts)
+        inner = control.feedback(one, F_u * zinv)  # 1 / (1 + F_u z^-1): u(k-1) into d^
+        pre = P - _row(control.tf([0.0], [1.0], ts), F_y, ts)
+        return control.ss(inner) * pre
+    raise TypeError(f"to_lti takes a pfcdob PFC, DisturbanceObserver or PFCDOB, got "
+                    f"{type(controller).__name__}")
+
+
+@dataclass(frozen=True)
+class LoopAnalysis:
+    """The closed loop of a controller and an LTI plant model (see :func:`loop`).
+
+    Parameters
+    ----------
+    stable : bool
+        Every closed-loop pole inside the unit circle.
+    gain_margin_db : float or None
+        Gain margin of L in dB (None: infinite).
+    phase_margin_deg : float or None
+        Phase margin of L in degrees (None: no gain crossover).
+    crossover_hz : float or None
+        The gain crossover frequency.
+    delay_margin_ms : float or None
+        Extra dead time the loop tolerates: phase margin / crossover (ms).
+    disk_margin : float
+        The balanced disk margin ``alpha = 2 / max |S - T|``: simultaneous gain
+        and phase variations within that disk keep the loop stable.
+    ms, mt : float
+        Peaks of the sensitivity ``S = 1/(1+L)`` and of ``T = L/(1+L)``.
+    bandwidth_hz : float or None
+        Where the setpoint-to-output response first falls 3 dB below its
+        value at low frequency.
+    L, S, T : control.TransferFunction or StateSpace
+        The loop transfer at the plant input (the same as at the output for a
+        SISO loop), the sensitivity and the complementary sensitivity.
+    closed : control.StateSpace
+        The closed loop from the setpoint r to the plant output y.
+    """
+
+    stable: bool
+    gain_margin_db: float | None
+    phase_margin_deg: float | None
+    crossover_hz: float | None
+    delay_margin_ms: float | None
+    disk_margin: float
+    ms: float
+    mt: float
+    bandwidth_hz: float | None
+    L: Any
+    S: Any
+    T: Any
+    closed: Any
+
+    def to_dict(self) -> dict[str, Any]:
+        """The numbers (JSON-ready; None where a margin does not exist)."""
+        return {k: (None if v is None else (bool(v) if k == "stable" else float(v)))
+                for k, v in asdict(self).items() if k not in ("L", "S", "T", "closed")}
+
+
+def _plant_lti(plant_model: Any, ts: float) -> Any:
+    """A discrete LTI plant at ``ts``: an FOPDT (ZOH, with its dead time) or a control object."""
+    import control
+
+    from pfcdob.models import FOPDT, discretize
+
+    if isinstance(plant_model, FOPDT):
+        dm = discretize(plant_model, ts)
+        P = dm.to_ss()
+        if dm.delay:
+            P = P * control.tf([1.0], [1.0] + [0.0] * dm.delay, ts)
+        return P
+    if isinstance(plant_model, control.LTI):
+        if plant_model.isctime():
+            return control.c2d(plant_model, ts, "zoh")
+        if abs(plant_model.dt - ts) > 1e-12:
+            raise ValueError(f"plant model's dt ({plant_model.dt!r}) differs from the "
+                             f"controller's ts ({ts!r})")
+        return plant_model
+    raise TypeError(f"plant_model must be a pfcdob.FOPDT or a python-control LTI object, "
+                    f"got {type(plant_model).__name__}")
+
+
+def loop(controller: Any, plant_model: Any, *, n_freq: int = 4000) -> LoopAnalysis:
+    """Close the loop of ``controller`` around ``plant_model``; margins, peaks, stability.
+
+    The controller is ``u = K_r r + K_y y`` (:func:`to_lti`); the loop transfer
+    at the plant input is ``L = -K_y P`` (the same at the output: one input,
+    one output). Margins are python-control's ``stability_margins`` of L; the
+    peaks are taken on a grid of ``n_freq`` frequencies up to Nyquist.
+
+    Parameters
+    ----------
+    controller : PFC, PFCDOB or control.StateSpace
+        The designed controller, or any discrete controller with inputs
+        ``(r, y)`` and output ``u``, one realization for both inputs (a PI
+        ``C (r - y)`` with one integrator state, not two copies of C: an
+        unshared copy is a mode the loop cannot reach, and counts as such).
+    plant_model : FOPDT or control.LTI
+        The plant: an FOPDT (discretised with its dead time), a continuous
+        python-control object (ZOH at Ts) or a discrete one at Ts.
+    n_freq : int
+        Frequencies of the grid for the peaks and the bandwidth.
+
+    Returns
+    -------
+    LoopAnalysis
+    """
+    import control
+
+    if isinstance(controller, control.LTI):
+        K = control.ss(controller)
+        if K.ninputs != 2 or K.noutputs != 1 or not K.isdtime(strict=True):
+            raise ValueError("a controller given as an LTI object must be discrete, with "
+                             "inputs (r, y) and output u")
+        ts = float(K.dt)
+    else:
+        ts = float(controller.ts)
+        K = to_lti(controller)
+    P = _plant_lti(plant_model, ts)
+    K_y = K[0, 1]
+    one = control.tf([1.0], [1.0], ts)
+    L = control.ss(-K_y) * control.ss(P)
+    S = control.feedback(one, L)  # 1 / (1 + L)
+    T = control.feedback(L, one)  # L / (1 + L)
+    Acl, Bcl, Ccl = _closed_loop(K, control.ss(P))
+    stable = bool(np.all(np.abs(np.linalg.eigvals(Acl)) < 1.0 - 1e-9)) if Acl.size else True
+    w = np.pi / ts * np.geomspace(1e-6, 1.0, n_freq)[:-1]
+    Lw = np.squeeze(L(np.exp(1j * w * ts)))
+    Sw, Tw = 1.0 / (1.0 + Lw), Lw / (1.0 + Lw)
+    wr = w[:: max(1, n_freq // 400)]  # the setpoint response on a coarser grid
+    eye = np.eye(Acl.shape[0])
+    Ryw = np.array([complex((Ccl @ np.linalg.solve(np.exp(1j * wi * ts) * eye - Acl,
+                                                   Bcl))[0, 0]) for wi in wr])
+    gm, pm, wp = _margins(w, Lw)
+    below = np.flatnonzero(np.abs(Ryw) < abs(Ryw[0]) / math.sqrt(2.0))
+    return LoopAnalysis(
+        stable=stable,
+        gain_margin_db=None if gm is None else 20.0 * math.log10(gm),
+        phase_margin_deg=pm,
+        crossover_hz=None if wp is None else wp / (2 * math.pi),
+        delay_margin_ms=(None if pm is None or wp is None else
+                         1e3 * math.radians(pm) / wp if pm > 0 else 0.0),
+        disk_margin=float(2.0 / np.max(np.abs(Sw - Tw))),
+        ms=float(np.max(np.abs(Sw))), mt=float(np.max(np.abs(Tw))),
+        bandwidth_hz=None if not below.size else float(wr[below[0]] / (2 * math.pi)),
+        L=L, S=S, T=T, closed=control.ss(Acl, Bcl, Ccl, 0.0, ts))
+
+
+def _closed_loop(K: Any, P: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, B, C)`` of the loop ``u = K (r, y)``, ``y = P u`` from r to y (one realization
+    of K: its states are shared by the r and y paths, as in the controller)."""
+    Ak, Bk, Ck, Dk = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (K.A, K.B, K.C, K.D))
+    Ap, Bp, Cp, Dp = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (P.A, P.B, P.C, P.D))
+    if np.any(Dp != 0.0):
+        raise ValueError("the plant model must be strictly proper (no direct feedthrough)")
+    nk, npl = Ak.shape[0] if K.nstates else 0, Ap.shape[0]
+    Br, By = Bk[:, :1], Bk[:, 1:2]
+    Dr, Dy = Dk[0, 0], Dk[0, 1]
+    A = np.zeros((nk + npl, nk + npl))
+    if nk:
+        A[:nk, :nk] = Ak
+        A[:nk, nk:] = By @ Cp
+        A[nk:, :nk] = Bp @ Ck
+    A[nk:, nk:] = Ap + Dy * (Bp @ Cp)
+    B = np.vstack([Br, Bp * Dr]) if nk else Bp * Dr
+    C = np.hstack([np.zeros((1, nk)), Cp])
+    return A, B, C
+
+
+def _margins(w: np.ndarray, Lw: np.ndarray) -> tuple[float | None, float | None,
+                                                    float | None]:
+    """``(gain margin, phase margin in deg, gain crossover in rad/s)`` from L on a grid.
+
+    The smallest margins over all crossings (as ``control.stability_margins``),
+    found on the frequency response itself: robust for long dead times, whose
+    transfer-function polynomials root finding cannot handle, and for PFC's
+    loop, whose internal model forms an integrator at z = 1 that
+    ``stability_margins`` reads as a phase crossing at w = 0.
+    """
+    mag = np.abs(Lw)
+    ph = np.unwrap(np.angle(Lw))
+    gm, pm, wp = None, None, None
+    for i in np.flatnonzero(np.diff(np.sign(mag - 1.0)) != 0):  # gain crossovers
+        f = (1.0 - mag[i]) / (mag[i + 1] - mag[i])
+        wc = w[i] + f * (w[i + 1] - w[i])
+        phase = math.degrees(ph[i] + f * (ph[i + 1] - ph[i]))
+        margin = (phase + 180.0) % 360.0
+        margin = margin - 360.0 if margin > 180.0 else margin
+        if pm is None or abs(margin) < abs(pm):
+            pm, wp = margin, wc
+    k = np.round((ph + np.pi) / (2 * np.pi))  # phase crossings of -180 deg (mod 360)
+    shifted = ph + np.pi - 2 * np.pi * k
+    for i in np.flatnonzero(np.diff(np.sign(shifted)) != 0):
+        if abs(shifted[i] - shifted[i + 1]) > np.pi:  # a wrap, not a crossing
+            continue
+        f = shifted[i] / (shifted[i] - shifted[i + 1])
+        m = mag[i] + f * (mag[i + 1] - mag[i])
+        if m > 0 and (gm is None or abs(math.log(1.0 / m)) < abs(math.log(gm))):
+            gm = 1.0 / m
+    return gm, pm, wp

@@ -1,0 +1,101 @@
+"""Loop analysis (pfcdob.analysis): to_lti against step(), margins against hand and
+python-control, the closed loop against simulate(), a known-unstable design."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+import pfcdob
+from pfcdob.analysis import loop, to_lti
+
+TS = 0.002
+FINGER_MODEL = pfcdob.FOPDT(52.8, 0.385, 0.068)
+SYS2 = control.tf([30.0], [0.15, 1.0]) * control.tf([1.0], [0.01, 1.0])
+
+
+@pytest.mark.parametrize("make", [
+    lambda: pfcdob.PFC(FINGER_MODEL, TS, 0.1),
+    lambda: pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1, dob=False),
+    lambda: pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1, cutoff_hz=3.0),
+    lambda: pfcdob.PFCDOB(FINGER_MODEL, TS, 0.05, cutoff_hz=9.549, error_degree=1),
+    lambda: pfcdob.PFCDOB(SYS2, TS, 0.1, delay=0.02, cutoff_hz=9.549),
+    lambda: pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1, n_basis=2, dob=False),
+    lambda: pfcdob.DisturbanceObserver(FINGER_MODEL, TS, 9.549),
+], ids=["pfc", "pfcdob-off", "pfcdob", "error-degree-1", "second-order", "two-basis", "dob"])
+def test_to_lti_is_step_on_random_inputs(make):
+    ctl = make()
+    K = ctl.to_lti()
+    assert K.isdtime(strict=True) and K.dt == TS and (K.ninputs, K.noutputs) == (2, 1)
+    rng = np.random.default_rng(1)
+    n = 800
+    a, y = rng.normal(2.0, 0.3, n), rng.normal(1.0, 0.5, n)
+    ctl.reset()
+    u = np.array([ctl.step(ai, yi) for ai, yi in zip(a, y, strict=True)])
+    lti = np.squeeze(control.forced_response(K, np.arange(n) * TS, np.vstack([a, y])).outputs)
+    np.testing.assert_allclose(lti, u, rtol=0, atol=1e-9 * max(1.0, np.max(np.abs(u))))
+
+
+def _pi(kc: float, ti: float, ts: float) -> control.StateSpace:
+    """``kc (1 + 1/(ti s)) (r - y)``, Tustin, one integrator state for both inputs."""
+    c = control.ss(control.c2d(control.tf([kc * ti, kc], [ti, 0.0]), ts, "tustin"))
+    return control.ss(c.A, np.hstack([c.B, -c.B]), c.C, np.hstack([c.D, -c.D]), ts)
+
+
+def test_margins_of_a_textbook_fopdt_and_pi_loop_by_hand():
+    """K = T = 1, L = 0.1 s, Kc = 2, Ti = T: L(s) = 2 e^{-0.1 s}/s, so the crossover is
+    2 rad/s, PM = 90 deg - 0.2 rad, the phase crossover pi/(2 L) and GM = pi/(2 L Kc)."""
+    res = loop(_pi(2.0, 1.0, 0.001), pfcdob.FOPDT(1.0, 1.0, 0.1))
+    pm = 90.0 - math.degrees(0.2)
+    assert res.stable
+    assert res.phase_margin_deg == pytest.approx(pm, rel=0.002)
+    assert res.crossover_hz == pytest.approx(2.0 / (2 * math.pi), rel=0.002)
+    assert res.gain_margin_db == pytest.approx(20 * math.log10(math.pi / 0.4), abs=0.1)
+    assert res.delay_margin_ms == pytest.approx(1e3 * math.radians(pm) / 2.0, rel=0.003)
+    assert res.mt == pytest.approx(1.0, abs=0.01)  # no resonance: Ms small, Mt at DC
+    assert 1.0 < res.ms < 1.3
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning", "ignore::RuntimeWarning")
+@pytest.mark.parametrize("kc", [2.0, 8.0])
+def test_margins_agree_with_python_control_on_a_short_delay(kc):
+    """A PI loop with 5 samples of dead time, where python-control's margins are reliable
+    (on PFC's loop it reads a phase crossing at w = 0 from the integrator the internal
+    model forms at z = 1, and finds no gain crossover)."""
+    res = loop(_pi(kc, 1.0, TS), pfcdob.FOPDT(1.0, 1.0, 0.01))
+    gm, pm, _, _, wp, _ = control.stability_margins(res.L)
+    assert res.phase_margin_deg == pytest.approx(pm, abs=0.01)
+    assert 2 * math.pi * res.crossover_hz == pytest.approx(wp, rel=1e-4)
+    assert res.gain_margin_db == pytest.approx(20 * math.log10(gm), abs=0.05)
+
+
+def test_the_closed_loop_is_simulate_on_the_same_plant():
+    ctl = pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1, cutoff_hz=3.0)
+    res = loop(ctl, FINGER_MODEL)
+    sim = pfcdob.simulate(ctl, pfcdob.LTIPlant(FINGER_MODEL, TS), pfcdob.Step(2.0), 2.0)
+    r = np.full(len(sim.t), 2.0)
+    y = np.squeeze(control.forced_response(res.closed, sim.t, r).outputs)
+    np.testing.assert_allclose(y, sim.y, atol=1e-9)
+
+
+def test_a_known_unstable_design_is_unstable_and_diverges():
+    """The model misses the plant's 68 ms dead time; T_CLRT 0.02 s, no DOB."""
+    ctl = pfcdob.PFCDOB(pfcdob.FOPDT(52.8, 0.385, 0.0), TS, 0.02, dob=False)
+    res = loop(ctl, FINGER_MODEL)
+    assert not res.stable
+    sim = pfcdob.simulate(ctl, pfcdob.LTIPlant(FINGER_MODEL, TS), pfcdob.Step(1.0), 3.0)
+    assert np.max(np.abs(sim.y[-250:])) > 10 * np.max(np.abs(sim.y[:250]))  # it grows
+    good = loop(pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1, dob=False), FINGER_MODEL)
+    assert good.stable and good.ms < 2.0 and good.to_dict()["stable"] is True
+
+
+def test_bad_arguments():
+    with pytest.raises(TypeError, match="to_lti takes"):
+        to_lti(object())
+    with pytest.raises(TypeError, match="plant_model"):
+        loop(pfcdob.PFC(FINGER_MODEL, TS, 0.1), "plant")
+    with pytest.raises(ValueError, match="inputs \\(r, y\\)"):
+        loop(control.ss(control.tf([1.0], [1.0, 0.5], TS)), FINGER_MODEL)
