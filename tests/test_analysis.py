@@ -99,3 +99,35 @@ def test_bad_arguments():
         loop(pfcdob.PFC(FINGER_MODEL, TS, 0.1), "plant")
     with pytest.raises(ValueError, match="inputs \\(r, y\\)"):
         loop(control.ss(control.tf([1.0], [1.0, 0.5], TS)), FINGER_MODEL)
+
+
+def test_cli_analyze_writes_the_contract_and_flags_an_oscillating_design(tmp_path, capsys):
+    from pfcdob.cli import main
+    from pfcdob.metrics import oscillation
+    from pfcdob.modelio import save_model
+
+    bad = pfcdob.FOPDT(52.8, 0.385, 0.0)  # misses the finger's dead time
+    save_model(tmp_path / "m.toml", bad)
+    out = tmp_path / "a"
+    assert main(["analyze", "--model", str(tmp_path / "m.toml"), "--tclrt", "0.02",
+                 "--plant", "virtual", "--force", "1,2", "--out", str(out)]) == 0
+    import json
+
+    doc = json.loads((out / "analysis.json").read_text())
+    assert set(doc["designs"]) == {"pfc", "pfc_dob"}
+    for per in doc["designs"].values():
+        assert set(per) == {"1", "2"}
+        for d in per.values():
+            assert set(d) >= {"stable", "gain_margin_db", "phase_margin_deg",
+                              "delay_margin_ms", "disk_margin", "ms", "mt", "bandwidth_hz"}
+    pfc = doc["designs"]["pfc"]["2"]
+    assert (not pfc["stable"]) or pfc["ms"] > 2.5  # the analysis says: do not run this
+    # and the simulation agrees: PFC alone with this model oscillates on the finger
+    finger = pfcdob.BalloonFinger(seed=0)
+    res = pfcdob.simulate(pfcdob.PFCDOB(bad, TS, 0.02, dob=False, u_min=finger.u_min,
+                                        u_max=finger.u_max), finger, pfcdob.Step(2.0), 4.0)
+    assert oscillation(res.t, res.r, res.y).oscillatory
+    page = (out / "analysis.html").read_text()
+    assert "id='margins'" in page and page.count("data:image/png;base64,") == 2
+    assert "stable" in capsys.readouterr().out
+    assert main(["analyze", "--model", str(tmp_path / "m.toml"), "--out", str(out)]) == 2

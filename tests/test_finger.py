@@ -608,3 +608,25 @@ def test_ring_rows_is_the_smallest_power_of_two_holding_delay_and_substeps():
         for ns in range(1, 20):
             r = fk.ring_rows(nd, ns)
             assert r & (r - 1) == 0 and r >= nd + ns and (r == 1 or r // 2 < nd + ns)
+
+
+@pytest.mark.parametrize("force", [1.0, 2.0, 3.0])
+def test_linearize_predicts_a_small_step_of_the_other_sign(force):
+    """The small-signal model (fitted on a +1 % step) against a -1 % step of the nonlinear
+    finger from the same operating point: within 2 % of the step's size."""
+    finger = pfcdob.BalloonFinger(seed=0)
+    model = finger.linearize(force)
+    u0 = finger.equilibrium_input(force)
+    assert pfcdob.BalloonFinger(seed=0, u_init=u0).true_force == pytest.approx(force, rel=1e-9)
+    slope = (pfcdob.BalloonFinger(seed=0, u_init=u0 + 1e-4).true_force - force) / 1e-4
+    du = -0.01 * force / slope
+    data = pfcdob.step_test(pfcdob.BalloonFinger(seed=0, u_init=u0), du, duration=4.0,
+                            t_step=0.5, u0=u0, reset=False)
+    predicted = force + model.step_response(data.t, du, 0.5)
+    assert np.max(np.abs(data.y_true - predicted)) <= 0.02 * abs(0.01 * force)
+    assert 0.4 < model.gain / 52.8 < 0.7  # the static map flattens: far below the 0.05 MPa fit
+
+
+def test_equilibrium_input_refuses_forces_out_of_range():
+    with pytest.raises(ValueError, match="outside the finger's range"):
+        pfcdob.BalloonFinger(seed=0).equilibrium_input(50.0)

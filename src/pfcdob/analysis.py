@@ -220,7 +220,7 @@ def _plant_lti(plant_model: Any, ts: float) -> Any:
     from pfcdob.models import FOPDT, discretize
 
     if isinstance(plant_model, FOPDT):
-        dm = discretize(plant_model, ts)
+        dm = discretize(plant_model.rounded(ts), ts)  # the dead time in whole samples
         P = dm.to_ss()
         if dm.delay:
             P = P * control.tf([1.0], [1.0] + [0.0] * dm.delay, ts)
@@ -252,7 +252,8 @@ def loop(controller: Any, plant_model: Any, *, n_freq: int = 4000) -> LoopAnalys
         ``C (r - y)`` with one integrator state, not two copies of C: an
         unshared copy is a mode the loop cannot reach, and counts as such).
     plant_model : FOPDT or control.LTI
-        The plant: an FOPDT (discretised with its dead time), a continuous
+        The plant: an FOPDT (discretised with its dead time rounded to whole
+        samples), a continuous
         python-control object (ZOH at Ts) or a discrete one at Ts.
     n_freq : int
         Frequencies of the grid for the peaks and the bandwidth.

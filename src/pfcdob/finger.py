@@ -734,6 +734,76 @@ class BalloonFinger:
             "angle_deg": self.angle_deg,
         }
 
+    def equilibrium_input(self, force: float) -> float:
+        """The constant input (MPa) at which the finger rests at ``force`` N (bisection).
+
+        Raises
+        ------
+        ValueError
+            If ``force`` is not within the finger's range at rest.
+        """
+        force = check_finite("force", force)
+
+        def at(u: float) -> float:
+            return BalloonFinger(self.params, seed=self._seed, u_init=u).true_force
+
+        lo, hi = self.u_min, self.u_max
+        f_lo, f_hi = at(lo), at(hi)
+        if not f_lo <= force <= f_hi:
+            raise ValueError(f"force {force:g} N is outside the finger's range at rest "
+                             f"[{f_lo:.4g}, {f_hi:.4g}] N")
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if at(mid) < force:
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    def linearize(self, force: float, *, step: float = 0.01, duration: float = 4.0) -> Any:
+        """The finger's small-signal FOPDT model at an operating force.
+
+        From rest at the input that holds ``force`` (:meth:`equilibrium_input`), a
+        step of the input that moves the force by ``step`` of it, recorded on the
+        noise-free force (``true_force``: no sensor noise, no quantisation) and
+        fitted by :func:`pfcdob.identify.fit_fopdt`. The static map is nonlinear,
+        so the gain depends on the force (about 29 N/MPa at 2 N on the shipped
+        finger, against 53 from a 0.05 MPa step from rest).
+
+        Parameters
+        ----------
+        force : float
+            The operating force in N.
+        step : float
+            The step's size as a fraction of ``force`` (small: the response stays
+            linear), > 0.
+        duration : float
+            Record length in s (the step at 0.5 s).
+
+        Returns
+        -------
+        FOPDT
+        """
+        from pfcdob.identify import fit_fopdt, step_test
+        from pfcdob.models import FOPDT
+
+        step = check_finite("step", step)
+        if not 0 < step < 0.5:
+            raise ValueError(f"step must be in (0, 0.5), got {step!r}")
+        u0 = self.equilibrium_input(force)
+        probe = BalloonFinger(self.params, seed=self._seed, u_init=u0)
+        f0 = probe.true_force
+        du = step * max(force, 0.05)
+        # the input step that moves the force by du: the local slope of the static map
+        slope = (BalloonFinger(self.params, seed=self._seed, u_init=u0 + 1e-4).true_force
+                 - f0) / 1e-4
+        if not slope > 0:
+            raise ValueError(f"the finger does not respond at {force:g} N (no contact?)")
+        data = step_test(probe, du / slope, duration=duration, t_step=0.5, u0=u0,
+                         reset=False)
+        fit = fit_fopdt(data.t, data.u, data.y_true)
+        return FOPDT(fit.gain, fit.time_constant, fit.delay)
+
     @property
     def kernel_vectors(self) -> tuple[np.ndarray, np.ndarray]:
         """``(state, params)`` arrays of :mod:`pfcdob._finger_kernel` (live views, not copies)."""

@@ -34,6 +34,7 @@ COMMANDS = (
     "sweep",
     "export_c",
     "tune",
+    "analyze",
 )
 
 

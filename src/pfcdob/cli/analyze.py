@@ -1,0 +1,233 @@
+"""``pfcdob analyze``: the loop margins of a design at each operating force (pfcdob.analysis).
+
+::
+
+    pfcdob analyze --design tuned/design.toml --plant virtual --force 1,2,3 --out A/
+    pfcdob analyze --model finger.toml --tclrt 0.1 --plant-model plant.toml --out A/
+
+For each design (PFC alone and PFC+DOB, from the same model, T_CLRT and cutoff)
+and each operating force, the loop with the plant model there: on the virtual
+finger its small-signal FOPDT at that force (``BalloonFinger.linearize``), or the
+``--plant-model`` file (the same at every force). Writes ``DIR/analysis.json``
+(``{"designs": {"pfc" | "pfc_dob": {"<force>": {"stable", "gain_margin_db",
+"phase_margin_deg", "delay_margin_ms", "disk_margin", "ms", "mt",
+"bandwidth_hz"}}}}``, null where a margin does not exist) and
+``DIR/analysis.html`` (the loop gain and the sensitivities per force, the table),
+and prints the table. See docs/analysis.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+from pfcdob.cli import CLIError, check_output_dir
+
+#: the numbers of analysis.json, per design and force (a contract)
+KEYS = ("stable", "gain_margin_db", "phase_margin_deg", "delay_margin_ms", "disk_margin",
+        "ms", "mt", "bandwidth_hz")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "analyze", help="loop margins of a design at each operating force",
+        description="Gain, phase and delay margins, the disk margin, Ms, Mt and stability of "
+        "PFC and PFC+DOB around the plant model at each operating force (the virtual "
+        "finger's small-signal model there, or a model file); analysis.json and .html.")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--design", metavar="FILE.toml", help="design file (pfcdob tune)")
+    src.add_argument("--model", metavar="FILE.toml", help="model file (with --tclrt)")
+    p.add_argument("--tclrt", type=float, default=None, help="T_CLRT [s] (with --model)")
+    p.add_argument("--cutoff-hz", type=float, default=None,
+                   help="Q cutoff [Hz] (default: the design's, or 9.549)")
+    p.add_argument("--ts", type=float, default=0.002, help="sample time [s] (with --model)")
+    plant = p.add_mutually_exclusive_group()
+    plant.add_argument("--plant", choices=("virtual",), default=None,
+                       help="the virtual finger, linearised at each force (default)")
+    plant.add_argument("--plant-model", metavar="FILE.toml",
+                       help="an FOPDT model file for the plant (every force)")
+    p.add_argument("--force", default="1,2,3", help="operating forces [N], comma-separated")
+    p.add_argument("--seed", type=int, default=0, help="virtual finger seed")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the results of an earlier analyze in --out")
+    p.set_defaults(func=cmd_analyze)
+
+
+def _design(args: argparse.Namespace) -> tuple[Any, float, float, float]:
+    """``(model, ts, tclrt, cutoff_hz)`` from --design or --model."""
+    from pfcdob.dob import PAPER_CUTOFF_HZ
+    from pfcdob.modelio import ModelFileError, load_design, load_model
+
+    try:
+        if args.design:
+            d = load_design(args.design)
+            cutoff = d.cutoff_hz if args.cutoff_hz is None else args.cutoff_hz
+            return d.model.rounded(d.ts), d.ts, d.tclrt, cutoff
+        m = load_model(args.model)
+    except ModelFileError as exc:
+        raise CLIError(str(exc)) from None
+    if args.tclrt is None:
+        raise CLIError("--tclrt is required with --model")
+    for name, v in (("--tclrt", args.tclrt), ("--ts", args.ts)):
+        if not (math.isfinite(v) and v > 0):
+            raise CLIError(f"{name} must be > 0, got {v!r}")
+    cutoff = PAPER_CUTOFF_HZ if args.cutoff_hz is None else args.cutoff_hz
+    return m.rounded(args.ts), args.ts, args.tclrt, cutoff
+
+
+def _forces(text: str) -> list[float]:
+    try:
+        out = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise CLIError(f"--force {text!r}: expected numbers separated by commas") from None
+    if not out or not all(math.isfinite(f) and f > 0 for f in out):
+        raise CLIError(f"--force {text!r}: expected forces > 0 N")
+    return out
+
+
+def analyze(args: argparse.Namespace) -> dict[str, Any]:
+    """The analyses: ``{"designs": ..., "plants": ..., "_results": ...}``."""
+    from pfcdob.analysis import loop
+    from pfcdob.pfc_dob import PFCDOB
+
+    model, ts, tclrt, cutoff = _design(args)
+    forces = _forces(args.force)
+    if args.plant_model:
+        from pfcdob.modelio import ModelFileError, load_model
+
+        try:
+            plant = load_model(args.plant_model)
+        except ModelFileError as exc:
+            raise CLIError(str(exc)) from None
+        plants = {f: plant for f in forces}
+    else:
+        from pfcdob.finger import BalloonFinger
+
+        finger = BalloonFinger(seed=args.seed, ts=ts)
+        try:
+            plants = {f: finger.linearize(f) for f in forces}
+        except ValueError as exc:
+            raise CLIError(str(exc)) from None
+    designs: dict[str, dict[str, Any]] = {"pfc": {}, "pfc_dob": {}}
+    results: dict[tuple[str, float], Any] = {}
+    try:
+        ctls = {"pfc": PFCDOB(model, ts, tclrt, dob=False),
+                "pfc_dob": PFCDOB(model, ts, tclrt, cutoff_hz=cutoff)}
+    except ValueError as exc:
+        raise CLIError(f"controller design: {exc}") from None
+    for name, ctl in ctls.items():
+        for f, p in plants.items():
+            res = loop(ctl, p)
+            results[(name, f)] = res
+            d = res.to_dict()
+            designs[name][f"{f:g}"] = {k: d[k] for k in KEYS}
+    return {"designs": designs,
+            "design": {"model": {"gain": model.gain, "time_constant": model.time_constant,
+                                 "delay": model.delay}, "ts": ts, "tclrt": tclrt,
+                       "cutoff_hz": cutoff},
+            "plants": {f"{f:g}": {"gain": p.gain, "time_constant": p.time_constant,
+                                  "delay": p.delay} for f, p in plants.items()},
+            "_results": results}
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from pfcdob._jsonio import atomic_open, write_json
+    from pfcdob._outdir import OutputExists, existing_results, staged_output
+
+    out = Path(args.out)
+    check_output_dir(out, "--out", create=False)
+    names = ("analysis.json", "analysis.html")
+    if existing_results(out, names) and not args.overwrite:
+        raise CLIError(f"--out {out} already holds results: choose another directory, or "
+                       "--overwrite to replace them")
+    summary = analyze(args)
+    results = summary.pop("_results")
+    try:
+        with staged_output(out, overwrite=args.overwrite, names=names) as stage:
+            write_json(stage / "analysis.json", summary)
+            with atomic_open(stage / "analysis.html", "w", encoding="utf-8") as fh:
+                fh.write(_html(summary, results))
+    except OutputExists as exc:
+        raise CLIError(str(exc)) from None
+    _print(summary)
+    print(f"wrote {out / 'analysis.json'} and {out / 'analysis.html'}")
+    return 0
+
+
+def _f(v: Any, fmt: str) -> str:
+    return "none" if v is None else format(v, fmt)
+
+
+def _rows(summary: dict[str, Any]) -> list[list[str]]:
+    rows = []
+    for name, per in summary["designs"].items():
+        for force, d in per.items():
+            rows.append([{"pfc": "PFC", "pfc_dob": "PFC+DOB"}[name], f"{force} N",
+                         "yes" if d["stable"] else "NO", _f(d["gain_margin_db"], ".1f"),
+                         _f(d["phase_margin_deg"], ".1f"), _f(d["delay_margin_ms"], ".0f"),
+                         f"{d['ms']:.2f}", f"{d['disk_margin']:.2f}"])
+    return rows
+
+
+HEAD = ["design", "force", "stable", "GM [dB]", "PM [deg]", "DM [ms]", "Ms", "disk margin"]
+
+
+def _print(summary: dict[str, Any]) -> None:
+    rows = [HEAD, *_rows(summary)]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(HEAD))]
+    for r in rows:
+        print("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)))
+
+
+def _html(summary: dict[str, Any], results: dict[tuple[str, float], Any]) -> str:
+    import base64
+    import html
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    figs = []
+    for name in ("pfc", "pfc_dob"):
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
+        for (n, f), res in results.items():
+            if n != name:
+                continue
+            ts = res.L.dt
+            w = np.pi / ts * np.geomspace(1e-4, 1.0, 800)[:-1]
+            Lw = np.squeeze(res.L(np.exp(1j * w * ts)))
+            a1.loglog(w / (2 * np.pi), np.abs(Lw), label=f"|L| at {f:g} N")
+            a2.loglog(w / (2 * np.pi), np.abs(1 / (1 + Lw)), label=f"|S| at {f:g} N "
+                      f"(Ms {res.ms:.2f})")
+            a2.loglog(w / (2 * np.pi), np.abs(Lw / (1 + Lw)), ls="--", label=f"|T| at {f:g} N")
+        a1.axhline(1.0, color="k", lw=0.5)
+        a2.axhline(2.5, color="r", lw=0.8, ls=":", label="Ms 2.5")
+        for ax in (a1, a2):
+            ax.set_xlabel("frequency [Hz]")
+            ax.legend(fontsize=7)
+        fig.suptitle({"pfc": "PFC alone", "pfc_dob": "PFC+DOB"}[name], fontsize=10)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+        plt.close(fig)
+        figs.append("<figure><img alt='loop' src='data:image/png;base64,"
+                    + base64.b64encode(buf.getvalue()).decode("ascii") + "'></figure>")
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in HEAD)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
+                   for r in _rows(summary))
+    d = summary["design"]
+    return ("<!doctype html><html><head><meta charset='utf-8'><title>pfcdob analyze</title>"
+            "<style>body{font-family:sans-serif;max-width:1000px;margin:auto}"
+            "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"
+            "img{max-width:100%}</style></head><body><h1>pfcdob analyze</h1>"
+            f"<p>Model K {d['model']['gain']:.4g} N/MPa, T {d['model']['time_constant']:.4g} s,"
+            f" L {d['model']['delay']:.4g} s; T_CLRT {d['tclrt']:g} s; Q cutoff "
+            f"{d['cutoff_hz']:.4g} Hz. The loop gain L = -K_y P at the plant input; "
+            "S = 1/(1+L), T = L/(1+L).</p>"
+            f"<table id='margins'><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+            + "".join(figs) + "</body></html>\n")
