@@ -737,6 +737,16 @@ class BalloonFinger:
     def equilibrium_input(self, force: float) -> float:
         """The constant input (MPa) at which the finger rests at ``force`` N (bisection).
 
+        Parameters
+        ----------
+        force : float
+            The contact force in N, within the finger's range at rest.
+
+        Returns
+        -------
+        float
+            The input in MPa (to about 1e-15 of the input range).
+
         Raises
         ------
         ValueError
