@@ -110,3 +110,24 @@ def test_tune_without_a_verified_candidate_writes_no_design_and_says_why():
 def test_criteria_refuse_bad_values(kw, message):
     with pytest.raises(ValueError, match=message):
         Criteria(**kw)
+
+
+def test_tune_refuses_designs_beyond_the_sensitivity_peak_and_says_why():
+    """The robustness constraint (max_ms): margins on the plant model at each force."""
+    from pfcdob.analysis import loop
+
+    plant = pfcdob.LTIPlant(MODEL, TS)  # no linearize(): the identified model is used
+    sine = pfcdob.tuning.SineTest(freqs_hz=(1.0, 5.0), settle=0.2, min_duration=0.5,
+                                  transient=0.3)
+    kw = dict(u_limits=(-1.0, 1.0), sine=sine, rest=0.2, trial_duration=1.5,
+              tclrts=(0.2, 0.1))
+    ok = tune(plant, [1.0], **kw)
+    assert ok.verified and set(ok.margins) == {"1"}
+    m = ok.margins["1"]
+    assert m["stable"] and m["ms"] <= 2.5 and "identified model" in ok.margins_note
+    ref = loop(ok.chosen.candidate.controller(ok.model, TS, -1.0, 1.0), ok.model).to_dict()
+    assert m["ms"] == pytest.approx(ref["ms"])  # the design's own loop
+    strict = tune(plant, [1.0], max_ms=1.0, **kw)  # no loop has Ms <= 1
+    assert strict.chosen is None
+    assert any("loop margins: Ms" in r for v in strict.verdicts for r in v.reasons)
+    assert "Ms > 1" in strict.margins_note

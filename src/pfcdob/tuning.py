@@ -190,6 +190,12 @@ class TuneResult:
         candidate was verified (then :meth:`to_design` raises).
     verification_note : str
         What the verification ran on.
+    margins : dict
+        The design's loop margins (:func:`pfcdob.analysis.loop`) per force
+        (``"2"`` -> ``LoopAnalysis.to_dict()``), on the plant's small-signal
+        model there (``plant.linearize``) or, without one, the identified model.
+    margins_note : str
+        What the margins were computed on, and which candidates they rejected.
     """
 
     model: FOPDT
@@ -209,6 +215,8 @@ class TuneResult:
     verdicts: tuple[Verdict, ...] = field(default=(), repr=False)
     chosen: Verdict | None = None
     verification_note: str = ""
+    margins: dict[str, Any] = field(default_factory=dict, repr=False)
+    margins_note: str = ""
 
     @property
     def cutoff_hz(self) -> float:
@@ -285,6 +293,7 @@ class TuneResult:
                              self.chosen.to_dict() | {"runs": None},
                              "why_not": self.why_not_verified() or None,
                              "candidates": [v.to_dict() for v in self.verdicts]},
+            "margins": {"note": self.margins_note, "per_force": self.margins},
         }
 
 
@@ -517,6 +526,7 @@ def tune(
     progress: Progress | None = None,
     population: Sequence[Any] = (),
     criteria: Criteria | None = None,
+    max_ms: float = 2.5,
 ) -> TuneResult:
     """Identify, measure, choose and verify the design on ``plant`` (module docstring).
 
@@ -561,6 +571,11 @@ def tune(
         finger: fingers drawn about it); none on hardware.
     criteria : Criteria, optional
         The verification's pass criteria (default :class:`Criteria()`).
+    max_ms : float
+        The robustness constraint: the design's loop must be stable with a
+        sensitivity peak at most this at every force (:func:`pfcdob.analysis.loop`
+        on ``plant.linearize(force)``, or the identified model); the cheapest
+        verified candidate that meets it is the design.
 
     Returns
     -------
@@ -614,6 +629,8 @@ def tune(
         cands = candidates(choice, trials, tclrt)
         chosen, verdicts = _verify_all(cands, model, ts, safe, forces, population, u_safe,
                                        rest, trial_duration, criteria, clock)
+        chosen, verdicts, margins, mnote = _check_margins(chosen, verdicts, model, ts, plant,
+                                                          forces, lo, hi, max_ms)
     finally:
         safe.hold(u_safe, ts)  # leave the plant at the safe input
     if safe.missing > 0.1 * (total / ts):
@@ -625,7 +642,59 @@ def tune(
                       cutoff=choice, trials=trials, tclrt=tclrt, tclrt_note=note,
                       u_min=lo, u_max=hi, verdicts=verdicts, chosen=chosen,
                       verification_note=_note(len(verdicts), forces, len(population))
-                      + _edge(chosen, [v.candidate for v in verdicts], trials))
+                      + _edge(chosen, [v.candidate for v in verdicts], trials),
+                      margins=margins, margins_note=mnote)
+
+
+def _why_not_robust(m: dict[str, Any], force: str) -> str:
+    what = "unstable" if not m["stable"] else f"Ms {m['ms']:.2f}"
+    return f"{what} at {force} N"
+
+
+#: the largest sensitivity peak tune accepts in its design (2.5: about 4.4 dB of gain and
+#: 23 deg of phase margin guaranteed)
+MAX_MS = 2.5
+
+
+def _check_margins(chosen: Verdict | None, verdicts: tuple[Verdict, ...], model: FOPDT,
+                   ts: float, plant: Any, forces: Sequence[float], lo: float, hi: float,
+                   max_ms: float) -> tuple[Verdict | None, tuple[Verdict, ...],
+                                           dict[str, Any], str]:
+    """The robustness constraint: the cheapest verified candidate whose loop is stable with
+    Ms <= ``max_ms`` at every force, on ``plant.linearize(force)`` (else the model)."""
+    import dataclasses
+
+    from pfcdob.analysis import loop
+
+    if chosen is None:
+        return chosen, verdicts, {}, ""
+    linearize = getattr(plant, "linearize", None)
+    try:
+        plants = ({f"{f:g}": linearize(f) for f in forces} if callable(linearize)
+                  else {f"{f:g}": model for f in forces})
+        where = ("the plant's small-signal model at each force" if callable(linearize)
+                 else "the identified model (the plant has no linearize())")
+    except ValueError:
+        plants = {f"{f:g}": model for f in forces}
+        where = "the identified model (the plant could not be linearised)"
+    out = list(verdicts)
+    rejected = []
+    for v in sorted((v for v in verdicts if v.verified), key=lambda v: v.cost):
+        ctl = v.candidate.controller(model, ts, lo, hi)
+        margins = {f: loop(ctl, p).to_dict() for f, p in plants.items()}
+        bad = [_why_not_robust(m, f) for f, m in margins.items()
+               if not m["stable"] or m["ms"] > max_ms]
+        if not bad:
+            note = f"margins on {where}" + (
+                f"; rejected for Ms > {max_ms:g} or instability: {', '.join(rejected)}"
+                if rejected else "")
+            return v, tuple(out), margins, note
+        rejected.append(v.candidate.label)
+        i = out.index(v)
+        out[i] = dataclasses.replace(v, verified=False, reasons=(
+            f"loop margins: {', '.join(bad)} (Ms must be <= {max_ms:g})",), cost=math.nan)
+    return None, tuple(out), {}, (f"margins on {where}: every verified candidate is "
+                                  f"unstable or has Ms > {max_ms:g}")
 
 
 def _edge(chosen: Verdict | None, cands: Sequence[Candidate],

@@ -262,6 +262,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
           f"input std {v.input_std:.2g} MPa"
           + ("" if math.isnan(v.population_failed) else
              f", {100 * v.population_failed:.0f} % of the population's runs failed") + ")")
+    for f, m in res.margins.items():
+        gm = "inf" if m["gain_margin_db"] is None else f"{m['gain_margin_db']:.1f} dB"
+        pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f} deg"
+        print(f"  margins at {f} N: GM {gm}, PM {pm}, Ms {m['ms']:.2f}, disk margin "
+              f"{m['disk_margin']:.2f} ({'stable' if m['stable'] else 'UNSTABLE'})")
     print(f"wrote {out / 'design.toml'} and {out / 'tune.html'}")
     return 0
 
@@ -439,6 +444,18 @@ def _verification_table(res: Any) -> str:
                    for v in res.verdicts])
 
 
+def _margins_table(res: Any) -> str:
+    def f(v: Any, fmt: str) -> str:
+        return "none" if v is None else format(v, fmt)
+
+    return _table(["force", "stable", "GM [dB]", "PM [deg]", "delay margin [ms]", "Ms", "Mt",
+                   "disk margin"],
+                  [[f"{k} N", "yes" if m["stable"] else "no", f(m["gain_margin_db"], ".1f"),
+                    f(m["phase_margin_deg"], ".1f"), f(m["delay_margin_ms"], ".0f"),
+                    f"{m['ms']:.2f}", f"{m['mt']:.2f}", f"{m['disk_margin']:.2f}"]
+                   for k, m in res.margins.items()])
+
+
 def _table(head: list[str], rows: list[list[str]]) -> str:
     h = "".join(f"<th>{html.escape(x)}</th>" for x in head)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
@@ -491,5 +508,8 @@ def report_html(res: Any) -> str:
         "runs fail. The design is the verified candidate of least cost: settling time, "
         "sinusoid RMS error and input std, each relative to the best verified value, "
         f"multiplied.</p>{_fig_verification(res)}{_verification_table(res)}"
+        f"<h2>Loop margins of the design</h2><p>{html.escape(res.margins_note)} "
+        "(pfcdob.analysis.loop; the design must be stable with Ms at most 2.5 at every "
+        f"force).</p>{_margins_table(res)}"
         "</body></html>\n"
     )
