@@ -319,7 +319,34 @@ def analysis_margins() -> str:
             "margin |\n|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
+def margins_worked() -> str:
+    """docs/algorithms.md §4.4: the loop margins at 2 N on the finger's small-signal model."""
+    from pfcdob.analysis import loop
+    from pfcdob.finger import BalloonFinger
+    from pfcdob.models import FOPDT
+    from pfcdob.pfc_dob import PFCDOB
+    from pfcdob.sweep import nominal_model
+
+    m = FOPDT(*nominal_model(0.002)).rounded(0.002)
+    plant = BalloonFinger(seed=0).linearize(2.0)
+    rows = []
+    for label, kw in (("PFC alone", {"dob": False}), ("PFC+DOB, Q 2 Hz", {"cutoff_hz": 2.0}),
+                      ("PFC+DOB, Q 9.549 Hz (60 rad/s)", {"cutoff_hz": 9.549}),
+                      ("PFC+DOB, Q 60 Hz", {"cutoff_hz": 60.0})):
+        a = loop(PFCDOB(m, 0.002, 0.1, **kw), plant).to_dict()
+        gm = "inf" if a["gain_margin_db"] is None else f"{a['gain_margin_db']:.1f}"
+        pm = "none" if a["phase_margin_deg"] is None else f"{a['phase_margin_deg']:.1f}"
+        dm = "none" if a["delay_margin_ms"] is None else f"{a['delay_margin_ms']:.0f}"
+        rows.append(f"| {label} | {'yes' if a['stable'] else 'no'} | {gm} | {pm} | {dm} | "
+                    f"{a['ms']:.2f} | {a['disk_margin']:.2f} |")
+    return (f"Model K {m.gain:.3g} N/MPa; plant at 2 N: K {plant.gain:.3g} N/MPa, T "
+            f"{plant.time_constant:.3g} s, L {1e3 * plant.delay:.0f} ms; T_CLRT 0.1 s.\n\n"
+            "| design | stable | GM [dB] | PM [deg] | delay margin [ms] | Ms | disk margin |"
+            "\n|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+
+
 GENERATORS: dict[str, Callable[[], str]] = {
+    "margins_worked": margins_worked,
     "analysis_margins": analysis_margins,
     "embedded_sizes": embedded_sizes,
     "finger_o3": finger_o3,
