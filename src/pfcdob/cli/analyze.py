@@ -195,7 +195,7 @@ def _html(summary: dict[str, Any], results: dict[tuple[str, float], Any]) -> str
 
     figs = []
     for name in ("pfc", "pfc_dob"):
-        fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
+        fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(14, 3.8))
         for (n, f), res in results.items():
             if n != name:
                 continue
@@ -206,7 +206,23 @@ def _html(summary: dict[str, Any], results: dict[tuple[str, float], Any]) -> str
             a2.loglog(w / (2 * np.pi), np.abs(1 / (1 + Lw)), label=f"|S| at {f:g} N "
                       f"(Ms {res.ms:.2f})")
             a2.loglog(w / (2 * np.pi), np.abs(Lw / (1 + Lw)), ls="--", label=f"|T| at {f:g} N")
+            a3.plot(Lw.real, Lw.imag, label=f"L at {f:g} N")
+            # the disk the balanced disk margin guarantees: |L + 1| >= ... around -1
+            r = res.disk_margin / 2.0
+            if r < 1.0:
+                c = (1 + r * r) / (1 - r * r)
+                rad = 2 * r / (1 - r * r)
+                th = np.linspace(0, 2 * np.pi, 200)
+                a3.plot(-c + rad * np.cos(th), rad * np.sin(th), ":", lw=0.8)
         a1.axhline(1.0, color="k", lw=0.5)
+        a3.plot([-1], [0], "k+", ms=10)
+        a3.set_xlim(-4, 2)
+        a3.set_ylim(-3, 3)
+        a3.set_aspect("equal")
+        a3.set_xlabel("Re L")
+        a3.set_ylabel("Im L")
+        a3.set_title("Nyquist (dotted: the disk-margin disk)", fontsize=8)
+        a3.legend(fontsize=7)
         a2.axhline(2.5, color="r", lw=0.8, ls=":", label="Ms 2.5")
         for ax in (a1, a2):
             ax.set_xlabel("frequency [Hz]")
