@@ -337,3 +337,19 @@ def test_error_spectrum_finds_a_known_oscillation():
     assert freq == pytest.approx(2.0, abs=1e-9)
     assert share == pytest.approx(0.3**2 / (0.3**2 + 0.05**2), rel=1e-6)
     assert np.isnan(error_spectrum(t, r, r, skip=2.0)[0])  # no error, no peak
+
+
+def test_the_report_has_the_loop_margins_of_both_q_readings(report_dir):
+    from pfcdob.analysis import loop
+
+    met = json.loads((report_dir / "metrics.json").read_text())
+    mg = met["margins"]
+    assert set(mg) == {"identified model", "finger at 2 N"}
+    for per in mg.values():
+        assert set(per) == {"pfc", "pfc_dob_60rad", "pfc_dob_60hz"}
+    m = met["identified_model"]
+    model = pfcdob.FOPDT(m["gain"], m["time_constant"], m["delay"])
+    ref = loop(pfcdob.PFCDOB(model, 0.002, met["config"]["tclrt"], dob=False), model,
+               n_freq=1500).to_dict()
+    assert mg["identified model"]["pfc"]["ms"] == pytest.approx(ref["ms"], rel=1e-9)
+    assert "Loop margins (both readings of eq. 11)" in (report_dir / "report.html").read_text()

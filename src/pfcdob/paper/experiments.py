@@ -485,6 +485,26 @@ def _supplementary(met: dict[str, Any], sens: dict[str, Any] | None,
         met["dob_robustness"] = {k: v for k, v in robust.items() if k != "curves"}
 
 
+def loop_margins(cfg: ExperimentConfig, model: FOPDT) -> dict[str, Any]:
+    """The whole loop's margins (:func:`pfcdob.analysis.loop`) of PFC and of PFC+DOB in
+    both readings of eq. (11), on the identified model and on the nominal finger's
+    small-signal model at the middle step's force."""
+    from pfcdob.analysis import loop
+    from pfcdob.dob import PAPER_CUTOFF_HZ
+
+    force = float(cfg.steps[len(cfg.steps) // 2])
+    plants = {"identified model": model,
+              f"finger at {force:g} N": cfg.make_plant().linearize(force)}
+    designs = {"pfc": {"dob": False},
+               "pfc_dob_60rad": {"cutoff_hz": PAPER_CUTOFF_HZ},
+               "pfc_dob_60hz": {"cutoff_hz": 60.0}}
+    out: dict[str, Any] = {}
+    for where, plant in plants.items():
+        out[where] = {name: loop(PFCDOB(model, cfg.ts, cfg.tclrt, **kw), plant,
+                                 n_freq=1500).to_dict() for name, kw in designs.items()}
+    return out
+
+
 def _run_supplementary(cfg: ExperimentConfig, model: FOPDT, exp_plant: BalloonFinger,
                        plan: list[tuple[str, Any, float]], say: Callable[[str, float], None],
                        extra: dict[str, Any]) -> None:
@@ -493,6 +513,9 @@ def _run_supplementary(cfg: ExperimentConfig, model: FOPDT, exp_plant: BalloonFi
         say("Q-cutoff sensitivity", 1.0)
         extra["sens"] = cutoff_sensitivity(cfg, model, exp_plant, plan)
         extra["robust"] = dob_robustness_analysis(cfg, model, exp_plant.params)
+    if cfg.dob and cfg.cutoff_sensitivity:
+        say("loop margins", 1.0)
+        extra["margins"] = loop_margins(cfg, model)
     if cfg.variation():
         say("the same experiments on the nominal finger", 1.0)
         extra["nominal"] = _nominal_runs(cfg, model, plan)
@@ -564,10 +587,13 @@ def run_reproduce(
     except KeyboardInterrupt:
         interrupted = True
     sens, robust, nominal = (extra.get(k) for k in ("sens", "robust", "nominal"))
+    met_margins = extra.get("margins")
     met = compute_metrics(cfg, model, runs)
     _plant_metrics(cfg, met, step_tests, exp_plant, nominal)
     _supplementary(met, sens, robust)
     met["design"] = design_summary(cfg, ctls["pfc"])
+    if met_margins is not None:
+        met["margins"] = met_margins
     if not interrupted:
         _predictions_and_observations(cfg, model, plant, met, out, files, say)
     met["config"] = cfg.to_dict()
