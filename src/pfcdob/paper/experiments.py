@@ -474,8 +474,12 @@ def _nominal_runs(cfg: ExperimentConfig, model: FOPDT, plan: list[tuple[str, Any
 
 
 def _supplementary(met: dict[str, Any], sens: dict[str, Any] | None,
-                   robust: dict[str, Any] | None) -> None:
-    """Add the Q-cutoff sensitivity, both readings of eq. (11) and max |Q_d Delta| to ``met``."""
+                   robust: dict[str, Any] | None, margins: dict[str, Any] | None = None
+                   ) -> None:
+    """Add the Q-cutoff sensitivity, both readings of eq. (11), max |Q_d Delta| and the loop
+    margins to ``met``."""
+    if margins is not None:
+        met["margins"] = margins
     if sens is not None:
         for fc, v in sens.items():
             v["max_q_delta"] = (robust or {}).get("worst", {}).get(fc, math.nan)
@@ -587,13 +591,10 @@ def run_reproduce(
     except KeyboardInterrupt:
         interrupted = True
     sens, robust, nominal = (extra.get(k) for k in ("sens", "robust", "nominal"))
-    met_margins = extra.get("margins")
     met = compute_metrics(cfg, model, runs)
     _plant_metrics(cfg, met, step_tests, exp_plant, nominal)
-    _supplementary(met, sens, robust)
+    _supplementary(met, sens, robust, extra.get("margins"))
     met["design"] = design_summary(cfg, ctls["pfc"])
-    if met_margins is not None:
-        met["margins"] = met_margins
     if not interrupted:
         _predictions_and_observations(cfg, model, plant, met, out, files, say)
     met["config"] = cfg.to_dict()
