@@ -116,6 +116,33 @@ def _row(a: Any, b: Any, ts: float) -> Any:
     return control.ss(A, B.reshape(A.shape[0], 2), C.reshape(1, -1), D.reshape(1, 2), ts)
 
 
+def pfc_lti(pfc: Any) -> Any:
+    """:meth:`pfcdob.PFC.to_lti`: the PFC's law, inputs ``(r, y)``, output ``u``."""
+    return _pfc_ss(pfc)
+
+
+def dob_lti(dob: Any) -> Any:
+    """:meth:`pfcdob.DisturbanceObserver.to_lti`: inputs ``(u_prev, y)``, output ``d^``."""
+    F_u, F_y = _dob_tf(dob)
+    return _row(F_u, F_y, dob.ts)
+
+
+def pfcdob_lti(ctl: Any) -> Any:
+    """:meth:`pfcdob.PFCDOB.to_lti`: ``u = (1 + F_u z^-1)^-1 (P_r r + (P_y - F_y) y)``."""
+    import control
+
+    P = _pfc_ss(ctl.pfc)
+    if ctl.dob is None:
+        return P
+    ts = ctl.ts
+    F_u, F_y = _dob_tf(ctl.dob)
+    zinv = control.tf([1.0], [1.0, 0.0], ts)
+    one = control.tf([1.0], [1.0], ts)
+    inner = control.feedback(one, F_u * zinv)  # 1 / (1 + F_u z^-1): u(k-1) into d^
+    pre = P - _row(control.tf([0.0], [1.0], ts), F_y, ts)
+    return control.ss(inner) * pre
+
+
 def to_lti(controller: Any) -> Any:
     """The controller's linear part as a discrete python-control ``StateSpace`` at Ts.
 
@@ -136,30 +163,13 @@ def to_lti(controller: Any) -> Any:
     Raises
     ------
     TypeError
-        For another kind of controller.
+        For an object without a ``to_lti()`` method.
     """
-    import control
-
-    # told apart by what they hold (the controller classes call this: no import back)
-    kinds = {c.__name__ for c in type(controller).__mro__}
-    if "PFC" in kinds and hasattr(controller, "gains"):
-        return _pfc_ss(controller)
-    if "DisturbanceObserver" in kinds and hasattr(controller, "_fnum"):
-        F_u, F_y = _dob_tf(controller)
-        return _row(F_u, F_y, controller.ts)
-    if "PFCDOB" in kinds and hasattr(controller, "pfc"):
-        P = _pfc_ss(controller.pfc)
-        if controller.dob is None:
-            return P
-        ts = controller.ts
-        F_u, F_y = _dob_tf(controller.dob)
-        zinv = control.tf([1.0], [1.0, 0.0], ts)
-        one = control.tf([1.0], [1.0], ts)
-        inner = control.feedback(one, F_u * zinv)  # 1 / (1 + F_u z^-1): u(k-1) into d^
-        pre = P - _row(control.tf([0.0], [1.0], ts), F_y, ts)
-        return control.ss(inner) * pre
-    raise TypeError(f"to_lti takes a pfcdob PFC, DisturbanceObserver or PFCDOB, got "
-                    f"{type(controller).__name__}")
+    method = getattr(controller, "to_lti", None)
+    if not callable(method):
+        raise TypeError(f"to_lti takes a pfcdob PFC, DisturbanceObserver or PFCDOB, got "
+                        f"{type(controller).__name__}")
+    return method()
 
 
 @dataclass(frozen=True)

@@ -251,9 +251,9 @@ class DisturbanceObserver:
         See :func:`pfcdob.analysis.to_lti`: inputs ``(r, y)`` (the observer:
         ``(u_prev, y)``), one output.
         """
-        from pfcdob.analysis import to_lti
+        from pfcdob.analysis import dob_lti
 
-        return to_lti(self)
+        return dob_lti(self)
 
     def __copy__(self) -> DisturbanceObserver:
         # a copy is an independent observer: same design, its own state

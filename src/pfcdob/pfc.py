@@ -397,9 +397,9 @@ class PFC:
         See :func:`pfcdob.analysis.to_lti`: inputs ``(r, y)`` (the observer:
         ``(u_prev, y)``), one output.
         """
-        from pfcdob.analysis import to_lti
+        from pfcdob.analysis import pfc_lti
 
-        return to_lti(self)
+        return pfc_lti(self)
 
     def __copy__(self) -> PFC:
         # a copy is an independent controller: same design, its own state

@@ -233,9 +233,9 @@ class PFCDOB:
         See :func:`pfcdob.analysis.to_lti`: inputs ``(r, y)`` (the observer:
         ``(u_prev, y)``), one output.
         """
-        from pfcdob.analysis import to_lti
+        from pfcdob.analysis import pfcdob_lti
 
-        return to_lti(self)
+        return pfcdob_lti(self)
 
     def __copy__(self) -> PFCDOB:
         # a copy is an independent controller: same design, its own state
