@@ -190,3 +190,13 @@ def test_a_skipped_deadline_does_not_leave_an_old_sample_in_the_window():
     w.update(w.n, 0.0, 0.0, True)  # the same slot, a window later (k skipped ahead)
     assert w.sum_e2 == pytest.approx(float(np.sum(w.e2))) == 0.0
     assert w.n_held == int(np.sum(w.held)) == 1
+
+
+def test_the_setpoint_scale_is_the_window_maximum():
+    """The monotonic queue's head against numpy's max over the same window (brute force)."""
+    rng = np.random.default_rng(4)
+    w = Watchdog(TS, WatchdogConfig(window=0.05))  # 25 samples
+    r = rng.uniform(0, 5, 400)
+    for k, rk in enumerate(r):
+        w.update(k, float(rk), float(rk), False)
+        assert w.r_max[0][1] == np.max(np.abs(r[max(0, k - w.n + 1):k + 1]))

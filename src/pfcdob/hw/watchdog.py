@@ -1,9 +1,9 @@
 """An online watchdog for a running loop, and the end-of-run verdict.
 
 :class:`Watchdog` is fed every sample (``update(k, r, y, held)``)
-and trips on three kinds of failure, each judged over a sliding window (a
-running sum and ring buffers; the setpoint's scale is a maximum over the
-window, a few microseconds at 2 ms):
+and trips on three kinds of failure, each judged over a sliding window (running
+sums, ring buffers and a monotonic queue for the window's largest setpoint:
+constant work per sample):
 
 - ``tracking``: the RMS of the error ``r - y`` over the last
   :attr:`WatchdogConfig.window` s exceeds ``max(abs_tol, rel_tol max|r|)``
@@ -134,7 +134,8 @@ class Watchdog:
         self.n = max(2, int(round(c.window / self.ts)))
         self.grace_n = int(round(c.grace / self.ts))
         self.e2 = np.zeros(self.n)
-        self.r_abs = np.zeros(self.n)
+        #: (k, |r|) of the window, decreasing in |r|: its head is the window's largest |r|
+        self.r_max: deque[tuple[int, float]] = deque()
         self.held = np.zeros(self.n, dtype=bool)
         self.sum_e2 = 0.0
         self.n_held = 0
@@ -154,7 +155,12 @@ class Watchdog:
         self.n_held -= int(self.held[i])
         e = r - y if (math.isfinite(y) and not held) else 0.0
         self.e2[i] = e * e
-        self.r_abs[i] = abs(r)
+        ra = abs(r)
+        while self.r_max and self.r_max[-1][1] <= ra:
+            self.r_max.pop()
+        self.r_max.append((k, ra))
+        while self.r_max[0][0] <= k - self.n:
+            self.r_max.popleft()
         self.held[i] = held
         self.sum_e2 += e * e
         self.n_held += int(held)
@@ -164,7 +170,7 @@ class Watchdog:
         self.r_prev = r
         # the reference's own reversals about its slow mean (a sinusoid reverses twice a period)
         self.r_mean += (r - self.r_mean) * min(1.0, self.ts / max(c.window, self.ts))
-        scale = max(float(self.r_abs.max()), 1e-12)
+        scale = max(self.r_max[0][1], 1e-12)
         band = max(c.band_abs, c.band_rel * scale)
         self.ref_rev.update(k, r - self.r_mean, band)
         if not held and math.isfinite(y):
