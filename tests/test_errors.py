@@ -433,20 +433,26 @@ def test_closed_stdout_ends_quietly():
     assert p.returncode == 141 and err == ""
 
 
-def test_main_maps_oserror_to_one_line(capsys, monkeypatch):
+def _simulate_runs(monkeypatch, func) -> None:
+    """``pfcdob simulate`` runs ``func(args)`` instead (to provoke what main() must handle)."""
     import pfcdob.cli as cli
-
-    def boom(args):
-        raise OSError(errno.EIO, "Input/output error", "x.csv")
 
     real = cli.build_parser
 
     def build():
         p = real()
-        p._subparsers._group_actions[0].choices["simulate"].set_defaults(func=boom)
+        p._subparsers._group_actions[0].choices["simulate"].set_defaults(func=func)
         return p
 
     monkeypatch.setattr(cli, "build_parser", build)
+
+
+def test_main_maps_oserror_to_one_line(capsys, monkeypatch):
+
+    def boom(args):
+        raise OSError(errno.EIO, "Input/output error", "x.csv")
+
+    _simulate_runs(monkeypatch, boom)
     line = one_line_error(capsys, ["simulate"])
     assert line == "pfcdob simulate: error: Input/output error: x.csv"
 
@@ -532,7 +538,6 @@ def test_errors_name_the_argument_or_the_data_at_fault(tmp_path, capsys):
 
 def test_an_interrupt_python_cannot_raise_is_delivered_again_quietly(capsys, monkeypatch):
     """A KeyboardInterrupt in a finalizer is 'unraisable': no traceback, the run still stops."""
-    import pfcdob.cli as cli
 
     class Finalized:
         def __del__(self):
@@ -544,12 +549,5 @@ def test_an_interrupt_python_cannot_raise_is_delivered_again_quietly(capsys, mon
             time.sleep(0.01)
         return 0
 
-    real = cli.build_parser
-
-    def build():
-        p = real()
-        p._subparsers._group_actions[0].choices["simulate"].set_defaults(func=command)
-        return p
-
-    monkeypatch.setattr(cli, "build_parser", build)
+    _simulate_runs(monkeypatch, command)
     assert one_line_error(capsys, ["simulate"], status=130) == "pfcdob simulate: interrupted"

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["COMMANDS", "CLIError", "RunFailed", "build_parser", "check_output_dir",
-           "check_output_file", "check_outputs", "launch_time", "main"]
+           "check_output_file", "check_outputs", "comma_floats", "launch_time", "main"]
 
 #: command modules, in the order ``pfcdob --help`` lists them
 COMMANDS = (
@@ -91,6 +91,17 @@ def check_output_file(path: str | Path, what: str) -> Path:
         raise CLIError(f"{what} {p}: is a directory, expected a file")
     check_output_dir(p.parent if str(p.parent) else Path("."), what, create=False)
     return p
+
+
+def comma_floats(text: str, name: str) -> list[float]:
+    """``"1,2,3"`` -> ``[1.0, 2.0, 3.0]`` for option ``name``, or a one-line :class:`CLIError`."""
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise CLIError(f"{name} {text!r}: expected numbers separated by commas") from None
+    if not vals:
+        raise CLIError(f"{name}: no value given")
+    return vals
 
 
 def check_outputs(outputs: dict[str, str | Path | None], *,

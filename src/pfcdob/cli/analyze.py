@@ -23,7 +23,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError, check_output_dir
+from pfcdob.cli import CLIError, check_output_dir, comma_floats
 
 #: the numbers of analysis.json, per design and force (a contract)
 KEYS = ("stable", "gain_margin_db", "phase_margin_deg", "delay_margin_ms", "disk_margin",
@@ -79,11 +79,8 @@ def _design(args: argparse.Namespace) -> tuple[Any, float, float, float]:
 
 
 def _forces(text: str) -> list[float]:
-    try:
-        out = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise CLIError(f"--force {text!r}: expected numbers separated by commas") from None
-    if not out or not all(math.isfinite(f) and f > 0 for f in out):
+    out = comma_floats(text, "--force")
+    if not all(math.isfinite(f) and f > 0 for f in out):
         raise CLIError(f"--force {text!r}: expected forces > 0 N")
     return out
 

@@ -27,7 +27,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError, check_output_dir
+from pfcdob.cli import CLIError, check_output_dir, comma_floats
 from pfcdob.cli.run import _FINGER_U_MAX, _FINGER_U_MIN
 
 
@@ -80,16 +80,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--spin-us", type=float, default=300.0, help="busy-wait [us]")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune)
-
-
-def _floats(text: str, name: str) -> list[float]:
-    try:
-        vals = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise CLIError(f"{name} {text!r}: expected numbers separated by commas") from None
-    if not vals:
-        raise CLIError(f"{name}: no value given")
-    return vals
 
 
 def read_freq_csv(path: str | Path) -> tuple[list[float], Any, Any]:
@@ -185,8 +175,8 @@ def _online(args: argparse.Namespace, forces: list[float], progress: Any) -> Any
                           "min_duration": args.sine_window,
                           "transient": min(1.0, args.sine_window)}
     if args.freqs:
-        kw["freqs_hz"] = tuple(_floats(args.freqs, "--freqs"))
-    tclrts = _floats(args.tclrts, "--tclrts") if args.tclrts else DEFAULT_TCLRTS
+        kw["freqs_hz"] = tuple(comma_floats(args.freqs, "--freqs"))
+    tclrts = comma_floats(args.tclrts, "--tclrts") if args.tclrts else DEFAULT_TCLRTS
     backend, plant = open_backend(args.plant, args.ts, args.seed, args.baud, args.reset_plant)
     try:
         sine = SineTest(**kw)
@@ -223,7 +213,7 @@ def _population(args: argparse.Namespace, plant: Any) -> list[Any]:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    forces = _floats(args.force, "--force")
+    forces = comma_floats(args.force, "--force")
     args.ts_given = args.ts is not None
     args.ts = 0.002 if args.ts is None else args.ts
     args.force_given = args.force != "1,2,3"
