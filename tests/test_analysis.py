@@ -129,5 +129,59 @@ def test_cli_analyze_writes_the_contract_and_flags_an_oscillating_design(tmp_pat
     assert oscillation(res.t, res.r, res.y).oscillatory
     page = (out / "analysis.html").read_text()
     assert "id='margins'" in page and page.count("data:image/png;base64,") == 2
+    assert "id='fig-pfc'" in page and "id='fig-pfc_dob'" in page
     assert "stable" in capsys.readouterr().out
     assert main(["analyze", "--model", str(tmp_path / "m.toml"), "--out", str(out)]) == 2
+
+
+@pytest.mark.parametrize("make", [
+    lambda: pfcdob.PFC(FINGER_MODEL, TS, 0.1, coincidence=(10, 30)),
+    lambda: pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1, cutoff_hz=3.0),
+    lambda: pfcdob.PFCDOB(FINGER_MODEL, TS, 0.05, cutoff_hz=9.549, error_degree=1),
+    lambda: pfcdob.PFCDOB(SYS2, TS, 0.1, delay=0.02, cutoff_hz=9.549),
+    lambda: pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1, n_basis=2, dob=False),
+], ids=["pfc-two-points", "pfcdob", "error-degree-1", "second-order", "two-basis"])
+def test_preview_to_lti_is_step_with_the_previewed_setpoint(make):
+    """The input is r(k+H-1); step() gets preview=r[k:k+H]. The reference is zero
+    for the first H-1 samples (the zero initial state of the delay line)."""
+    ctl = make()
+    H = ctl.preview_horizon
+    K = ctl.to_lti(preview=True)
+    assert K.dt == TS and (K.ninputs, K.noutputs) == (2, 1)
+    rng = np.random.default_rng(2)
+    n = 800
+    r = np.concatenate([np.zeros(H - 1), rng.normal(2.0, 0.3, n + 1)])
+    y = rng.normal(1.0, 0.5, n)
+    ctl.reset()
+    u = np.array([ctl.step(r[k], y[k], preview=r[k:k + H]) for k in range(n)])
+    ahead = r[H - 1:H - 1 + n]
+    lti = np.squeeze(control.forced_response(K, np.arange(n) * TS, np.vstack([ahead, y])).outputs)
+    np.testing.assert_allclose(lti, u, rtol=0, atol=1e-9 * max(1.0, np.max(np.abs(u))))
+    # the preview is on the setpoint path only: the y path is the held controller's
+    held = ctl.to_lti()
+    w = np.logspace(-1, 3, 50)
+    np.testing.assert_allclose(K[0, 1](np.exp(1j * w * TS)), held[0, 1](np.exp(1j * w * TS)),
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_preview_is_refused_for_the_observer():
+    with pytest.raises(TypeError, match="no previewed setpoint"):
+        to_lti(pfcdob.DisturbanceObserver(FINGER_MODEL, TS, 9.549), preview=True)
+
+
+@pytest.mark.parametrize("force", [1.0, 3.0])
+def test_the_observers_inner_loop_is_q_delta(force):
+    """F_u z^-1 + F_y P equals Q_d Delta from pfcdob.robustness.q_delta (the |Q_d Delta|
+    rule's own formula on the plant's response), on the finger's model at a force."""
+    from pfcdob.robustness import discrete_response, q_delta
+
+    plant = pfcdob.BalloonFinger(seed=0, ts=TS).linearize(force)
+    ctl = pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1, cutoff_hz=2.0)
+    res = loop(ctl, plant)
+    f = np.geomspace(0.05, 200.0, 60)
+    ours = np.abs(np.squeeze(res.inner(np.exp(2j * np.pi * f * TS))))
+    rule = q_delta(discrete_response(plant.rounded(TS), TS, f), FINGER_MODEL.rounded(TS), TS,
+                   f, 2.0)
+    np.testing.assert_allclose(ours, rule, rtol=1e-7, atol=1e-10)
+    assert res.q_delta_peak == pytest.approx(np.max(rule), rel=0.02)
+    assert loop(pfcdob.PFC(FINGER_MODEL, TS, 0.1), plant).inner is None

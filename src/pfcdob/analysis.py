@@ -30,8 +30,11 @@ import numpy as np
 __all__ = ["LoopAnalysis", "loop", "to_lti"]
 
 
-def _pfc_ss(pfc: Any) -> Any:
-    """The PFC's law as a StateSpace with inputs (r, y) and output u (its model input)."""
+def _pfc_ss(pfc: Any, k0: float | None = None) -> Any:
+    """The PFC's law as a StateSpace with inputs (r, y) and output u (its model input).
+
+    ``k0`` replaces the gain on the setpoint (1.0: the input is the setpoint term itself).
+    """
     import control
 
     dm, g = pfc.model, pfc.gains
@@ -41,7 +44,7 @@ def _pfc_ss(pfc: Any) -> Any:
     n, d = A.shape[0], int(dm.delay)
     vx = np.asarray(g.vx, dtype=float).reshape(-1)
     eg = np.asarray(g.error_gains, dtype=float).reshape(-1)
-    k0 = float(g.k0)
+    k0 = float(g.k0) if k0 is None else float(k0)
     W = eg.size
     # states: x (n), w_1..w_d (w_j(k) = C x(k-j)), h_1..h_{W-1} (h_j(k) = e(k-j))
     N = n + d + (W - 1)
@@ -116,9 +119,39 @@ def _row(a: Any, b: Any, ts: float) -> Any:
     return control.ss(A, B.reshape(A.shape[0], 2), C.reshape(1, -1), D.reshape(1, 2), ts)
 
 
-def pfc_lti(pfc: Any) -> Any:
-    """:meth:`pfcdob.PFC.to_lti`: the PFC's law, inputs ``(r, y)``, output ``u``."""
-    return _pfc_ss(pfc)
+def _preview_fir(pfc: Any) -> np.ndarray:
+    """The setpoint term as taps on the previewed setpoints: ``sum_i c[i] r(k+i)``."""
+    g, d = pfc.gains, int(pfc.delay_samples)
+    c = np.zeros(int(pfc.preview_horizon))
+    c[d] += float(g.setpoint_now_gain)
+    for gj, hj in zip(g.nu, g.coincidence, strict=True):
+        c[d + int(hj)] += float(gj)
+    return c
+
+
+def _with_preview(P: Any, pfc: Any) -> Any:
+    """``P`` (inputs: setpoint term, y) fed by the FIR of the previewed setpoints.
+
+    The input is ``r(k + H - 1)`` (H the preview horizon); a delay line of H - 1
+    samples holds the nearer setpoints, ``r(k+i) = r_in(k - (H - 1 - i))``.
+    """
+    import control
+
+    c = _preview_fir(pfc)
+    fir = _zpoly_tf(c[::-1], [1.0], pfc.ts)  # tap on z^-(H-1-i) is c[i]
+    feed = control.append(control.ss(fir), control.ss([], [], [], [[1.0]], pfc.ts))
+    return control.ss(P * feed)
+
+
+def pfc_lti(pfc: Any, preview: bool = False) -> Any:
+    """:meth:`pfcdob.PFC.to_lti`: the PFC's law, inputs ``(r, y)``, output ``u``.
+
+    With ``preview`` the first input is the furthest previewed setpoint
+    ``r(k + H - 1)`` (see :func:`to_lti`).
+    """
+    if not preview:
+        return _pfc_ss(pfc)
+    return _with_preview(_pfc_ss(pfc, k0=1.0), pfc)
 
 
 def dob_lti(dob: Any) -> Any:
@@ -127,11 +160,15 @@ def dob_lti(dob: Any) -> Any:
     return _row(F_u, F_y, dob.ts)
 
 
-def pfcdob_lti(ctl: Any) -> Any:
-    """:meth:`pfcdob.PFCDOB.to_lti`: ``u = (1 + F_u z^-1)^-1 (P_r r + (P_y - F_y) y)``."""
+def pfcdob_lti(ctl: Any, preview: bool = False) -> Any:
+    """:meth:`pfcdob.PFCDOB.to_lti`: ``u = (1 + F_u z^-1)^-1 (P_r r + (P_y - F_y) y)``.
+
+    With ``preview`` the first input is the furthest previewed setpoint
+    ``r(k + H - 1)`` (see :func:`to_lti`).
+    """
     import control
 
-    P = _pfc_ss(ctl.pfc)
+    P = pfc_lti(ctl.pfc, preview)
     if ctl.dob is None:
         return P
     ts = ctl.ts
@@ -143,33 +180,45 @@ def pfcdob_lti(ctl: Any) -> Any:
     return control.ss(inner) * pre
 
 
-def to_lti(controller: Any) -> Any:
+def to_lti(controller: Any, preview: bool = False) -> Any:
     """The controller's linear part as a discrete python-control ``StateSpace`` at Ts.
 
     Parameters
     ----------
     controller : PFC, DisturbanceObserver or PFCDOB
         A designed controller (its limits, rate limit and clipping are ignored:
-        the result is what ``step()`` computes while no limit is active, with
-        the setpoint held).
+        the result is what ``step()`` computes while no limit is active).
+    preview : bool, default False
+        False: the setpoint is held (``step(r, y)``). True: the previewed
+        setpoint (``step(r(k), y, preview=r[k:k+H])``, H =
+        ``controller.preview_horizon``); the first input is then the furthest
+        previewed setpoint ``r(k + H - 1)`` and a delay line inside holds the
+        nearer ones, so the system stays causal. Not for the observer.
 
     Returns
     -------
     control.StateSpace
-        PFC and PFCDOB: inputs ``(r, y)``, output ``u``. DisturbanceObserver:
-        inputs ``(u_prev, y)``, output ``d^``. Zero initial state is
-        ``reset()``.
+        PFC and PFCDOB: inputs ``(r, y)`` (with ``preview``: ``(r(k+H-1), y)``),
+        output ``u``. DisturbanceObserver: inputs ``(u_prev, y)``, output ``d^``.
+        Zero initial state is ``reset()`` (with ``preview``: and the setpoints
+        previewed before the first sample are zero). The preview changes only
+        the setpoint path: the loop, and so its margins, are the same.
 
     Raises
     ------
     TypeError
-        For an object without a ``to_lti()`` method.
+        For an object without a ``to_lti()`` method, or ``preview`` on an
+        object without a previewed setpoint.
     """
     method = getattr(controller, "to_lti", None)
     if not callable(method):
         raise TypeError(f"to_lti takes a pfcdob PFC, DisturbanceObserver or PFCDOB, got "
                         f"{type(controller).__name__}")
-    return method()
+    if not preview:
+        return method()
+    if not hasattr(controller, "preview_horizon"):
+        raise TypeError(f"{type(controller).__name__} has no previewed setpoint")
+    return method(preview=True)
 
 
 @dataclass(frozen=True)
@@ -201,6 +250,14 @@ class LoopAnalysis:
         SISO loop), the sensitivity and the complementary sensitivity.
     closed : control.StateSpace
         The closed loop from the setpoint r to the plant output y.
+    inner : control.StateSpace or None
+        The observer's inner loop, broken at the plant input with the PFC's
+        feedback left out: ``F_u z^-1 + F_y P`` (see :func:`to_lti`). With the
+        observer built on the nominal model Pn it equals ``Q_d Delta``,
+        ``Delta = P / Pn - 1``: its peak below 1 is the observer's small-gain
+        condition. None without an observer.
+    q_delta_peak : float or None
+        The peak of ``|inner|`` on the grid (None without an observer).
     """
 
     stable: bool
@@ -216,11 +273,13 @@ class LoopAnalysis:
     S: Any
     T: Any
     closed: Any
+    inner: Any = None
+    q_delta_peak: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The numbers (JSON-ready; None where a margin does not exist)."""
         return {k: (None if v is None else (bool(v) if k == "stable" else float(v)))
-                for k, v in asdict(self).items() if k not in ("L", "S", "T", "closed")}
+                for k, v in asdict(self).items() if k not in ("L", "S", "T", "closed", "inner")}
 
 
 def _plant_lti(plant_model: Any, ts: float) -> Any:
@@ -251,8 +310,10 @@ def loop(controller: Any, plant_model: Any, *, n_freq: int = 4000) -> LoopAnalys
 
     The controller is ``u = K_r r + K_y y`` (:func:`to_lti`); the loop transfer
     at the plant input is ``L = -K_y P`` (the same at the output: one input,
-    one output). Margins are python-control's ``stability_margins`` of L; the
-    peaks are taken on a grid of ``n_freq`` frequencies up to Nyquist.
+    one output). The margins are read, as python-control's ``stability_margins``
+    defines them (the smallest over all crossings), from the frequency response
+    of L on a grid of ``n_freq`` frequencies up to Nyquist, as are the peaks;
+    stability is by the closed-loop poles.
 
     Parameters
     ----------
@@ -300,6 +361,7 @@ def loop(controller: Any, plant_model: Any, *, n_freq: int = 4000) -> LoopAnalys
                                                    Bcl))[0, 0]) for wi in wr])
     gm, pm, wp = _margins(w, Lw)
     below = np.flatnonzero(np.abs(Ryw) < abs(Ryw[0]) / math.sqrt(2.0))
+    inner = _inner(controller, P)
     return LoopAnalysis(
         stable=stable,
         gain_margin_db=None if gm is None else 20.0 * math.log10(gm),
@@ -310,7 +372,21 @@ def loop(controller: Any, plant_model: Any, *, n_freq: int = 4000) -> LoopAnalys
         disk_margin=float(2.0 / np.max(np.abs(Sw - Tw))),
         ms=float(np.max(np.abs(Sw))), mt=float(np.max(np.abs(Tw))),
         bandwidth_hz=None if not below.size else float(wr[below[0]] / (2 * math.pi)),
-        L=L, S=S, T=T, closed=control.ss(Acl, Bcl, Ccl, 0.0, ts))
+        L=L, S=S, T=T, closed=control.ss(Acl, Bcl, Ccl, 0.0, ts), inner=inner,
+        q_delta_peak=(None if inner is None else
+                      float(np.max(np.abs(np.squeeze(inner(np.exp(1j * w * ts))))))))
+
+
+def _inner(controller: Any, P: Any) -> Any:
+    """The observer's inner loop ``F_u z^-1 + F_y P`` (None without an observer)."""
+    import control
+
+    dob = getattr(controller, "dob", None)
+    if dob is None:
+        return None
+    F_u, F_y = _dob_tf(dob)
+    zinv = control.tf([1.0], [1.0, 0.0], dob.ts)
+    return control.ss(F_u * zinv) + control.ss(F_y) * control.ss(P)
 
 
 def _closed_loop(K: Any, P: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

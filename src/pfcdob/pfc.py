@@ -391,15 +391,24 @@ class PFC:
         """
         return self._impl.params.copy() if isinstance(self._impl, _CompiledPFC) else None
 
-    def to_lti(self) -> Any:
+    def to_lti(self, preview: bool = False) -> Any:
         """The linear part as a discrete python-control ``StateSpace`` at Ts (limits ignored).
 
-        See :func:`pfcdob.analysis.to_lti`: inputs ``(r, y)`` (the observer:
-        ``(u_prev, y)``), one output.
+        Parameters
+        ----------
+        preview : bool, default False
+            False: inputs ``(r, y)``, the setpoint held. True: inputs
+            ``(r(k + H - 1), y)`` with H = :attr:`preview_horizon`, the same
+            as ``step(r(k), y, preview=r[k:k+H])``.
+
+        Returns
+        -------
+        control.StateSpace
+            One output, ``u``. See :func:`pfcdob.analysis.to_lti`.
         """
         from pfcdob.analysis import pfc_lti
 
-        return pfc_lti(self)
+        return pfc_lti(self, preview)
 
     def __copy__(self) -> PFC:
         # a copy is an independent controller: same design, its own state

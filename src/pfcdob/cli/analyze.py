@@ -179,6 +179,76 @@ def _print(summary: dict[str, Any]) -> None:
         print("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)))
 
 
+def _panels(name: str, results: dict[tuple[str, float], Any]) -> Any:
+    """One design's figure: Bode of L with the margins, |S| and |T|, Nyquist, |Q_d Delta|."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(2, 3, figsize=(14, 6.6))
+    (a_mag, a_st, a_nyq), (a_ph, a_qd, a_none) = axes
+    a_none.axis("off")
+    for (n, f), res in results.items():
+        if n != name:
+            continue
+        ts = res.L.dt
+        w = np.pi / ts * np.geomspace(1e-4, 1.0, 800)[:-1]
+        hz = w / (2 * np.pi)
+        Lw = np.squeeze(res.L(np.exp(1j * w * ts)))
+        line, = a_mag.loglog(hz, np.abs(Lw), label=f"|L| at {f:g} N")
+        c = line.get_color()
+        ph = np.degrees(np.unwrap(np.angle(Lw)))
+        ph -= 360.0 * np.ceil(ph[0] / 360.0)  # start in (-360, 0]
+        a_ph.semilogx(hz, ph, color=c, label=f"{f:g} N")
+        if res.crossover_hz is not None:
+            for ax in (a_mag, a_ph):
+                ax.axvline(res.crossover_hz, color=c, lw=0.6, ls=":")
+            a_ph.annotate(f"PM {res.phase_margin_deg:.0f}°", (res.crossover_hz, -180.0
+                          + res.phase_margin_deg), color=c, fontsize=7)
+        a_st.loglog(hz, np.abs(1 / (1 + Lw)), color=c, label=f"|S| at {f:g} N (Ms {res.ms:.2f})")
+        a_st.loglog(hz, np.abs(Lw / (1 + Lw)), color=c, ls="--",
+                    label=f"|T| at {f:g} N (Mt {res.mt:.2f})")
+        a_nyq.plot(Lw.real, Lw.imag, color=c, label=f"L at {f:g} N")
+        _disk(a_nyq, res.disk_margin, c)
+        if res.inner is not None:
+            qd = np.abs(np.squeeze(res.inner(np.exp(1j * w * ts))))
+            a_qd.loglog(hz, qd, color=c, label=f"{f:g} N (peak {res.q_delta_peak:.2f})")
+    a_mag.axhline(1.0, color="k", lw=0.5)
+    a_ph.axhline(-180.0, color="k", lw=0.5)
+    a_ph.set_ylim(-450.0, 0.0)
+    a_ph.set_ylabel("phase of L [deg]")
+    a_mag.set_title("Bode of L (dotted: gain crossover)", fontsize=8)
+    a_st.axhline(2.5, color="r", lw=0.8, ls=":", label="Ms 2.5")
+    a_st.set_title("sensitivity |S| and |T|", fontsize=8)
+    a_nyq.plot([-1], [0], "k+", ms=10)
+    a_nyq.set(xlim=(-4, 2), ylim=(-3, 3), aspect="equal", xlabel="Re L", ylabel="Im L")
+    a_nyq.set_title("Nyquist (dotted: the disk-margin disk)", fontsize=8)
+    if name == "pfc_dob":
+        a_qd.axhline(1.0, color="r", lw=0.8, ls=":", label="small-gain bound 1")
+        a_qd.set_title("|Q_d Delta|: the observer's inner loop", fontsize=8)
+    else:
+        a_qd.axis("off")
+    for ax in (a_mag, a_ph, a_st, a_nyq, a_qd):
+        if ax.axison:
+            ax.legend(fontsize=7)
+    for ax in (a_ph, a_st, a_qd):
+        ax.set_xlabel("frequency [Hz]")
+    fig.suptitle({"pfc": "PFC alone", "pfc_dob": "PFC+DOB"}[name], fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _disk(ax: Any, disk_margin: float, color: str) -> None:
+    """The disk the balanced disk margin guarantees L stays out of, around -1."""
+    import numpy as np
+
+    r = disk_margin / 2.0
+    if r < 1.0:
+        c = (1 + r * r) / (1 - r * r)
+        rad = 2 * r / (1 - r * r)
+        th = np.linspace(0, 2 * np.pi, 200)
+        ax.plot(-c + rad * np.cos(th), rad * np.sin(th), ":", color=color, lw=0.8)
+
+
 def _html(summary: dict[str, Any], results: dict[tuple[str, float], Any]) -> str:
     import base64
     import html
@@ -188,47 +258,15 @@ def _html(summary: dict[str, Any], results: dict[tuple[str, float], Any]) -> str
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     figs = []
     for name in ("pfc", "pfc_dob"):
-        fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(14, 3.8))
-        for (n, f), res in results.items():
-            if n != name:
-                continue
-            ts = res.L.dt
-            w = np.pi / ts * np.geomspace(1e-4, 1.0, 800)[:-1]
-            Lw = np.squeeze(res.L(np.exp(1j * w * ts)))
-            a1.loglog(w / (2 * np.pi), np.abs(Lw), label=f"|L| at {f:g} N")
-            a2.loglog(w / (2 * np.pi), np.abs(1 / (1 + Lw)), label=f"|S| at {f:g} N "
-                      f"(Ms {res.ms:.2f})")
-            a2.loglog(w / (2 * np.pi), np.abs(Lw / (1 + Lw)), ls="--", label=f"|T| at {f:g} N")
-            a3.plot(Lw.real, Lw.imag, label=f"L at {f:g} N")
-            # the disk the balanced disk margin guarantees: |L + 1| >= ... around -1
-            r = res.disk_margin / 2.0
-            if r < 1.0:
-                c = (1 + r * r) / (1 - r * r)
-                rad = 2 * r / (1 - r * r)
-                th = np.linspace(0, 2 * np.pi, 200)
-                a3.plot(-c + rad * np.cos(th), rad * np.sin(th), ":", lw=0.8)
-        a1.axhline(1.0, color="k", lw=0.5)
-        a3.plot([-1], [0], "k+", ms=10)
-        a3.set_xlim(-4, 2)
-        a3.set_ylim(-3, 3)
-        a3.set_aspect("equal")
-        a3.set_xlabel("Re L")
-        a3.set_ylabel("Im L")
-        a3.set_title("Nyquist (dotted: the disk-margin disk)", fontsize=8)
-        a3.legend(fontsize=7)
-        a2.axhline(2.5, color="r", lw=0.8, ls=":", label="Ms 2.5")
-        for ax in (a1, a2):
-            ax.set_xlabel("frequency [Hz]")
-            ax.legend(fontsize=7)
-        fig.suptitle({"pfc": "PFC alone", "pfc_dob": "PFC+DOB"}[name], fontsize=10)
+        fig = _panels(name, results)
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
         plt.close(fig)
-        figs.append("<figure><img alt='loop' src='data:image/png;base64,"
+        figs.append(f"<figure id='fig-{name}'><img alt='loop of {name}' "
+                    "src='data:image/png;base64,"
                     + base64.b64encode(buf.getvalue()).decode("ascii") + "'></figure>")
     head = "".join(f"<th>{html.escape(h)}</th>" for h in HEAD)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
