@@ -35,6 +35,7 @@ COMMANDS = (
     "export_c",
     "tune",
     "analyze",
+    "studio",
 )
 
 

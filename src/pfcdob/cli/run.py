@@ -98,6 +98,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="live status line (default: on when stderr is a terminal)")
     p.add_argument("--no-status", dest="status", action="store_false",
                    help="no live status line")
+    p.add_argument("--control", default=None, metavar="PATH",
+                   help="open a control channel, a Unix socket (mode 0600) at PATH: it "
+                   "publishes the samples and takes a safe-stop command (pfcdob studio "
+                   "attaches to it; docs/hardware.md)")
     p.add_argument("--quiet", action="store_true", help="print only the report")
     p.set_defaults(func=cmd_run)
 
@@ -261,11 +265,35 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say: Any) -> int:
+    _apply_design(args)
+    control = _control_channel(args)
+    try:
+        return _run_with(args, reference, log, faults, say, control)
+    finally:
+        if control is not None:
+            control.close("not run")  # a no-op once the run has closed it
+
+
+def _control_channel(args: argparse.Namespace) -> Any:
+    """The opened ``--control`` channel, or None; CLIError if it cannot be opened."""
+    if not args.control:
+        return None
+    from pfcdob.hw.control import ControlChannel, ControlChannelError
+
+    channel = ControlChannel(args.control)
+    try:
+        channel.open()
+    except ControlChannelError as exc:
+        raise CLIError(str(exc)) from None
+    return channel
+
+
+def _run_with(args: argparse.Namespace, reference: Any, log: Path, faults: list, say: Any,
+              control: Any) -> int:
     from pfcdob.hw import backends
     from pfcdob.hw.runner import calibrate, format_report, run_realtime
     from pfcdob.pfc_dob import PFCDOB
 
-    _apply_design(args)
     backend, plant = open_backend(args.plant, args.ts, args.seed, args.baud, args.reset_plant)
     ran = False
     try:
@@ -307,7 +335,7 @@ def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say:
             res = run_realtime(ctl, backend, reference, cfg, log=log, model=model_info,
                                extra_config=extra, baseline=not args.no_baseline,
                                overwrite=args.overwrite, on_watchdog=_watchdog_printer(args),
-                               status=status)
+                               status=status, control=control)
         except FileExistsError as exc:
             raise CLIError(str(exc)) from None
         finally:
@@ -331,6 +359,8 @@ def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say:
     reason = res.report["stop_reason"]
     if reason in ("SIGINT", "SIGTERM"):
         return 130
+    if reason.startswith("safe-stop requested"):
+        return 0  # the operator's stop, on the safe command
     if reason != "completed":
         return 1
     return 0 if res.report["verdict"]["ok"] else 1

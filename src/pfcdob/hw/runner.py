@@ -338,6 +338,7 @@ def run_realtime(
     on_watchdog: Callable[[WatchdogEvent], None] | None = None,
     status: Status | None = None,
     status_interval: float = 0.25,
+    control: Any = None,
 ) -> RunResult:
     """Run ``controller`` against ``backend`` in real time (see the module docstring).
 
@@ -371,6 +372,9 @@ def run_realtime(
         ``on_watchdog(event)`` at the moment the watchdog trips (in the loop);
         ``status(t, r, y, u, error, misses, held)`` every ``status_interval`` s
         (> 0) from a separate thread.
+    control : pfcdob.hw.control.ControlChannel, optional
+        Publishes the samples and takes a safe-stop command, from its own
+        thread; opened before the loop starts, closed when the run ends.
 
     Returns
     -------
@@ -391,6 +395,8 @@ def run_realtime(
     run.on_watchdog, error, printer = on_watchdog, None, None
     base = _start_baseline(config, run.warnings) if (paced and baseline) else None
     try:
+        if control is not None:
+            control.start(run)
         if status is not None:
             printer = _StatusThread(status, run, status_interval)
         run.loop(Pacer(ts, config.spin, clock=clock, sleep=sleep), paced, base, progress)
@@ -399,7 +405,12 @@ def run_realtime(
     finally:
         if printer is not None:
             printer.stop()
-    return _conclude(run, base, paced, error)
+    try:
+        return _conclude(run, base, paced, error)
+    finally:
+        run.stopped.set()
+        if control is not None:
+            control.close(run.stop_reason)
 
 
 def _conclude(run: _Run, base: Any, paced: bool, error: BaseException | None) -> RunResult:
@@ -464,6 +475,20 @@ class _Run:
         self.latest: tuple[float, float, float, float, float, int, int] | None = None
         self.started = False
         self.start_note: str | None = None
+        #: set from another thread (the control channel) to stop on the safe command
+        self.stop_request: str | None = None
+        #: set once the loop has ended and the safe command is written
+        self.stopped = threading.Event()
+
+    def request_stop(self, reason: str) -> None:
+        """Ask the loop, from any thread, to write the safe command and stop.
+
+        Parameters
+        ----------
+        reason : str
+            The stop reason the report gives.
+        """
+        self.stop_request = reason
 
     def _bumpless(self, y: float) -> None:
         """Start the controller at the plant's operating point (first good sample)."""
@@ -525,6 +550,9 @@ class _Run:
                         break
                     if signals.received:
                         self.stop_reason = signals.received
+                        break
+                    if self.stop_request is not None:
+                        self._safe_stop(self.stop_request)
                         break
                     if not self.sample(k, deadline, wake):
                         break
@@ -611,7 +639,11 @@ class _Run:
 
     def _watchdog_safe(self, event: WatchdogEvent) -> bool:
         """``on_loss="safe"``: write the safe command now and stop."""
-        self.stop_reason = f"watchdog: {event.message}"
+        return self._safe_stop(f"watchdog: {event.message}")
+
+    def _safe_stop(self, reason: str) -> bool:
+        """Write the safe command now and stop (``False``), with ``reason``."""
+        self.stop_reason = reason
         try:
             self.backend.write(self.config.safe_command, True)
             self.safe_written = confirm_safe(self.backend)

@@ -1,0 +1,242 @@
+"""The studio's web app: a Starlette application, its page and assets from the package.
+
+Routes (every one checks the token when one is set; see :func:`create_app`):
+
+- ``GET /``: the page; ``GET /static/...``: its script, styles and uPlot;
+- ``GET /api/defaults``: what the page starts from;
+- ``POST /api/simulate``: a design's experiments (:meth:`Studio.simulate`);
+- ``POST /api/population?n=N``: the population (:meth:`Studio.population`);
+- ``POST /api/export/design``, ``POST /api/export/c``: the design file, the C zip;
+- ``GET /api/live/status``, ``GET /api/live/stream`` (server-sent events),
+  ``POST /api/live/attach``, ``POST /api/live/start``,
+  ``POST /api/live/safe-stop``: the Live view (commands refuse a foreign Origin).
+
+Bad input is a 400 with ``{"error": "<one line>"}``, never a traceback.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from starlette.applications import Starlette
+from starlette.concurrency import run_in_threadpool
+from starlette.requests import Request
+from starlette.responses import (
+    FileResponse,
+    JSONResponse,
+    PlainTextResponse,
+    Response,
+    StreamingResponse,
+)
+from starlette.routing import Mount, Route
+from starlette.staticfiles import StaticFiles
+
+from pfcdob.studio.compute import Studio, StudioError
+from pfcdob.studio.live import Live, LiveError
+
+__all__ = ["STATIC", "create_app"]
+
+#: the page's assets, shipped in the package
+STATIC = Path(__file__).parent / "static"
+COOKIE = "pfcdob_studio_token"
+#: the largest request body the API reads (bytes)
+MAX_BODY = 1 << 20
+#: seconds between event-stream polls (the Live view's frame rate is 1 / this)
+STREAM_INTERVAL = 0.04
+
+
+class _Guard:
+    """ASGI middleware: the token (query, header or cookie) and the Host header."""
+
+    def __init__(self, app: Any, token: str | None, hosts: set[str]) -> None:
+        self.app, self.token, self.hosts = app, token, hosts
+
+    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        req = Request(scope)
+        host = req.headers.get("host", "")
+        if self.hosts and host not in self.hosts:
+            await PlainTextResponse(f"forbidden: unexpected Host {host!r}",
+                                    status_code=403)(scope, receive, send)
+            return
+        if self.token is not None:
+            given = (req.query_params.get("token") or req.headers.get("x-studio-token")
+                     or req.cookies.get(COOKIE) or "")
+            if not hmac.compare_digest(given.encode(), self.token.encode()):
+                await PlainTextResponse("forbidden: this studio needs its token",
+                                        status_code=403)(scope, receive, send)
+                return
+        await self.app(scope, receive, send)
+
+
+def _error(msg: str, status: int = 400) -> JSONResponse:
+    return JSONResponse({"error": msg.splitlines()[0] if msg else "error"}, status_code=status)
+
+
+async def _body(request: Request) -> Any:
+    raw = await request.body()
+    if len(raw) > MAX_BODY:
+        raise StudioError(f"request body too large (at most {MAX_BODY} bytes)")
+    try:
+        return json.loads(raw or b"{}", parse_constant=_no_constant)
+    except ValueError as exc:
+        raise StudioError(f"the request is not valid JSON: {exc}") from None
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number here")
+
+
+def _same_origin(request: Request) -> bool:
+    """A command's Origin, when a browser sends one, must be the page's own."""
+    origin = request.headers.get("origin")
+    if origin is None:
+        return True
+    return origin in (f"http://{request.headers.get('host', '')}",
+                      f"https://{request.headers.get('host', '')}")
+
+
+def create_app(studio: Studio, *, token: str | None = None, hosts: set[str] | None = None,
+               live: Live | None = None) -> Any:
+    """The studio's ASGI application.
+
+    Parameters
+    ----------
+    studio : Studio
+        The computations and defaults.
+    token : str, optional
+        When given, every request must carry it: ``?token=`` (the page's URL;
+        the page then keeps it in a same-site cookie), the ``X-Studio-Token``
+        header or that cookie. Without it: 403.
+    hosts : set of str, optional
+        The Host headers accepted (``127.0.0.1:PORT``...); others get 403 (a
+        guard against DNS rebinding). Empty or None: any.
+    live : Live, optional
+        The Live view's attachment (default: a new one).
+
+    Returns
+    -------
+    starlette.applications.Starlette wrapped in the token guard
+    """
+    live = live or Live()
+
+    async def page(request: Request) -> Response:
+        resp = FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+        if token is not None and request.query_params.get("token") == token:
+            resp.set_cookie(COOKIE, token, httponly=True, samesite="strict")
+        return resp
+
+    async def defaults(request: Request) -> Response:
+        return JSONResponse(studio.defaults())
+
+    async def api(request: Request, fn: Any) -> Response:
+        try:
+            body = await _body(request)
+            return await run_in_threadpool(fn, body)
+        except (StudioError, LiveError) as exc:
+            return _error(str(exc))
+
+    async def simulate(request: Request) -> Response:
+        return await api(request, lambda b: JSONResponse(studio.simulate(b)))
+
+    async def population(request: Request) -> Response:
+        try:
+            n = int(request.query_params.get("n", "200"))
+        except ValueError:
+            return _error("n must be an integer")
+        return await api(request, lambda b: JSONResponse(studio.population(b, n)))
+
+    async def export_design(request: Request) -> Response:
+        return await api(request, lambda b: Response(
+            studio.design_toml(b), media_type="application/toml",
+            headers={"Content-Disposition": 'attachment; filename="design.toml"'}))
+
+    async def export_c(request: Request) -> Response:
+        return await api(request, lambda b: Response(
+            studio.c_zip(b), media_type="application/zip",
+            headers={"Content-Disposition": 'attachment; filename="pfcdob_ctl.zip"'}))
+
+    async def live_status(request: Request) -> Response:
+        return JSONResponse(live.status())
+
+    async def command(request: Request, fn: Any) -> Response:
+        if not _same_origin(request):
+            return _error("forbidden: a command from another origin", 403)
+        return await api(request, fn)
+
+    async def live_attach(request: Request) -> Response:
+        return await command(request, lambda b: JSONResponse(
+            {"hello": live.attach(_field(b, "path", str))}))
+
+    async def live_start(request: Request) -> Response:
+        def start(b: Any) -> Response:
+            if not isinstance(b, dict):
+                raise LiveError("the request must be an object")
+            extra = set(b) - {"design", "model", "plant", "duration", "reference"}
+            if extra:
+                raise LiveError(f"unknown key {sorted(extra)[0]!r}")
+            duration = b.get("duration", 20.0)
+            if (isinstance(duration, bool) or not isinstance(duration, int | float)
+                    or not math.isfinite(duration) or not 0 < duration <= 3600):
+                raise LiveError(f"duration must be in (0, 3600] s, got {duration!r}")
+            reference = b.get("reference", "2.0")
+            if not isinstance(reference, str):
+                raise LiveError("reference must be a string (as pfcdob run --reference)")
+            spec = {"design": b.get("design", {})}
+            if "model" in b:
+                spec["model"] = b["model"]
+            toml = studio.design_toml(spec)
+            return JSONResponse(live.start(toml, b.get("plant", "virtual"), float(duration),
+                                           reference))
+        return await command(request, start)
+
+    async def live_safe_stop(request: Request) -> Response:
+        return await command(request, lambda b: JSONResponse({"ack": live.safe_stop()}))
+
+    async def live_stream(request: Request) -> Response:
+        async def events() -> Any:
+            seq = 0
+            while not await request.is_disconnected():
+                seq, msgs = live.messages_after(seq)
+                if msgs:
+                    yield f"data: {json.dumps(msgs, separators=(',', ':'))}\n\n"
+                await asyncio.sleep(STREAM_INTERVAL)
+        return StreamingResponse(events(), media_type="text/event-stream",
+                                 headers={"Cache-Control": "no-store"})
+
+    routes = [
+        Route("/", page),
+        Route("/api/defaults", defaults),
+        Route("/api/simulate", simulate, methods=["POST"]),
+        Route("/api/population", population, methods=["POST"]),
+        Route("/api/export/design", export_design, methods=["POST"]),
+        Route("/api/export/c", export_c, methods=["POST"]),
+        Route("/api/live/status", live_status),
+        Route("/api/live/stream", live_stream),
+        Route("/api/live/attach", live_attach, methods=["POST"]),
+        Route("/api/live/start", live_start, methods=["POST"]),
+        Route("/api/live/safe-stop", live_safe_stop, methods=["POST"]),
+        Mount("/static", StaticFiles(directory=STATIC), name="static"),
+    ]
+    @contextlib.asynccontextmanager
+    async def lifespan(app: Any) -> Any:
+        yield
+        await run_in_threadpool(live.close)
+
+    app = Starlette(routes=routes, lifespan=lifespan)
+    app.state.live = live
+    return _Guard(app, token, set(hosts or ()))
+
+
+def _field(body: Any, name: str, kind: type) -> Any:
+    if not isinstance(body, dict) or not isinstance(body.get(name), kind):
+        raise LiveError(f"the request needs {name!r} ({kind.__name__})")
+    return body[name]

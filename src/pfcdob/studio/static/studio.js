@@ -1,0 +1,392 @@
+// pfcdob studio: the page. Talks to the JSON API beside it (docs/studio.md).
+"use strict";
+
+const studio = { latencies: [], liveFrames: 0, liveSamples: 0, lastResult: null,
+                 population: null, plots: {}, defaults: null };
+window.studio = studio;
+
+const $ = (id) => document.getElementById(id);
+const TOKEN = new URLSearchParams(location.search).get("token");
+const COLORS = { r: "#888", pfc: "#1f77b4", pfc_dob: "#d62728", pid: "#2ca02c" };
+const LABELS = { pfc: "PFC", pfc_dob: "PFC+DOB", pid: "PI" };
+const EXPS = ["step_1", "step_2", "step_3", "sinusoid"];
+
+function headers(json) {
+  const h = {};
+  if (json) h["Content-Type"] = "application/json";
+  if (TOKEN) h["X-Studio-Token"] = TOKEN;
+  return h;
+}
+
+async function post(path, body, kind = "json") {
+  const res = await fetch(path, { method: "POST", headers: headers(true),
+                                  body: JSON.stringify(body), credentials: "same-origin" });
+  if (!res.ok) {
+    let msg = res.status + " " + res.statusText;
+    try { msg = (await res.json()).error || msg; } catch (e) { /* not JSON */ }
+    throw new Error(msg);
+  }
+  return kind === "json" ? res.json() : res.blob();
+}
+
+function num(id) { return Number($(id).value); }
+function show(x) { return Number(Number(x).toPrecision(6)); }
+
+function requestBody() {
+  const body = {
+    design: { tclrt: num("tclrt"), cutoff_hz: num("cutoff"), dob: $("dob").checked,
+              u_min: num("umin"), u_max: num("umax") },
+    model: { gain: num("gain"), time_constant: num("tau"), delay: num("delay") },
+    experiments: EXPS,
+  };
+  const p = $("plant").value;
+  body.plant = p === "mismatch"
+    ? { gain_factor: num("gf"), time_constant_factor: num("tf"), delay_add: num("da") } : p;
+  return body;
+}
+
+// -- plots -----------------------------------------------------------------------------
+
+function width(el) { return Math.max(300, el.clientWidth - 4); }
+
+function makePlot(id, series, opts = {}) {
+  const el = $(id);
+  const o = Object.assign({
+    width: width(el), height: opts.height || 220, series: [{}, ...series],
+    scales: { x: { time: false } }, legend: { live: false },
+    axes: [{ label: opts.xlabel || "t [s]" }, { label: opts.ylabel || "" }],
+  }, opts.extra || {});
+  const data = [[], ...series.map(() => [])];
+  const u = new uPlot(o, data, el);
+  studio.plots[id] = u;
+  return u;
+}
+
+function stepSeries() {
+  return [
+    { label: "r", stroke: COLORS.r, dash: [4, 3] },
+    { label: "PFC", stroke: COLORS.pfc },
+    { label: "PFC+DOB", stroke: COLORS.pfc_dob },
+    { label: "PI", stroke: COLORS.pid },
+  ];
+}
+
+function setupPlots() {
+  for (const e of EXPS) makePlot("plot-" + e, stepSeries(), { ylabel: "force [N]" });
+  makePlot("plot-qdelta", [], {
+    xlabel: "frequency [Hz]", ylabel: "|Q_d Δ|",
+    extra: { scales: { x: { time: false, distr: 3 }, y: { distr: 3 } } },
+  });
+  const pop = [{ label: "PFC", stroke: COLORS.pfc, paths: uPlot.paths.stepped({ align: 1 }) },
+               { label: "PFC+DOB", stroke: COLORS.pfc_dob,
+                 paths: uPlot.paths.stepped({ align: 1 }) }];
+  makePlot("plot-pop-settle", pop, { xlabel: "settling time [s]", ylabel: "fingers",
+                                     height: 180 });
+  makePlot("plot-pop-sine", pop, { xlabel: "sinusoid max error [N]", ylabel: "fingers",
+                                   height: 180 });
+  makePlot("plot-live", [
+    { label: "r [N]", stroke: COLORS.r, dash: [4, 3] },
+    { label: "y [N]", stroke: COLORS.pfc },
+    { label: "u [MPa]", stroke: "#9467bd", scale: "mpa" },
+    { label: "d^ [MPa]", stroke: "#ff7f0e", scale: "mpa" },
+  ], { ylabel: "force [N]", height: 320,
+       extra: { axes: [{ label: "t [s]" }, { label: "force [N]" },
+                       { scale: "mpa", side: 1, label: "MPa", grid: { show: false } }] } });
+}
+
+function qdeltaPlot(q) {
+  const names = Object.keys(q.curves);
+  const old = studio.plots["plot-qdelta"];
+  if (!old || old.series.length !== names.length + 2) {
+    if (old) old.destroy();
+    const palette = ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd"];
+    makePlot("plot-qdelta", [
+      ...names.map((n, i) => ({ label: n, stroke: palette[i % palette.length] })),
+      { label: "small-gain bound 1", stroke: "#b00", dash: [2, 3] },
+    ], { xlabel: "frequency [Hz]", ylabel: "|Q_d Δ|",
+         extra: { scales: { x: { time: false, distr: 3 }, y: { distr: 3 } } } });
+  }
+  studio.plots["plot-qdelta"].setData([q.freq_hz, ...names.map((n) => q.curves[n]),
+                                       q.freq_hz.map(() => 1)]);
+}
+
+// -- the table -------------------------------------------------------------------------
+
+const COLUMNS = [["settling_time", 3], ["overshoot_pct", 1], ["iae", 3], ["max_error", 3],
+                 ["rms_error", 3], ["input_std", 4]];
+
+function fillTable(metrics) {
+  const rows = [];
+  for (const e of Object.keys(metrics)) {
+    for (const c of Object.keys(metrics[e])) {
+      const m = metrics[e][c];
+      const cells = COLUMNS.map(([k, digits]) => {
+        const v = m[k];
+        if (v === undefined) return "<td></td>";
+        if (v === null) return `<td data-key="${k}" data-value="null">—</td>`;
+        return `<td data-key="${k}" data-value="${v}">${v.toFixed(digits)}</td>`;
+      });
+      rows.push(`<tr data-experiment="${e}" data-controller="${c}"><td>${e}</td>` +
+                `<td>${LABELS[c]}</td>${cells.join("")}</tr>`);
+    }
+  }
+  $("metrics").tBodies[0].innerHTML = rows.join("");
+}
+
+// -- updating ------------------------------------------------------------------------
+
+let inflight = false, pending = false;
+
+function nextFrame() { return new Promise((ok) => requestAnimationFrame(() => ok())); }
+
+async function update() {
+  if (inflight) { pending = true; return; }
+  inflight = true;
+  const t0 = performance.now();
+  try {
+    const res = await post("/api/simulate", requestBody());
+    for (const e of EXPS) {
+      const tr = res.traces[e];
+      if (!tr) continue;
+      studio.plots["plot-" + e].setData([tr.t, tr.r, tr.pfc.y, tr.pfc_dob.y, tr.pid.y]);
+    }
+    qdeltaPlot(res.q_delta);
+    fillTable(res.metrics);
+    studio.lastResult = res;
+    $("error").textContent = "";
+    await nextFrame();
+    const ms = performance.now() - t0;
+    studio.latencies.push(ms);
+    $("status").textContent = `updated in ${ms.toFixed(0)} ms; max |Q_d Δ| ` +
+      res.q_delta.peak.toFixed(2);
+    document.body.dataset.updates = String(studio.latencies.length);
+  } catch (err) {
+    $("error").textContent = err.message;
+    document.body.dataset.errors = String(Number(document.body.dataset.errors || 0) + 1);
+  } finally {
+    inflight = false;
+  }
+  if (pending) { pending = false; update(); return; }
+  if ($("population").checked) updatePopulation();
+}
+
+function histogram(values, lo, hi, bins) {
+  const edges = Array.from({ length: bins + 1 }, (_, i) => lo + (hi - lo) * i / bins);
+  const counts = new Array(bins + 1).fill(0);
+  for (const v of values) {
+    if (v === null || !isFinite(v)) continue;
+    const i = Math.min(bins - 1, Math.max(0, Math.floor((v - lo) / (hi - lo) * bins)));
+    counts[i] += 1;
+  }
+  return [edges, counts];
+}
+
+function popPlot(id, a, b) {
+  const all = [...a, ...b].filter((v) => v !== null && isFinite(v));
+  if (!all.length) return;
+  const lo = Math.min(...all), hi = Math.max(...all) * 1.0001 + 1e-9;
+  const [edges, ca] = histogram(a, lo, hi, 30);
+  const [, cb] = histogram(b, lo, hi, 30);
+  studio.plots[id].setData([edges, ca, cb]);
+}
+
+async function updatePopulation() {
+  $("population-figures").hidden = false;
+  $("population-summary").textContent = "running 200 fingers…";
+  const t0 = performance.now();
+  try {
+    const res = await post("/api/population?n=200", requestBody());
+    const f = res.fingers;
+    popPlot("plot-pop-settle", f.pfc_settling_time, f.pfc_dob_settling_time);
+    popPlot("plot-pop-sine", f.pfc_sinusoid_max_error, f.pfc_dob_sinusoid_max_error);
+    const s = res.summary;
+    const p = (x) => (x === null ? "—" : x.toFixed(3));
+    $("population-summary").textContent =
+      `${res.n} fingers in ${(performance.now() - t0).toFixed(0)} ms. Median settling: PFC ` +
+      `${p(s.pfc.settling_time.p50)} s, PFC+DOB ${p(s.pfc_dob.settling_time.p50)} s; ` +
+      `median sinusoid max error: PFC ${p(s.pfc.sinusoid_max_error.p50)} N, PFC+DOB ` +
+      `${p(s.pfc_dob.sinusoid_max_error.p50)} N; PFC+DOB better on settling in ` +
+      `${(100 * s.dob_helps_fraction.settling_time).toFixed(0)} % of fingers.`;
+    studio.population = res;
+  } catch (err) {
+    $("population-summary").textContent = err.message;
+  }
+}
+
+// -- exports ---------------------------------------------------------------------------
+
+function download(blob, name) {
+  const a = document.createElement("a");
+  a.href = URL.createObjectURL(blob);
+  a.download = name;
+  document.body.appendChild(a);
+  a.click();
+  setTimeout(() => { URL.revokeObjectURL(a.href); a.remove(); }, 1000);
+}
+
+async function exportFile(path, name) {
+  try { download(await post(path, requestBody(), "blob"), name); }
+  catch (err) { $("error").textContent = err.message; }
+}
+
+function exportFigures() {
+  const ids = [...EXPS.map((e) => "plot-" + e), "plot-qdelta"];
+  const canvases = ids.map((id) => studio.plots[id].ctx.canvas);
+  const w = Math.max(...canvases.map((c) => c.width));
+  const out = document.createElement("canvas");
+  out.width = w * 2;
+  out.height = Math.ceil(canvases.length / 2) * Math.max(...canvases.map((c) => c.height));
+  const ctx = out.getContext("2d");
+  ctx.fillStyle = "#fff";
+  ctx.fillRect(0, 0, out.width, out.height);
+  canvases.forEach((c, i) => ctx.drawImage(c, (i % 2) * w, Math.floor(i / 2) * c.height));
+  out.toBlob((b) => download(b, "studio-figures.png"), "image/png");
+}
+
+// -- the live view ---------------------------------------------------------------------
+
+const live = { t: [], r: [], y: [], u: [], d: [], dirty: false, source: null };
+const WINDOW_S = 10;
+
+function onLiveMessages(msgs) {
+  for (const m of msgs) {
+    if (m.type === "samples") {
+      for (let i = 0; i < m.t.length; i++) {
+        live.t.push(m.t[i]); live.r.push(m.r[i]); live.y.push(m.y[i]);
+        live.u.push(m.u[i]); live.d.push(m.d_hat[i]);
+      }
+      studio.liveSamples += m.t.length;
+      const tmin = live.t[live.t.length - 1] - WINDOW_S;
+      let cut = 0;
+      while (cut < live.t.length && live.t[cut] < tmin) cut++;
+      if (cut) for (const k of ["t", "r", "y", "u", "d"]) live[k].splice(0, cut);
+      live.dirty = true;
+    } else if (m.type === "hello") {
+      for (const k of ["t", "r", "y", "u", "d"]) live[k].length = 0;
+      $("live-info").textContent = `attached: run pid ${m.pid}, ts ${m.ts * 1000} ms, ` +
+        `${m.n_samples} samples, safe command ${m.safe_command}`;
+    } else if (m.type === "ack") {
+      showAck(m);
+    } else if (m.type === "end") {
+      $("live-info").textContent += ` — run ended: ${m.stop_reason}`;
+    }
+  }
+}
+
+function showAck(a) {
+  $("ack").textContent = `runner acknowledged: ${a.state}; safe command ${a.safe_command} ` +
+    `written: ${a.safe_command_written} (${a.stop_reason})`;
+  document.body.dataset.ack = a.state;
+}
+
+function liveFrame() {
+  if (live.dirty) {
+    live.dirty = false;
+    studio.plots["plot-live"].setData([live.t, live.r, live.y, live.u, live.d]);
+    studio.liveFrames += 1;
+  }
+  requestAnimationFrame(liveFrame);
+}
+
+function openStream() {
+  if (live.source) return;
+  const q = TOKEN ? "?token=" + encodeURIComponent(TOKEN) : "";
+  live.source = new EventSource("/api/live/stream" + q);
+  live.source.onmessage = (ev) => onLiveMessages(JSON.parse(ev.data));
+}
+
+async function liveCommand(path, body) {
+  try {
+    const res = await post(path, body);
+    openStream();
+    return res;
+  } catch (err) {
+    $("live-info").textContent = err.message;
+    return null;
+  }
+}
+
+// -- wiring ----------------------------------------------------------------------------
+
+function selectTab(name) {
+  for (const t of ["design", "live"]) {
+    $(t).hidden = t !== name;
+    $("tab-" + t).setAttribute("aria-selected", String(t === name));
+  }
+  if (name === "live") {
+    const u = studio.plots["plot-live"];
+    u.setSize({ width: width($("plot-live")), height: 320 });
+    openStream();
+  }
+}
+
+function setCutoff(hz) {
+  $("cutoff").value = Number(hz.toPrecision(4));
+  $("cutoff-range").value = Math.log10(hz);
+}
+
+async function init() {
+  const res = await fetch("/api/defaults", { headers: headers(false),
+                                            credentials: "same-origin" });
+  const d = await res.json();
+  studio.defaults = d;
+  $("tclrt").value = d.design.tclrt;
+  setCutoff(d.design.cutoff_hz);
+  $("cutoff").max = d.nyquist_hz;
+  $("dob").checked = d.design.dob;
+  $("umin").value = show(d.design.u_min);
+  $("umax").value = show(d.design.u_max);
+  $("gain").value = show(d.model.gain);
+  $("tau").value = show(d.model.time_constant);
+  $("delay").value = show(d.model.delay);
+  $("model-source").textContent = "model " + d.model.source;
+  $("plant").value = d.plant;
+  $("paper-hz").textContent = d.paper_cutoff_hz.toFixed(3);
+  $("paper-mark").value = Math.log10(d.paper_cutoff_hz);
+  setupPlots();
+  for (const id of ["tclrt", "cutoff", "umin", "umax", "gain", "tau", "delay", "gf", "tf",
+                    "da"]) $(id).addEventListener("input", update);
+  $("cutoff-range").addEventListener("input", () => {
+    setCutoff(10 ** Number($("cutoff-range").value));
+    update();
+  });
+  $("cutoff").addEventListener("input", () => {
+    $("cutoff-range").value = Math.log10(num("cutoff"));
+  });
+  $("paper-cutoff").addEventListener("click", () => { setCutoff(d.paper_cutoff_hz); update(); });
+  $("plant").addEventListener("change", () => {
+    $("mismatch").hidden = $("plant").value !== "mismatch";
+    $("population").disabled = $("plant").value === "mismatch";
+    update();
+  });
+  $("population").addEventListener("change", () => {
+    if ($("population").checked) updatePopulation();
+    else $("population-figures").hidden = true;
+  });
+  $("dob").addEventListener("change", update);
+  $("export-design").addEventListener("click", () =>
+    exportFile("/api/export/design", "design.toml"));
+  $("export-c").addEventListener("click", () => exportFile("/api/export/c", "pfcdob_ctl.zip"));
+  $("export-figures").addEventListener("click", exportFigures);
+  $("tab-design").addEventListener("click", () => selectTab("design"));
+  $("tab-live").addEventListener("click", () => selectTab("live"));
+  $("attach").addEventListener("click", () =>
+    liveCommand("/api/live/attach", { path: $("control-path").value }));
+  $("start-run").addEventListener("click", () => {
+    const b = requestBody();
+    liveCommand("/api/live/start", { design: b.design, model: b.model,
+                                     plant: $("live-plant").value,
+                                     duration: num("live-duration"),
+                                     reference: $("live-reference").value });
+  });
+  $("safe-stop").addEventListener("click", async () => {
+    $("ack").textContent = "safe stop sent…";
+    const res = await liveCommand("/api/live/safe-stop", {});
+    if (res) showAck(res.ack);
+  });
+  requestAnimationFrame(liveFrame);
+  await update();
+  document.body.dataset.ready = "1";
+}
+
+init();
