@@ -188,7 +188,7 @@ class Live:
                "--plant", plant, "--duration", repr(float(duration)), "--reference",
                reference, "--log", str(work / "run.csv"), "--control", str(ctl),
                "--no-status"]
-        out = open(work / "run.out", "wb")  # noqa: SIM115 - the child writes it
+        out = open(work / "run.out", "wb")
         self.process = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
                                         stdin=subprocess.DEVNULL, start_new_session=True)
         out.close()
