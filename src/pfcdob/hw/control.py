@@ -8,8 +8,9 @@ the user's own processes only). Every connected client receives JSON lines:
   ``interval`` s with the samples recorded since the last message (``k0`` is the
   first one's index);
 - ``{"type": "ack", "cmd": "safe_stop", "state": "safe", "safe_command",
-  "safe_command_written", "stop_reason"}`` once the loop has written the safe
-  command after a ``safe_stop``;
+  "safe_command_written", "stop_reason"}`` as soon as the loop has written the
+  safe command after a ``safe_stop`` (``safe_command_written``: the plant
+  acknowledged it);
 - ``{"type": "end", "stop_reason", "samples"}`` when the run ends.
 
 A client sends one command per line: ``{"cmd": "safe_stop"}``; anything else
@@ -54,10 +55,10 @@ class ControlChannel:
         Where the Unix socket is created. An existing socket there that no one
         listens on (left by a crashed run) is replaced; anything else is refused.
     interval : float
-        Seconds between sample messages (default 0.05: 20 per second).
+        Seconds between sample messages (default 0.025: 40 per second).
     """
 
-    def __init__(self, path: str | Path, interval: float = 0.05) -> None:
+    def __init__(self, path: str | Path, interval: float = 0.025) -> None:
         if not (math.isfinite(interval) and interval > 0):
             raise ValueError(f"interval must be > 0 s, got {interval!r}")
         self.path = Path(path)
@@ -203,7 +204,7 @@ class ControlChannel:
 
     def _answer_acks(self) -> None:
         run = self._run
-        if not self._acks or not run.stopped.is_set():
+        if not self._acks or not (run.safe_reached.is_set() or run.stopped.is_set()):
             return
         ack = {"type": "ack", "cmd": "safe_stop", "state": "safe" if run.safe_tried else
                "stopped", "safe_command": run.config.safe_command,

@@ -420,7 +420,10 @@ def _conclude(run: _Run, base: Any, paced: bool, error: BaseException | None) ->
         if run.safe_tried:
             run.warnings.append("the plant did not acknowledge the safe command; sent again")
         run.safe_written = _final_safe(backend, config.safe_command, run.warnings)
-    base_stats = _baseline_result(base, config, run.warnings, error is not None)
+    early = error is None and run.stop_reason != "completed"
+    if early and base is not None:  # its comparison is of the whole duration: not to wait for
+        run.warnings.append("the empty-loop baseline was stopped with the run (it stopped early)")
+    base_stats = _baseline_result(base, config, run.warnings, error is not None or early)
     report = None if error is not None else run.report(paced, base_stats)
     _finish(run.runlog, backend, report, run.warnings)
     if error is not None:
@@ -479,6 +482,8 @@ class _Run:
         self.stop_request: str | None = None
         #: set once the loop has ended and the safe command is written
         self.stopped = threading.Event()
+        #: set when a requested stop has written the safe command (before the report)
+        self.safe_reached = threading.Event()
 
     def request_stop(self, reason: str) -> None:
         """Ask the loop, from any thread, to write the safe command and stop.
@@ -650,6 +655,7 @@ class _Run:
         except BackendError:
             self.safe_written = False
         self.safe_tried = True
+        self.safe_reached.set()
         return False
 
     def report(self, paced: bool, base_stats: dict[str, Any] | None) -> dict[str, Any]:

@@ -48,7 +48,7 @@ COOKIE = "pfcdob_studio_token"
 #: the largest request body the API reads (bytes)
 MAX_BODY = 1 << 20
 #: seconds between event-stream polls (the Live view's frame rate is 1 / this)
-STREAM_INTERVAL = 0.04
+STREAM_INTERVAL = 0.02
 
 
 class _Guard:

@@ -1,0 +1,201 @@
+"""The studio's computations and JSON API (pfcdob.studio): numbers against simulate(),
+the checks on bad input, the token and Origin guards, the exports against the CLI."""
+
+from __future__ import annotations
+
+import io
+import math
+import zipfile
+
+import numpy as np
+import pytest
+
+pytest.importorskip("starlette")
+from starlette.testclient import TestClient  # noqa: E402
+
+import pfcdob  # noqa: E402
+from pfcdob import metrics as _metrics  # noqa: E402
+from pfcdob.paper.config import ExperimentConfig  # noqa: E402
+from pfcdob.studio.app import create_app  # noqa: E402
+from pfcdob.studio.compute import Studio  # noqa: E402
+
+MODEL = pfcdob.FOPDT(52.82, 0.385, 0.068)
+
+
+@pytest.fixture(scope="module")
+def studio():
+    return Studio(MODEL)
+
+
+@pytest.fixture(scope="module")
+def client(studio):
+    return TestClient(create_app(studio))
+
+
+def _simulate_truth(design, plant, exp):
+    """The same experiment by pfcdob.simulate and pfcdob.metrics, independently."""
+    cfg = ExperimentConfig()
+    i = ("step_1", "step_2", "step_3").index(exp) if exp != "sinusoid" else None
+    ref = cfg.sinusoid() if i is None else pfcdob.Step(cfg.steps[i])
+    dur = cfg.sinusoid_periods / cfg.sinusoid_frequency if i is None else cfg.step_duration
+    m = MODEL.rounded(cfg.ts)
+    kw = dict(u_min=design["u_min"], u_max=design["u_max"])
+    ctls = {"pfc": pfcdob.PFCDOB(m, cfg.ts, design["tclrt"], dob=False, **kw),
+            "pfc_dob": pfcdob.PFCDOB(m, cfg.ts, design["tclrt"], cutoff_hz=design["cutoff_hz"],
+                                     **kw),
+            "pid": pfcdob.PIDController.from_fopdt(m, cfg.ts, **kw)}
+    out = {}
+    for name, c in ctls.items():
+        res = pfcdob.simulate(c, plant, ref, dur, preview=(i is None and name != "pid"))
+        if i is None:
+            out[name] = _metrics.tracking_metrics(res.t, res.r, res.y,
+                                                  skip=1.0 / cfg.sinusoid_frequency)
+        else:
+            out[name] = _metrics.step_metrics(res.t, res.r, res.y)
+            out[name]["input_std"] = float(np.std(res.u[len(res.u) - len(res.u) // 4:]))
+    return out
+
+
+@pytest.mark.parametrize("plant", ["experiment", "nominal", "mismatch"])
+def test_simulate_equals_pfcdob_simulate(client, studio, plant):
+    design = {"tclrt": 0.12, "cutoff_hz": 3.0, "dob": True, "u_min": studio.u_min,
+              "u_max": studio.u_max}
+    body = {"design": design,
+            "plant": {"gain_factor": 0.7, "time_constant_factor": 1.3, "delay_add": 0.01}
+            if plant == "mismatch" else plant}
+    r = client.post("/api/simulate", json=body)
+    assert r.status_code == 200, r.text
+    got = r.json()
+    if plant == "mismatch":
+        truth_plant = pfcdob.LTIPlant(pfcdob.FOPDT(52.82 * 0.7, 0.385 * 1.3, 0.078), 0.002)
+    else:
+        cfg = ExperimentConfig()
+        truth_plant = cfg.make_plant() if plant == "nominal" else cfg.make_experiment_plant()
+    for exp in ("step_2", "sinusoid"):
+        truth = _simulate_truth(design, truth_plant, exp)
+        for name in ("pfc", "pfc_dob", "pid"):
+            for k, v in got["metrics"][exp][name].items():
+                assert v == pytest.approx(truth[name][k], rel=1e-9, abs=1e-9), (exp, name, k)
+    assert set(got["traces"]["step_1"]) >= {"t", "r", "pfc", "pfc_dob", "pid"}
+    assert got["q_delta"]["peak"] > 0
+
+
+def test_q_delta_curve_is_the_rule_on_the_linearised_finger(client, studio):
+    from pfcdob.robustness import discrete_response, q_delta
+
+    got = client.post("/api/simulate", json={"design": {"cutoff_hz": 2.0},
+                                             "plant": "nominal",
+                                             "experiments": ["step_1"]}).json()["q_delta"]
+    f = np.asarray(got["freq_hz"])
+    lin = ExperimentConfig().make_plant().linearize(2.0)
+    truth = q_delta(discrete_response(lin.rounded(0.002), 0.002, f), MODEL.rounded(0.002),
+                    0.002, f, 2.0)
+    np.testing.assert_allclose(got["curves"]["2 N"], truth, rtol=1e-9)
+
+
+@pytest.mark.parametrize("body, reason", [
+    ({"design": {"tclrt": "x"}}, "design.tclrt must be a finite number"),
+    ({"design": {"tclrt": -0.1}}, "design.tclrt must be > 0"),
+    ({"design": {"cutoff_hz": 250.0}}, "below Nyquist (250 Hz)"),
+    ({"design": {"tclrt": 0.1, "gain": 3}}, "design: unknown key 'gain'"),
+    ({"design": {}, "plants": "x"}, "unknown key 'plants'"),
+    ({}, "needs a 'design' object"),
+    ({"design": {}, "plant": "moon"}, "plant must be 'nominal', 'experiment'"),
+    ({"design": {}, "plant": {"gain_factor": 0}}, "must be > 0"),
+    ({"design": {}, "experiments": ["step_9"]}, "unknown experiment 'step_9'"),
+    ({"design": {"u_min": 1.0, "u_max": 0.5}}, "must be below design.u_max"),
+    ({"design": {"dob": 1}}, "design.dob must be true or false"),
+    ({"design": {}, "model": {"delay": -1.0}}, "model:"),
+    ([1, 2], "the request must be an object"),
+])
+def test_bad_input_is_a_400_with_one_line(client, body, reason):
+    r = client.post("/api/simulate", json=body)
+    assert r.status_code == 400
+    msg = r.json()["error"]
+    assert reason in msg and "\n" not in msg and "Traceback" not in msg
+
+
+def test_non_json_and_non_finite_json_are_400(client):
+    for raw in (b"{", b'{"design": {"tclrt": NaN}}', b'{"design": {"tclrt": Infinity}}'):
+        r = client.post("/api/simulate", content=raw,
+                        headers={"Content-Type": "application/json"})
+        assert r.status_code == 400 and "\n" not in r.json()["error"]
+
+
+def test_exports_equal_the_cli(client, tmp_path, monkeypatch):
+    from pfcdob.cli import main
+    from pfcdob.modelio import load_design
+
+    body = {"design": {"tclrt": 0.1, "cutoff_hz": 2.0, "dob": True, "u_min": -0.4,
+                       "u_max": 0.18}}
+    toml = client.post("/api/export/design", json=body)
+    assert toml.status_code == 200
+    (tmp_path / "design.toml").write_bytes(toml.content)
+    d = load_design(tmp_path / "design.toml")
+    assert (d.tclrt, d.cutoff_hz, d.dob, d.u_min, d.u_max) == (0.1, 2.0, True, -0.4, 0.18)
+    assert d.model == MODEL
+    z = client.post("/api/export/c", json=body)
+    assert z.status_code == 200 and z.headers["content-type"] == "application/zip"
+    monkeypatch.chdir(tmp_path)
+    assert main(["export-c", "--design", "design.toml", "--out", "c"]) == 0
+    with zipfile.ZipFile(io.BytesIO(z.content)) as zf:
+        assert sorted(zf.namelist()) == ["pfcdob_ctl.c", "pfcdob_ctl.h"]
+        for name in zf.namelist():
+            assert zf.read(name).decode() == (tmp_path / "c" / name).read_text(), name
+
+
+def test_population_runs_200_fingers_pfc_against_pfc_dob(client):
+    r = client.post("/api/population?n=200", json={"design": {"tclrt": 0.1, "cutoff_hz": 2.0}})
+    assert r.status_code == 200, r.text
+    got = r.json()
+    assert got["n"] == 200
+    for k in ("pfc_settling_time", "pfc_dob_settling_time", "pfc_sinusoid_max_error",
+              "pfc_dob_sinusoid_max_error"):
+        assert len(got["fingers"][k]) == 200
+    med = np.nanmedian([math.nan if v is None else v for v in got["fingers"]["pfc_settling_time"]])
+    assert got["summary"]["pfc"]["settling_time"]["p50"] == pytest.approx(med)
+    bad = client.post("/api/population?n=200", json={"design": {}, "plant": {}})
+    assert bad.status_code == 400 and "drawn about a finger" in bad.json()["error"]
+    assert client.post("/api/population?n=0", json={"design": {}}).status_code == 400
+
+
+def test_token_is_required_everywhere_when_set(studio):
+    c = TestClient(create_app(studio, token="s3cret"))
+    for method, path in (("get", "/"), ("get", "/api/defaults"), ("get", "/static/studio.js"),
+                         ("post", "/api/simulate"), ("get", "/api/live/stream"),
+                         ("post", "/api/live/safe-stop")):
+        assert getattr(c, method)(path).status_code == 403, path
+    assert c.get("/api/defaults", headers={"X-Studio-Token": "wrong"}).status_code == 403
+    assert c.get("/api/defaults", headers={"X-Studio-Token": "s3cret"}).status_code == 200
+    page = c.get("/?token=s3cret")  # the page sets a cookie: its own requests carry it
+    assert page.status_code == 200 and "pfcdob_studio_token" in page.headers["set-cookie"]
+    assert c.get("/api/defaults").status_code == 200
+
+
+def test_host_header_is_checked_and_commands_refuse_a_foreign_origin(studio):
+    c = TestClient(create_app(studio, hosts={"testserver"}))
+    assert c.get("/api/defaults").status_code == 200
+    assert c.get("/api/defaults", headers={"Host": "evil.example:80"}).status_code == 403
+    r = c.post("/api/live/safe-stop", json={}, headers={"Origin": "http://evil.example"})
+    assert r.status_code == 403 and "another origin" in r.json()["error"]
+    r = c.post("/api/live/safe-stop", json={}, headers={"Origin": "http://testserver"})
+    assert r.status_code == 400 and "not attached" in r.json()["error"]
+
+
+def test_live_start_refuses_bad_input(client):
+    for body, reason in (({"plant": "tcp://x"}, "plant must be virtual"),
+                         ({"duration": -1}, "duration must be"),
+                         ({"plant": "virtual", "x": 1}, "unknown key 'x'"),
+                         ({"design": {"tclrt": 0}}, "design.tclrt must be > 0")):
+        r = client.post("/api/live/start", json=body)
+        assert r.status_code == 400 and reason in r.json()["error"], r.text
+    r = client.post("/api/live/attach", json={"path": "/nonexistent/ctl.sock"})
+    assert r.status_code == 400 and "cannot attach" in r.json()["error"]
+
+
+def test_cli_studio_refuses_a_public_host_port_and_missing_files(capsys):
+    from pfcdob.cli import main
+
+    assert main(["studio", "--port", "70000"]) == 2
+    assert "--port must be in" in capsys.readouterr().err
+    assert main(["studio", "--model", "/nonexistent.toml", "--port", "0"]) == 2
