@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import math
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -199,3 +200,35 @@ def test_cli_studio_refuses_a_public_host_port_and_missing_files(capsys):
     assert main(["studio", "--port", "70000"]) == 2
     assert "--port must be in" in capsys.readouterr().err
     assert main(["studio", "--model", "/nonexistent.toml", "--port", "0"]) == 2
+
+
+def test_live_start_runs_the_design_in_its_own_process_and_safe_stops(studio):
+    import json
+    import time
+
+    from pfcdob.studio.live import Live
+
+    live = Live()
+    c = TestClient(create_app(studio, live=live))
+    r = c.post("/api/live/start", json={"design": {"tclrt": 0.1, "cutoff_hz": 2.0},
+                                         "plant": "virtual", "duration": 30})
+    assert r.status_code == 200, r.text
+    started = r.json()
+    assert started["pid"] != __import__("os").getpid() and started["hello"]["ts"] == 0.002
+    end = time.monotonic() + 30
+    n = 0
+    while n < 500 and time.monotonic() < end:
+        _, msgs = live.messages_after(0)
+        n = sum(len(m["t"]) for m in msgs if m["type"] == "samples")
+        time.sleep(0.05)
+    assert n >= 500
+    assert c.post("/api/live/start", json={}).status_code == 400  # one run at a time
+    ack = c.post("/api/live/safe-stop", json={}).json()["ack"]
+    assert ack["state"] == "safe" and ack["safe_command_written"] is True
+    assert live.process.wait(30) == 0
+    log = Path(started["log"])
+    report = json.loads(log.read_text().splitlines()[-1].removeprefix("# report: "))
+    assert report["stop_reason"] == "safe-stop requested on the control channel"
+    head = log.read_text().splitlines()[:3]
+    assert any('"cutoff_hz": 2.0' in h for h in head)  # the studio's design ran
+    live.close()

@@ -1,0 +1,167 @@
+"""The run's control channel (pfcdob.hw.control): the samples it publishes are the
+run's own, every one in order; safe-stop is acknowledged after the safe command;
+the socket is private; bad paths and commands are refused."""
+
+from __future__ import annotations
+
+import json
+import socket
+import stat
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import pfcdob
+from pfcdob.hw import runner as rt
+from pfcdob.hw.backends import VirtualBackend
+from pfcdob.hw.control import ControlChannel, ControlChannelError
+
+TS = 0.002
+
+
+def _ctl():
+    finger = pfcdob.BalloonFinger(seed=0)
+    model = pfcdob.FOPDT(52.82, 0.385, 0.068)
+    return (pfcdob.PFCDOB(model, TS, 0.1, cutoff_hz=2.0, u_min=finger.u_min,
+                          u_max=finger.u_max), finger)
+
+
+class Client:
+    """A channel client reading JSON lines on a thread of its own."""
+
+    def __init__(self, path):
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.connect(str(path))
+        self.messages: list[dict] = []
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self):
+        for line in self.sock.makefile("rb"):
+            self.messages.append(json.loads(line))
+
+    def send(self, text: bytes):
+        self.sock.sendall(text)
+
+    def wait(self, kind, timeout=20.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for m in self.messages:
+                if m["type"] == kind:
+                    return m
+            time.sleep(0.01)
+        raise AssertionError(f"no {kind!r} message")
+
+
+def _config(duration):
+    return rt.RunConfig(ts=TS, duration=duration, u_min=-0.41, u_max=0.18)
+
+
+def _run_in_thread(channel, duration, paced=True):
+    ctl, finger = _ctl()
+    out = {}
+
+    def go():
+        out["res"] = rt.run_realtime(ctl, VirtualBackend(finger), pfcdob.Step(2.0),
+                                     _config(duration), paced=paced, baseline=False,
+                                     control=channel)
+
+    t = threading.Thread(target=go)
+    return t, out
+
+
+def test_published_samples_are_the_runs_own_every_one_in_order(tmp_path):
+    path = tmp_path / "c.sock"
+    ch = ControlChannel(path)
+    ch.open()
+    assert stat.S_IMODE(path.lstat().st_mode) == 0o600 and stat.S_ISSOCK(path.lstat().st_mode)
+    client = Client(path)
+    t, out = _run_in_thread(ch, 1.0)
+    time.sleep(0.1)  # the client is connected before the first sample
+    t.start()
+    t.join(30)
+    end = client.wait("end")
+    res = out["res"].result
+    samples = [m for m in client.messages if m["type"] == "samples"]
+    assert client.messages[0]["type"] == "hello" and client.messages[0]["ts"] == TS
+    k = np.concatenate([m["k0"] + np.arange(len(m["t"])) for m in samples])
+    np.testing.assert_array_equal(k, np.arange(len(res.t)))  # none lost, none repeated
+    for key, col in (("y", res.y), ("u", res.u), ("d_hat", res.d_hat), ("r", res.r)):
+        got = np.array([np.nan if v is None else v for m in samples for v in m[key]])
+        np.testing.assert_allclose(got, col, rtol=0, atol=1e-6)  # sent to 6 decimals, nan: null
+    assert end["stop_reason"] == "completed" and end["samples"] == len(res.t)
+    assert not path.exists()  # removed when the run ends
+
+
+def test_safe_stop_is_acknowledged_after_the_safe_command(tmp_path):
+    path = tmp_path / "c.sock"
+    ch = ControlChannel(path)
+    ch.open()
+    client = Client(path)
+    t, out = _run_in_thread(ch, 30.0)
+    t.start()
+    client.wait("samples")
+    client.send(b'{"cmd": "nonsense"}\nnot json\n')
+    client.send(b'{"cmd": "safe_stop"}\n')
+    ack = client.wait("ack", timeout=5.0)
+    t.join(30)
+    rep = out["res"].report
+    assert ack["state"] == "safe" and ack["safe_command_written"] is True
+    assert rep["stop_reason"] == ack["stop_reason"] == ("safe-stop requested on the control "
+                                                         "channel")
+    assert rep["samples"] < 30.0 / TS
+    errors = [m for m in client.messages if m["type"] == "error"]
+    assert len(errors) == 2 and "unknown command" in errors[0]["message"]
+    assert rep["safe_command_written"] is True
+
+
+def test_bad_paths_are_refused_and_a_stale_socket_is_replaced(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(ControlChannelError, match="not a socket"):
+        ControlChannel(f).open()
+    with pytest.raises(ControlChannelError, match="too long"):
+        ControlChannel(tmp_path / ("x" * 120)).open()
+    with pytest.raises(ControlChannelError, match="No such file"):
+        ControlChannel(tmp_path / "missing" / "c.sock").open()
+    stale = tmp_path / "stale.sock"
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.bind(str(stale))
+    s.close()  # a socket file no one listens on, as a crashed run leaves it
+    ch = ControlChannel(stale)
+    ch.open()
+    with pytest.raises(ControlChannelError, match="another run is listening"):
+        ControlChannel(stale).open()
+    ch.close()
+    assert not stale.exists()
+    with pytest.raises(ValueError, match="interval"):
+        ControlChannel(stale, interval=0)
+
+
+def test_a_client_that_never_reads_does_not_hold_up_the_run(tmp_path):
+    """Its socket fills (1.2 MB of samples against a 4 kB receive buffer); the channel
+    never blocks on it, so the run completes (a blocking send would hang here)."""
+    path = tmp_path / "c.sock"
+    ch = ControlChannel(path, interval=0.001)
+    ch.open()
+    lazy = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    lazy.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    lazy.connect(str(path))  # and never reads
+    t, out = _run_in_thread(ch, 40.0, paced=False)
+    t.start()
+    t.join(60)
+    assert out["res"].report["stop_reason"] == "completed"
+    lazy.close()
+
+
+def test_cli_run_control_refuses_a_bad_path(tmp_path, capsys):
+    from pfcdob.cli import main
+
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["run", "--plant", "virtual", "--duration", "0.5", "--log",
+                 str(tmp_path / "r.csv"), "--control", str(f), "--no-status"]) == 2
+    assert "not a socket" in capsys.readouterr().err
+    assert not (tmp_path / "r.csv").exists()
