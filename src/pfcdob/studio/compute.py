@@ -45,7 +45,7 @@ BODY_KEYS = ("design", "model", "plant", "experiments")
 STEP_KEYS = ("settling_time", "settling_time_2pct", "overshoot_pct", "iae",
              "steady_state_error", "rise_time")
 #: points per trace sent to the page (the metrics use every sample)
-TRACE_POINTS = 1500
+TRACE_POINTS = 600
 #: frequencies of the |Q_d Delta| curve, Hz
 Q_FREQS = np.geomspace(0.1, 240.0, 160)
 #: operating forces of the |Q_d Delta| curve on a finger, N
@@ -120,6 +120,7 @@ class Studio:
         self._fingers: dict[str, Any] = {}
         self._pid: dict[Any, Any] = {}
         self._response: dict[Any, list[np.ndarray]] = {}
+        self._qd: dict[Any, dict[str, Any]] = {}
 
     def warm_up(self) -> None:
         """Compute the default design once: the kernels compiled or loaded, the plants'
@@ -305,6 +306,14 @@ class Studio:
 
     def q_delta(self, req: Request) -> dict[str, Any]:
         """|Q_d Delta| of the request's design on its plant (per force on a finger)."""
+        key = (req.plant_key(), req.model, req.cutoff_hz)
+        if key not in self._qd:
+            if len(self._qd) > 64:
+                self._qd.clear()
+            self._qd[key] = self._q_delta(req)
+        return self._qd[key]
+
+    def _q_delta(self, req: Request) -> dict[str, Any]:
         from pfcdob.robustness import discrete_response, q_delta
 
         ts = self.cfg.ts
@@ -319,8 +328,11 @@ class Studio:
                 discrete_response(p.rounded(ts), ts, Q_FREQS) for p in lins]
         labels = ([f"{f:g} N" for f in Q_FORCES] if isinstance(req.plant, str)
                   else ["model plant"])
-        curves = {lab: q_delta(meas, model, ts, Q_FREQS, req.cutoff_hz).tolist()
-                  for lab, meas in zip(labels, self._response[req.plant_key()], strict=True)}
+        meas = self._response[req.plant_key()]
+        n = len(Q_FREQS)  # every curve in one call: the model's response is computed once
+        qd = q_delta(np.concatenate(meas), model, ts, np.tile(Q_FREQS, len(meas)),
+                     req.cutoff_hz)
+        curves = {lab: qd[i * n:(i + 1) * n].tolist() for i, lab in enumerate(labels)}
         return {"freq_hz": Q_FREQS.tolist(), "curves": curves,
                 "peak": max(max(c) for c in curves.values())}
 
@@ -417,7 +429,11 @@ def _traces(runs: dict[str, dict[str, dict[str, np.ndarray]]]) -> dict[str, Any]
 
 
 def _list(a: np.ndarray) -> list[float | None]:
-    return [None if not math.isfinite(v) else round(float(v), 6) for v in a]
+    out = np.round(np.asarray(a, dtype=float), 6)
+    bad = ~np.isfinite(out)
+    if not bad.any():
+        return out.tolist()
+    return [None if b else v for v, b in zip(out.tolist(), bad.tolist(), strict=True)]
 
 
 def _finite(v: Any) -> float | None:

@@ -279,10 +279,23 @@ function showAck(a) {
   document.body.dataset.ack = a.state;
 }
 
-function liveFrame() {
-  if (live.dirty) {
+// drawing costs the machine the loop runs on: at most LIVE_POINTS points a series
+// (the window decimated) and at most LIVE_FPS frames a second
+const LIVE_POINTS = 600, LIVE_FPS = 30;
+let lastFrame = 0;
+
+function decimated() {
+  const n = live.t.length, k = Math.max(1, Math.ceil(n / LIVE_POINTS));
+  if (k === 1) return [live.t, live.r, live.y, live.u, live.d];
+  const pick = (a) => { const o = []; for (let i = 0; i < n; i += k) o.push(a[i]); return o; };
+  return [pick(live.t), pick(live.r), pick(live.y), pick(live.u), pick(live.d)];
+}
+
+function liveFrame(now) {
+  if (live.dirty && now - lastFrame >= 1000 / LIVE_FPS - 2) {
     live.dirty = false;
-    studio.plots["plot-live"].setData([live.t, live.r, live.y, live.u, live.d]);
+    lastFrame = now;
+    studio.plots["plot-live"].setData(decimated());
     studio.liveFrames += 1;
   }
   requestAnimationFrame(liveFrame);

@@ -1,0 +1,126 @@
+"""Does watching a run disturb it? ``pfcdob run --plant virtual`` timed three ways.
+
+1. no control channel;
+2. ``--control PATH``, nobody attached;
+3. ``--control PATH`` with a plain socket client reading every message (the
+   channel's own cost);
+4. ``--control PATH`` with the studio's Live view attached: ``pfcdob studio`` in its
+   own process and a headless Chromium page (Playwright) drawing the samples.
+
+Each run's report gives its deadline misses and lateness percentiles (the
+runner's own timing, ``pfcdob.hw.runner``). The conditions alternate, so all
+see the same machine load.
+
+    python benchmarks/bench_live.py [--duration 20] [--repeats 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CLI = [sys.executable, "-c", "import sys; from pfcdob.cli import main; sys.exit(main())"]
+
+
+def _reader(sock: Path) -> None:
+    """Read the channel to its end (in a thread)."""
+    import socket
+
+    while not sock.exists():
+        time.sleep(0.02)
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.connect(str(sock))
+    with s.makefile("rb") as f:
+        for _ in f:
+            pass
+
+
+def run(work: Path, name: str, duration: float, control: bool, page: object = None,
+        client: bool = False) -> dict:
+    sock = work / f"{name}.sock"
+    cmd = [*CLI, "run", "--plant", "virtual", "--duration", str(duration), "--log",
+           str(work / f"{name}.csv"), "--report", str(work / f"{name}.json"), "--no-status",
+           "--quiet", "--overwrite"]
+    if control:
+        cmd += ["--control", str(sock)]
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    frames = None
+    if client:
+        import threading
+
+        threading.Thread(target=_reader, args=(sock,), daemon=True).start()
+    if page is not None:
+        while not sock.exists():
+            time.sleep(0.02)
+        page.get_by_label("control socket (pfcdob run --control PATH)").fill(str(sock))
+        page.get_by_role("button", name="Attach").click()
+        page.wait_for_function("studio.liveSamples > 0", timeout=30_000)
+        f0, t0 = page.evaluate("studio.liveFrames"), time.monotonic()
+    p.wait()
+    if page is not None:
+        frames = (page.evaluate("studio.liveFrames") - f0) / (time.monotonic() - t0)
+    rep = json.loads((work / f"{name}.json").read_text())
+    tm = rep["timing"]
+    return {"misses": tm["deadline_misses"], "p99_ms": 1e3 * tm["lateness_p99"],
+            "max_ms": 1e3 * tm["lateness_max"], "fps": frames}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--repeats", type=int, default=1)
+    args = ap.parse_args()
+    from playwright.sync_api import sync_playwright
+
+    work = Path(tempfile.mkdtemp(prefix="bench-live-"))
+    studio = subprocess.Popen([*CLI, "studio", "--port", "0"], stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True)
+    url = ""
+    while not url:
+        line = studio.stdout.readline()
+        if line.startswith("studio: "):
+            url = line.split(" ", 1)[1].strip()
+        elif not line:
+            sys.exit("pfcdob studio did not start")
+    rows: dict[str, list[dict]] = {"no channel": [], "channel, nobody attached": [],
+                                   "channel, a socket client": [],
+                                   "channel, Live view attached": []}
+    try:
+        with sync_playwright() as pw:
+            exe = shutil.which("chromium") or shutil.which("chromium-browser")
+            b = pw.chromium.launch(executable_path=exe, args=["--no-sandbox"])
+            pg = b.new_page(viewport={"width": 1400, "height": 1000})
+            pg.goto(url)
+            pg.wait_for_selector("body[data-ready='1']", timeout=60_000)
+            pg.get_by_role("tab", name="Live").click()
+            for i in range(args.repeats):
+                rows["no channel"].append(run(work, f"a{i}", args.duration, False))
+                rows["channel, nobody attached"].append(run(work, f"b{i}", args.duration,
+                                                            True))
+                rows["channel, a socket client"].append(run(work, f"c{i}", args.duration,
+                                                            True, client=True))
+                rows["channel, Live view attached"].append(run(work, f"d{i}", args.duration,
+                                                               True, pg))
+            b.close()
+    finally:
+        studio.terminate()
+        studio.wait(10)
+    print(f"pfcdob run --plant virtual, {args.duration:g} s at ts 2 ms (10000 samples), "
+          f"{args.repeats} run(s) each, alternating")
+    print(f"{'condition':32s} {'misses':>7s} {'lateness p99':>13s} {'max':>9s} {'page fps':>9s}")
+    for name, rs in rows.items():
+        for r in rs:
+            fps = "" if r["fps"] is None else f"{r['fps']:.0f}"
+            print(f"{name:32s} {r['misses']:7d} {r['p99_ms']:10.3f} ms {r['max_ms']:6.3f} ms "
+                  f"{fps:>9s}")
+    shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
