@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= pfcdob-report
 
-.PHONY: demo test lint bench clean venv
+.PHONY: demo test lint bench clean venv studio screenshots
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,13 @@ demo: $(VENV)/.installed
 test: $(VENV)/.installed
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q
 	$(BIN)/ruff check src tests benchmarks examples tools
+
+studio: $(VENV)/.installed
+	$(BIN)/pfcdob studio --open
+
+# the studio's screenshots and latency figure in docs/img, made by its browser test
+screenshots: $(VENV)/.installed
+	PFCDOB_SCREENSHOTS=docs/img $(BIN)/python -m pytest -q tests/test_studio_browser.py
 
 lint: $(VENV)/.installed
 	$(BIN)/ruff check src tests benchmarks examples tools

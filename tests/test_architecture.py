@@ -96,7 +96,7 @@ def test_no_import_cycles_between_modules():
 
 def test_the_core_does_not_import_the_applications():
     modules = set(_modules())
-    apps = ("pfcdob.hw", "pfcdob.paper", "pfcdob.cli")
+    apps = ("pfcdob.hw", "pfcdob.paper", "pfcdob.cli", "pfcdob.studio")
     for m in modules:
         if m == "pfcdob" or m.startswith(apps):
             continue
@@ -105,9 +105,10 @@ def test_the_core_does_not_import_the_applications():
 
 
 def test_no_long_functions_in_the_application_layers():
-    """Application code reads as steps: no function over 80 lines in hw/, paper/, cli/."""
+    """Application code reads as steps: no function over 80 lines in hw/, paper/, cli/,
+    studio/."""
     long = []
-    for sub in ("hw", "paper", "cli"):
+    for sub in ("hw", "paper", "cli", "studio"):
         for path in sorted((SRC / sub).glob("*.py")):
             for node in ast.walk(ast.parse(path.read_text())):
                 if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):

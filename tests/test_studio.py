@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 pytest.importorskip("starlette")
-from starlette.testclient import TestClient  # noqa: E402
+from starlette.testclient import TestClient
 
-import pfcdob  # noqa: E402
-from pfcdob import metrics as _metrics  # noqa: E402
-from pfcdob.paper.config import ExperimentConfig  # noqa: E402
-from pfcdob.studio.app import create_app  # noqa: E402
-from pfcdob.studio.compute import Studio  # noqa: E402
+import pfcdob
+from pfcdob import metrics as _metrics
+from pfcdob.paper.config import ExperimentConfig
+from pfcdob.studio.app import create_app
+from pfcdob.studio.compute import Studio
 
 MODEL = pfcdob.FOPDT(52.82, 0.385, 0.068)
 
@@ -232,3 +232,19 @@ def test_live_start_runs_the_design_in_its_own_process_and_safe_stops(studio):
     head = log.read_text().splitlines()[:3]
     assert any('"cutoff_hz": 2.0' in h for h in head)  # the studio's design ran
     live.close()
+
+
+def test_the_docs_quote_the_recorded_browser_measurements():
+    """docs/studio.md's latency and frame rate are those `make screenshots` recorded."""
+    import json
+    import re
+
+    root = Path(__file__).resolve().parents[1]
+    doc = (root / "docs" / "studio.md").read_text()
+    lat = json.loads((root / "docs" / "img" / "studio-latency.json").read_text())
+    m = re.search(r"median (\d+) ms,\s+max (\d+) ms over 20 changes", doc)
+    assert m and (int(m[1]), int(m[2])) == (round(lat["median_ms"]), round(lat["max_ms"]))
+    assert lat["median_ms"] <= 150.0 and len(lat["samples_ms"]) == 20
+    fps = json.loads((root / "docs" / "img" / "studio-live.json").read_text())["fps"]
+    m = re.search(r"at (\d+) frames a\s+second", doc)
+    assert m and int(m[1]) == round(fps) and fps >= 20

@@ -203,6 +203,9 @@ def test_live_view_shows_a_run_and_safe_stop_brings_it_to_safe(page, tmp_path):
         time.sleep(2.0)
         fps = (page.evaluate("studio.liveFrames") - f0) / 2.0
         print(f"live view: {fps:.0f} frames per second")
+        out = os.environ.get("PFCDOB_SCREENSHOTS")
+        if out:
+            (Path(out) / "studio-live.json").write_text(json.dumps({"fps": fps}) + "\n")
         assert fps >= 20
         _shot(page, "studio-live.png")
         page.get_by_role("button", name="Safe stop").click()

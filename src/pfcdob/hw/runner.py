@@ -369,12 +369,10 @@ def run_realtime(
     progress : callable, optional
         ``progress(k)`` after each sample.
     on_watchdog, status, status_interval
-        ``on_watchdog(event)`` at the moment the watchdog trips (in the loop);
-        ``status(t, r, y, u, error, misses, held)`` every ``status_interval`` s
-        (> 0) from a separate thread.
+        ``on_watchdog(event)`` when the watchdog trips (in the loop); ``status(t,
+        r, y, u, error, misses, held)`` every ``status_interval`` s (> 0), own thread.
     control : pfcdob.hw.control.ControlChannel, optional
-        Publishes the samples and takes a safe-stop command, from its own
-        thread; opened before the loop starts, closed when the run ends.
+        Publishes the samples, takes a safe-stop command (its own thread).
 
     Returns
     -------
@@ -389,28 +387,38 @@ def run_realtime(
     ts = config.ts
     if abs(float(controller.ts) - ts) > 1e-12:
         raise ValueError(f"controller ts ({controller.ts!r}) differs from config.ts ({ts!r})")
-    r_all = reference_signal(reference, config.n_samples, ts)
     runlog = _open_log(log, controller, backend, config, model, extra_config, clock, overwrite)
-    run = _Run(controller, backend, config, r_all, runlog, clock)
-    run.on_watchdog, error, printer = on_watchdog, None, None
+    run = _Run(controller, backend, config, reference_signal(reference, config.n_samples, ts),
+               runlog, clock)
+    run.on_watchdog = on_watchdog
     base = _start_baseline(config, run.warnings) if (paced and baseline) else None
-    try:
-        if control is not None:
-            control.start(run)
-        if status is not None:
-            printer = _StatusThread(status, run, status_interval)
-        run.loop(Pacer(ts, config.spin, clock=clock, sleep=sleep), paced, base, progress)
-    except BaseException as exc:  # the actuator goes safe whatever happened
-        run.stop_reason, error = f"error: {type(exc).__name__}: {exc}", exc
-    finally:
-        if printer is not None:
-            printer.stop()
+    error = _loop_watched(run, Pacer(ts, config.spin, clock=clock, sleep=sleep), paced, base,
+                          progress, control, status, status_interval)
     try:
         return _conclude(run, base, paced, error)
     finally:
         run.stopped.set()
         if control is not None:
             control.close(run.stop_reason)
+
+
+def _loop_watched(run: _Run, pacer: Pacer, paced: bool, base: Any,
+                  progress: Callable[[int], None] | None, control: Any,
+                  status: Status | None, status_interval: float) -> BaseException | None:
+    """The loop with its control channel and status thread; the exception it ended on."""
+    printer, error = None, None
+    try:
+        if control is not None:
+            control.start(run)
+        if status is not None:
+            printer = _StatusThread(status, run, status_interval)
+        run.loop(pacer, paced, base, progress)
+    except BaseException as exc:  # the actuator goes safe whatever happened
+        run.stop_reason, error = f"error: {type(exc).__name__}: {exc}", exc
+    finally:
+        if printer is not None:
+            printer.stop()
+    return error
 
 
 def _conclude(run: _Run, base: Any, paced: bool, error: BaseException | None) -> RunResult:

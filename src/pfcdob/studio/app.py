@@ -104,6 +104,99 @@ def _same_origin(request: Request) -> bool:
                       f"https://{request.headers.get('host', '')}")
 
 
+class _Handlers:
+    """The endpoints, over one Studio and one Live attachment."""
+
+    def __init__(self, studio: Studio, token: str | None, live: Live) -> None:
+        self.studio, self.token, self.live = studio, token, live
+
+    async def page(self, request: Request) -> Response:
+        resp = FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+        if self.token is not None and request.query_params.get("token") == self.token:
+            resp.set_cookie(COOKIE, self.token, httponly=True, samesite="strict")
+        return resp
+
+    async def defaults(self, request: Request) -> Response:
+        return JSONResponse(self.studio.defaults())
+
+    async def _api(self, request: Request, fn: Any) -> Response:
+        try:
+            body = await _body(request)
+            return await run_in_threadpool(fn, body)
+        except (StudioError, LiveError) as exc:
+            return _error(str(exc))
+
+    async def _command(self, request: Request, fn: Any) -> Response:
+        if not _same_origin(request):
+            return _error("forbidden: a command from another origin", 403)
+        return await self._api(request, fn)
+
+    async def simulate(self, request: Request) -> Response:
+        return await self._api(request, lambda b: JSONResponse(self.studio.simulate(b)))
+
+    async def population(self, request: Request) -> Response:
+        try:
+            n = int(request.query_params.get("n", "200"))
+        except ValueError:
+            return _error("n must be an integer")
+        return await self._api(request, lambda b: JSONResponse(self.studio.population(b, n)))
+
+    async def export_design(self, request: Request) -> Response:
+        return await self._api(request, lambda b: Response(
+            self.studio.design_toml(b), media_type="application/toml",
+            headers={"Content-Disposition": 'attachment; filename="design.toml"'}))
+
+    async def export_c(self, request: Request) -> Response:
+        return await self._api(request, lambda b: Response(
+            self.studio.c_zip(b), media_type="application/zip",
+            headers={"Content-Disposition": 'attachment; filename="pfcdob_ctl.zip"'}))
+
+    async def live_status(self, request: Request) -> Response:
+        return JSONResponse(self.live.status())
+
+    async def live_attach(self, request: Request) -> Response:
+        return await self._command(request, lambda b: JSONResponse(
+            {"hello": self.live.attach(_field(b, "path", str))}))
+
+    async def live_start(self, request: Request) -> Response:
+        return await self._command(request, self._start)
+
+    def _start(self, b: Any) -> Response:
+        if not isinstance(b, dict):
+            raise LiveError("the request must be an object")
+        extra = set(b) - {"design", "model", "plant", "duration", "reference"}
+        if extra:
+            raise LiveError(f"unknown key {sorted(extra)[0]!r}")
+        duration = b.get("duration", 20.0)
+        if (isinstance(duration, bool) or not isinstance(duration, int | float)
+                or not math.isfinite(duration) or not 0 < duration <= 3600):
+            raise LiveError(f"duration must be in (0, 3600] s, got {duration!r}")
+        reference = b.get("reference", "2.0")
+        if not isinstance(reference, str):
+            raise LiveError("reference must be a string (as pfcdob run --reference)")
+        spec = {"design": b.get("design", {})}
+        if "model" in b:
+            spec["model"] = b["model"]
+        toml = self.studio.design_toml(spec)
+        return JSONResponse(self.live.start(toml, b.get("plant", "virtual"), float(duration),
+                                            reference))
+
+    async def live_safe_stop(self, request: Request) -> Response:
+        return await self._command(request, lambda b: JSONResponse(
+            {"ack": self.live.safe_stop()}))
+
+    async def live_stream(self, request: Request) -> Response:
+        async def events() -> Any:
+            seq = 0
+            while not await request.is_disconnected():
+                seq, msgs = self.live.messages_after(seq)
+                if msgs:
+                    yield f"data: {json.dumps(msgs, separators=(',', ':'))}\n\n"
+                await asyncio.sleep(STREAM_INTERVAL)
+        return StreamingResponse(events(), media_type="text/event-stream",
+                                 headers={"Cache-Control": "no-store"})
+
+
 def create_app(studio: Studio, *, token: str | None = None, hosts: set[str] | None = None,
                live: Live | None = None) -> Any:
     """The studio's ASGI application.
@@ -127,105 +220,22 @@ def create_app(studio: Studio, *, token: str | None = None, hosts: set[str] | No
     starlette.applications.Starlette wrapped in the token guard
     """
     live = live or Live()
-
-    async def page(request: Request) -> Response:
-        resp = FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
-        if token is not None and request.query_params.get("token") == token:
-            resp.set_cookie(COOKIE, token, httponly=True, samesite="strict")
-        return resp
-
-    async def defaults(request: Request) -> Response:
-        return JSONResponse(studio.defaults())
-
-    async def api(request: Request, fn: Any) -> Response:
-        try:
-            body = await _body(request)
-            return await run_in_threadpool(fn, body)
-        except (StudioError, LiveError) as exc:
-            return _error(str(exc))
-
-    async def simulate(request: Request) -> Response:
-        return await api(request, lambda b: JSONResponse(studio.simulate(b)))
-
-    async def population(request: Request) -> Response:
-        try:
-            n = int(request.query_params.get("n", "200"))
-        except ValueError:
-            return _error("n must be an integer")
-        return await api(request, lambda b: JSONResponse(studio.population(b, n)))
-
-    async def export_design(request: Request) -> Response:
-        return await api(request, lambda b: Response(
-            studio.design_toml(b), media_type="application/toml",
-            headers={"Content-Disposition": 'attachment; filename="design.toml"'}))
-
-    async def export_c(request: Request) -> Response:
-        return await api(request, lambda b: Response(
-            studio.c_zip(b), media_type="application/zip",
-            headers={"Content-Disposition": 'attachment; filename="pfcdob_ctl.zip"'}))
-
-    async def live_status(request: Request) -> Response:
-        return JSONResponse(live.status())
-
-    async def command(request: Request, fn: Any) -> Response:
-        if not _same_origin(request):
-            return _error("forbidden: a command from another origin", 403)
-        return await api(request, fn)
-
-    async def live_attach(request: Request) -> Response:
-        return await command(request, lambda b: JSONResponse(
-            {"hello": live.attach(_field(b, "path", str))}))
-
-    async def live_start(request: Request) -> Response:
-        def start(b: Any) -> Response:
-            if not isinstance(b, dict):
-                raise LiveError("the request must be an object")
-            extra = set(b) - {"design", "model", "plant", "duration", "reference"}
-            if extra:
-                raise LiveError(f"unknown key {sorted(extra)[0]!r}")
-            duration = b.get("duration", 20.0)
-            if (isinstance(duration, bool) or not isinstance(duration, int | float)
-                    or not math.isfinite(duration) or not 0 < duration <= 3600):
-                raise LiveError(f"duration must be in (0, 3600] s, got {duration!r}")
-            reference = b.get("reference", "2.0")
-            if not isinstance(reference, str):
-                raise LiveError("reference must be a string (as pfcdob run --reference)")
-            spec = {"design": b.get("design", {})}
-            if "model" in b:
-                spec["model"] = b["model"]
-            toml = studio.design_toml(spec)
-            return JSONResponse(live.start(toml, b.get("plant", "virtual"), float(duration),
-                                           reference))
-        return await command(request, start)
-
-    async def live_safe_stop(request: Request) -> Response:
-        return await command(request, lambda b: JSONResponse({"ack": live.safe_stop()}))
-
-    async def live_stream(request: Request) -> Response:
-        async def events() -> Any:
-            seq = 0
-            while not await request.is_disconnected():
-                seq, msgs = live.messages_after(seq)
-                if msgs:
-                    yield f"data: {json.dumps(msgs, separators=(',', ':'))}\n\n"
-                await asyncio.sleep(STREAM_INTERVAL)
-        return StreamingResponse(events(), media_type="text/event-stream",
-                                 headers={"Cache-Control": "no-store"})
-
+    h = _Handlers(studio, token, live)
     routes = [
-        Route("/", page),
-        Route("/api/defaults", defaults),
-        Route("/api/simulate", simulate, methods=["POST"]),
-        Route("/api/population", population, methods=["POST"]),
-        Route("/api/export/design", export_design, methods=["POST"]),
-        Route("/api/export/c", export_c, methods=["POST"]),
-        Route("/api/live/status", live_status),
-        Route("/api/live/stream", live_stream),
-        Route("/api/live/attach", live_attach, methods=["POST"]),
-        Route("/api/live/start", live_start, methods=["POST"]),
-        Route("/api/live/safe-stop", live_safe_stop, methods=["POST"]),
+        Route("/", h.page),
+        Route("/api/defaults", h.defaults),
+        Route("/api/simulate", h.simulate, methods=["POST"]),
+        Route("/api/population", h.population, methods=["POST"]),
+        Route("/api/export/design", h.export_design, methods=["POST"]),
+        Route("/api/export/c", h.export_c, methods=["POST"]),
+        Route("/api/live/status", h.live_status),
+        Route("/api/live/stream", h.live_stream),
+        Route("/api/live/attach", h.live_attach, methods=["POST"]),
+        Route("/api/live/start", h.live_start, methods=["POST"]),
+        Route("/api/live/safe-stop", h.live_safe_stop, methods=["POST"]),
         Mount("/static", StaticFiles(directory=STATIC), name="static"),
     ]
+
     @contextlib.asynccontextmanager
     async def lifespan(app: Any) -> Any:
         yield
