@@ -319,6 +319,31 @@ def analysis_margins() -> str:
             "margin |\n|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
+def small_signal_gain() -> str:
+    """docs/analysis.md: linearize's gain with and without friction, beside the staircase."""
+    import dataclasses
+
+    from pfcdob.finger import BalloonFinger, FingerParams
+    from pfcdob.staircase import identify_staircase, staircase_test
+
+    p = FingerParams()
+    forces = (1.0, 2.0, 3.0)
+    rows = []
+    for label, params in (("`linearize(F)` (1 % steps), the shipped finger", p),
+                          ("`linearize(F)` (1 % steps), `friction_force = 0`",
+                           dataclasses.replace(p, friction_force=0.0))):
+        f = BalloonFinger(params, seed=0)
+        rows.append(f"| {label} | " + " | ".join(f"{f.linearize(F).gain:.1f}"
+                                                   for F in forces) + " |")
+    f = BalloonFinger(seed=0)
+    d = staircase_test(f, (0.02, 0.04, 0.06, 0.08), hold=3.0)
+    mm = identify_staircase(d.t, d.u, d.y).model_map()
+    rows.append("| the staircase's map (0.02 MPa steps, up and down, `pfcdob identify "
+                "--staircase`) | " + " | ".join(f"{mm.at(F).gain:.1f}" for F in forces) + " |")
+    return ("| gain K [N/MPa] at | 1 N | 2 N | 3 N |\n|---|---|---|---|\n"
+            + "\n".join(rows) + "\n")
+
+
 def margins_worked() -> str:
     """docs/algorithms.md §4.4: the loop margins at 2 N on the finger's small-signal model."""
     from pfcdob.analysis import loop
@@ -347,6 +372,7 @@ def margins_worked() -> str:
 
 GENERATORS: dict[str, Callable[[], str]] = {
     "margins_worked": margins_worked,
+    "small_signal_gain": small_signal_gain,
     "analysis_margins": analysis_margins,
     "embedded_sizes": embedded_sizes,
     "finger_o3": finger_o3,

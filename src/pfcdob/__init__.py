@@ -64,6 +64,8 @@ _SOURCES = {
     "StepTestData": "pfcdob.identify",
     "fit_fopdt": "pfcdob.identify",
     "identify_fopdt": "pfcdob.identify",
+    "identify_staircase": "pfcdob.staircase",
+    "staircase_test": "pfcdob.staircase",
     "step_test": "pfcdob.identify",
     "ClosedLoopResult": "pfcdob.loop",
     "Sinusoid": "pfcdob.loop",
@@ -71,6 +73,7 @@ _SOURCES = {
     "simulate": "pfcdob.loop",
     "FOPDT": "pfcdob.models",
     "DiscreteModel": "pfcdob.models",
+    "ModelMap": "pfcdob.models",
     "discretize": "pfcdob.models",
     "PFC": "pfcdob.pfc",
     "PFCGains": "pfcdob.pfc",
@@ -96,6 +99,7 @@ __all__ = [
     "FingerParams",
     "FitResult",
     "LTIPlant",
+    "ModelMap",
     "PFCGains",
     "PIDController",
     "Pacer",
@@ -111,11 +115,13 @@ __all__ = [
     "dob_robustness",
     "fit_fopdt",
     "identify_fopdt",
+    "identify_staircase",
     "metrics",
     "q_filter",
     "run_realtime",
     "simc_pi",
     "simulate",
+    "staircase_test",
     "step_test",
     "tune",
 ]
@@ -146,8 +152,9 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the eager imports
     from pfcdob.hw.runner import Pacer, RunConfig, RunResult, run_realtime
     from pfcdob.identify import FitResult, StepTestData, fit_fopdt, identify_fopdt, step_test
     from pfcdob.loop import ClosedLoopResult, Sinusoid, Step, simulate
-    from pfcdob.models import FOPDT, DiscreteModel, discretize
+    from pfcdob.models import FOPDT, DiscreteModel, ModelMap, discretize
     from pfcdob.pfc import PFC, PFCGains, default_coincidence_points
     from pfcdob.pfc_dob import PFCDOB
+    from pfcdob.staircase import identify_staircase, staircase_test
     from pfcdob.plants import LTIPlant
     from pfcdob.protocols import Controller, Plant

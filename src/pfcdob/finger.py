@@ -776,9 +776,10 @@ class BalloonFinger:
         From rest at the input that holds ``force`` (:meth:`equilibrium_input`), a
         step of the input that moves the force by ``step`` of it, recorded on the
         noise-free force (``true_force``: no sensor noise, no quantisation) and
-        fitted by :func:`pfcdob.identify.fit_fopdt`. The static map is nonlinear,
-        so the gain depends on the force (about 29 N/MPa at 2 N on the shipped
-        finger, against 53 from a 0.05 MPa step from rest).
+        fitted by :func:`pfcdob.identify.fit_fopdt`. The gain depends on the
+        force and on the step's size: a 1 % step is small enough for the
+        finger's friction to hold part of it back (docs/analysis.md gives the
+        gains with and without friction).
 
         Parameters
         ----------

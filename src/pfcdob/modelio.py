@@ -70,19 +70,26 @@ __all__ = [
     "DESIGN_FORMAT",
     "DESIGN_VERSION",
     "FORMAT",
+    "MAP_FORMAT",
+    "MAP_VERSION",
     "VERSION",
     "Design",
     "ModelFileError",
     "dumps_design",
     "dumps_model",
+    "dumps_model_map",
     "load_design",
     "load_model",
+    "load_model_map",
     "save_design",
     "save_model",
+    "save_model_map",
 ]
 
 FORMAT = "pfcdob-model"
 VERSION = 1
+MAP_FORMAT = "pfcdob-model-map"
+MAP_VERSION = 1
 DESIGN_FORMAT = "pfcdob-design"
 DESIGN_VERSION = 1
 
@@ -495,3 +502,117 @@ def load_design(path: str | Path) -> Design:
         raise ModelFileError(f"limits.u_min: must be <= limits.u_max, got {vals['u_min']!r} "
                              f"> {vals['u_max']!r}")
     return Design(model, ts=ts, tclrt=tclrt, dob=dob, cutoff_hz=cutoff, **vals)
+
+
+# -- the model map ------------------------------------------------------------------------
+
+
+def dumps_model_map(mm: Any, *, source: Mapping[str, str] | None = None) -> str:
+    """A :class:`pfcdob.ModelMap` as TOML (format ``pfcdob-model-map``, version 1)::
+
+        format = "pfcdob-model-map"
+        version = 1
+
+        [[level]]
+        force = 1.7117          # N, the operating force
+        gain = 52.82            # N/MPa
+        time_constant = 0.4113  # s
+        delay = 0.0626          # s
+
+    one ``[[level]]`` per point, in increasing force.
+
+    Parameters
+    ----------
+    mm : ModelMap
+        The map.
+    source : mapping of str to str, optional
+        Notes on its origin (a ``[source]`` table).
+    """
+    from pfcdob.models import ModelMap
+
+    if not isinstance(mm, ModelMap):
+        raise TypeError(f"expected a pfcdob.ModelMap, got {type(mm).__name__}")
+    lines = [f'format = "{MAP_FORMAT}"', f"version = {MAP_VERSION}", ""]
+    for f, m in zip(mm.forces, mm.models, strict=True):
+        lines += ["[[level]]", f"force = {_toml_value('level.force', f)}  # N",
+                  f"gain = {_toml_value('level.gain', m.gain)}",
+                  f"time_constant = {_toml_value('level.time_constant', m.time_constant)}  # s",
+                  f"delay = {_toml_value('level.delay', m.delay)}  # s", ""]
+    if source:
+        lines.append("[source]")
+        lines += [f"{k} = {json.dumps(str(v))}" for k, v in source.items()]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def save_model_map(path: str | Path, mm: Any, *, source: Mapping[str, str] | None = None
+                   ) -> None:
+    """Write a :class:`pfcdob.ModelMap` to ``path`` (see :func:`dumps_model_map`).
+
+    Parameters
+    ----------
+    path : str or Path
+        The map file (TOML), replaced if it exists.
+    mm : ModelMap
+        The map.
+    source : mapping of str to str, optional
+        Notes on its origin.
+    """
+    from pfcdob._jsonio import atomic_open
+
+    text = dumps_model_map(mm, source=source)
+    with atomic_open(path, "w", encoding="utf-8") as fh:
+        fh.write(text)
+
+
+def load_model_map(path: str | Path) -> Any:
+    """Read and validate a map file; a model file gives the flat map of its model.
+
+    Parameters
+    ----------
+    path : str or Path
+        A file written by :func:`save_model_map` (or :func:`save_model`).
+
+    Returns
+    -------
+    ModelMap
+
+    Raises
+    ------
+    ModelFileError
+        For a missing file, bad TOML, or a missing or invalid field (its name first).
+    """
+    from pfcdob.models import ModelMap
+
+    p = Path(path)
+    try:
+        head = tomllib.loads(p.read_text(encoding="utf-8")).get("format")
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        head = None
+    if head == FORMAT:
+        return ModelMap.flat(load_model(p))
+    doc = _read_toml(p, "model map", MAP_FORMAT, MAP_VERSION)
+    unknown = sorted(set(doc) - {"format", "version", "level", "source"})
+    if unknown:
+        raise ModelFileError(f"{unknown[0]}: unknown field (a map file has format, version, "
+                             "[[level]] tables and optionally [source])")
+    levels = doc.get("level")
+    if not isinstance(levels, list) or not levels:
+        raise ModelFileError("level: missing [[level]] tables")
+    forces, models = [], []
+    for i, lv in enumerate(levels):
+        name = f"level[{i}]"
+        if not isinstance(lv, dict):
+            raise ModelFileError(f"{name}: must be a table")
+        unknown = sorted(set(lv) - {"force", "gain", "time_constant", "delay"})
+        if unknown:
+            raise ModelFileError(f"{name}.{unknown[0]}: unknown field")
+        forces.append(_number(lv, name, "force"))
+        try:
+            models.append(FOPDT(_number(lv, name, "gain"), _number(lv, name, "time_constant"),
+                                _number(lv, name, "delay")))
+        except ValueError as exc:
+            raise ModelFileError(f"{name}: {exc}") from None
+    try:
+        return ModelMap(forces, models)
+    except ValueError as exc:
+        raise ModelFileError(f"level: {exc}") from None

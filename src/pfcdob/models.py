@@ -22,6 +22,7 @@ if TYPE_CHECKING:
 __all__ = [
     "FOPDT",
     "DiscreteModel",
+    "ModelMap",
     "check_finite",
     "check_positive",
     "delay_samples",
@@ -194,6 +195,99 @@ class FOPDT:
     def to_dict(self) -> dict[str, float]:
         """``{"gain", "time_constant", "delay"}`` (N/MPa, s, s for the finger), for JSON."""
         return {"gain": self.gain, "time_constant": self.time_constant, "delay": self.delay}
+
+
+@dataclass(frozen=True)
+class ModelMap:
+    """Operating-point models: an FOPDT at each operating force, linear in between.
+
+    The balloon's coefficients depend on the pressure (the paper's eq. 7): a
+    staircase step test (:func:`pfcdob.identify.identify_staircase`) fits one
+    FOPDT per level. ``at(force)`` interpolates K, T and L linearly in the
+    force, and holds the end levels beyond the range.
+
+    Parameters
+    ----------
+    forces : sequence of float
+        Operating forces (output units, N for the finger), finite and strictly
+        increasing; at least one.
+    models : sequence of FOPDT
+        The model at each force; the gains must all have the same sign.
+
+    Examples
+    --------
+    >>> m = ModelMap([1.0, 3.0], [FOPDT(40.0, 0.3, 0.06), FOPDT(20.0, 0.5, 0.06)])
+    >>> m.at(2.0)
+    FOPDT(gain=30.0, time_constant=0.4, delay=0.06)
+    >>> ModelMap.flat(FOPDT(30.0, 0.15, 0.02)).is_flat
+    True
+    """
+
+    forces: tuple[float, ...]
+    models: tuple[FOPDT, ...]
+
+    def __post_init__(self) -> None:
+        try:
+            forces = tuple(float(f) for f in self.forces)
+            models = tuple(self.models)
+        except (TypeError, ValueError):
+            raise ValueError("forces must be a sequence of numbers and models a sequence of "
+                             "FOPDT") from None
+        if not forces or len(forces) != len(models):
+            raise ValueError(f"need as many models as forces (at least one), got "
+                             f"{len(forces)} forces and {len(models)} models")
+        if not all(math.isfinite(f) for f in forces):
+            raise ValueError(f"forces must be finite, got {list(forces)}")
+        if any(b <= a for a, b in zip(forces, forces[1:], strict=False)):
+            raise ValueError(f"forces must be strictly increasing, got {list(forces)}")
+        for m in models:
+            if not isinstance(m, FOPDT):
+                raise TypeError(f"models must be pfcdob.FOPDT, got {type(m).__name__}")
+        if len({m.gain > 0 for m in models}) > 1:
+            raise ValueError("the models' gains must all have the same sign")
+        object.__setattr__(self, "forces", forces)
+        object.__setattr__(self, "models", models)
+
+    @classmethod
+    def flat(cls, model: FOPDT, force: float = 0.0) -> ModelMap:
+        """The map of one model everywhere (a controller on it is the plain one).
+
+        Parameters
+        ----------
+        model : FOPDT
+            The model.
+        force : float
+            Where it is placed (it holds at every force).
+        """
+        return cls((force,), (model,))
+
+    @property
+    def is_flat(self) -> bool:
+        """Whether every level has the same model."""
+        return len(set(self.models)) == 1
+
+    def at(self, force: float) -> FOPDT:
+        """The FOPDT at ``force``: K, T and L linear between levels, held beyond them.
+
+        Parameters
+        ----------
+        force : float
+            The operating force (finite).
+        """
+        f = check_finite("force", force)
+        if len(self.forces) == 1 or self.is_flat:
+            return self.models[0]
+        xs = self.forces
+        return FOPDT(*(float(np.interp(f, xs, [getattr(m, k) for m in self.models]))
+                       for k in ("gain", "time_constant", "delay")))
+
+    def nominal(self) -> FOPDT:
+        """The model at the middle of the force range (the design's reference)."""
+        return self.at(0.5 * (self.forces[0] + self.forces[-1]))
+
+    def to_dict(self) -> dict[str, list[Any]]:
+        """``{"forces": [...], "models": [{"gain", "time_constant", "delay"}, ...]}``."""
+        return {"forces": list(self.forces), "models": [m.to_dict() for m in self.models]}
 
 
 #: the longest dead time in samples a model may have (a delay line of 8 MB)

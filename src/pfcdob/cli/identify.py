@@ -57,6 +57,15 @@ def register(subparsers: Any) -> None:
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     g.add_argument("--ts", type=float, default=0.002, help="sample time, s")
     g.add_argument("--save-data", metavar="FILE.csv", help="write the recorded step test")
+    sc = p.add_argument_group(
+        "staircase (operating-point models; docs/identification.md)",
+        "hold the input at each level in turn, up and then down, fit an FOPDT to every "
+        "step, and write the map of K, T and L over the force (--save MAP.toml)")
+    sc.add_argument("--staircase", metavar="LEVELS", nargs="?", const="record",
+                    help="comma-separated input levels, e.g. 0.02,0.04,0.06,0.08 (with "
+                    "--virtual); with DATA.csv the steps are read from the record")
+    sc.add_argument("--hold", type=float, default=3.0,
+                    help="seconds at each level (--virtual; default 3)")
     p.add_argument("--loss", choices=("linear", "soft_l1", "huber", "cauchy"), default="linear",
                    help="least-squares loss (soft_l1 resists outliers)")
     c = p.add_argument_group(
@@ -182,6 +191,8 @@ def _report(fit: FitResult, source: str) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     if args.show:
         return _show(args)
+    if args.staircase is not None:
+        return _staircase(args)
     if args.virtual and args.data:
         raise CLIError("give either DATA.csv or --virtual, not both")
     if not args.virtual and not args.data:
@@ -209,6 +220,82 @@ def run(args: argparse.Namespace) -> int:
         if args.save:
             print(f"model written to {args.save}")
     return 0
+
+
+def _staircase(args: argparse.Namespace) -> int:
+    """``--staircase``: a fit per step, the hysteresis, the map (--save writes it)."""
+    from pfcdob.modelio import save_model_map
+    from pfcdob.staircase import identify_staircase
+
+    if args.virtual == bool(args.data):
+        raise CLIError("--staircase needs --virtual (with LEVELS) or DATA.csv")
+    check_outputs({"--save": args.save, "--save-data": args.save_data},
+                  inputs={"DATA.csv": args.data}, overwrite=args.overwrite)
+    t, u, y, source = _staircase_data(args)
+    try:
+        res = identify_staircase(t, u, y, strict=args.strict)
+        mm = res.model_map()
+    except (IdentificationError, ValueError) as exc:
+        raise CLIError(str(exc)) from None
+    if args.save:
+        try:
+            save_model_map(args.save, mm, source={"data": source})
+        except OSError as exc:
+            raise CLIError(f"{args.save}: cannot write: {exc.strerror or exc}") from None
+    if args.json:
+        print(json.dumps({**res.to_dict(), "source": source}, indent=2))
+        return 0
+    print(f"data: {source}")
+    print("step               force [N]  K [N/MPa]  T [s]   L [s]   (stderr K, T, L)")
+    for lv in res.levels:
+        se = lv.fit.stderr
+        print(f"{lv.direction:4s} {lv.u_from:6.3g} -> {lv.u:<6.3g} {lv.force:8.3f} "
+              f"{lv.model.gain:10.3f} {lv.model.time_constant:7.4f} {lv.model.delay:7.4f}   "
+              f"({se.get('gain', math.nan):.2g}, {se.get('time_constant', math.nan):.2g}, "
+              f"{se.get('delay', math.nan):.2g})")
+    for h in res.hysteresis():
+        print(f"hysteresis at u = {h['u']:g}: force {h['force_up']:.3f} N going up, "
+              f"{h['force_down']:.3f} N coming down")
+    for w in res.warnings:
+        print(f"warning: {w}")
+    if args.save:
+        print(f"map written to {args.save}")
+    return 0
+
+
+def _staircase_data(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                       str]:
+    if args.data:
+        if args.staircase != "record":
+            raise CLIError("with DATA.csv the staircase is read from the record: give "
+                           "--staircase without LEVELS")
+        t, u, y = read_step_csv(args.data, args.t_col, args.u_col, args.y_col)
+        return t, u, y, str(args.data)
+    from pfcdob.finger import BalloonFinger
+    from pfcdob.staircase import check_levels, staircase_test
+
+    if args.staircase == "record":
+        raise CLIError("--staircase LEVELS: give the input levels with --virtual, e.g. "
+                       "0.02,0.04,0.06,0.08")
+    from pfcdob.cli import comma_floats
+
+    levels = comma_floats(args.staircase, "--staircase")
+    finger = BalloonFinger(seed=args.seed, ts=args.ts)
+    lo = finger.u_min if args.u_min is None else args.u_min
+    hi = finger.u_max if args.u_max is None else args.u_max
+    try:
+        check_levels(levels, (lo, hi))
+        data = staircase_test(finger, levels, hold=args.hold)
+    except ValueError as exc:
+        raise CLIError(f"--staircase: {exc}") from None
+    if args.save_data:
+        try:
+            data.to_csv(args.save_data)
+        except OSError as exc:
+            raise CLIError(f"{args.save_data}: cannot write: {exc.strerror or exc}") from None
+    source = (f"virtual finger staircase (seed {args.seed}, levels {args.staircase} MPa, "
+              f"{args.hold:g} s each, up and down)")
+    return data.t, data.u, data.y, source
 
 
 def _show(args: argparse.Namespace) -> int:

@@ -1,0 +1,143 @@
+"""Staircase identification and the model map (pfcdob.staircase, pfcdob.ModelMap):
+a synthetic plant with a known K(F), T(F) and L recovered within 5 %, bad levels
+refused in one line, the map's interpolation, the CLI's JSON and map file."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import pfcdob
+from pfcdob.identify import IdentificationError
+from pfcdob.staircase import check_levels, identify_staircase, staircase_test
+
+TS = 0.002
+DELAY = 0.05
+
+
+def g(u):
+    """The synthetic plant's static map (N from MPa): it flattens, as a balloon's does."""
+    return 60.0 * u - 100.0 * u * u
+
+
+def tau(y):
+    """Its time constant grows with the force."""
+    return 0.3 + 0.03 * y
+
+
+class SyntheticPlant:
+    """y' = (g(u(t - L)) - y) / tau(y), integrated with 10 substeps a sample."""
+
+    def __init__(self):
+        self.ts, self.u_min, self.u_max = TS, 0.0, 0.1
+        self.reset()
+
+    def reset(self):
+        self.y = 0.0
+        self.line = [0.0] * int(round(DELAY / TS))
+        self.output = 0.0
+
+    def step(self, u):
+        self.line.append(u)
+        ud = self.line.pop(0)
+        for _ in range(10):
+            self.y += TS / 10 * (g(ud) - self.y) / tau(self.y)
+        self.output = self.y
+        return self.y
+
+
+LEVELS = (0.02, 0.04, 0.06, 0.08)
+
+
+def test_the_staircase_recovers_a_known_map_within_5_percent():
+    d = staircase_test(SyntheticPlant(), LEVELS, hold=3.0)
+    res = identify_staircase(d.t, d.u, d.y)
+    assert len(res.levels) == 2 * len(LEVELS)
+    for lv in res.levels:
+        k_true = (g(lv.u) - g(lv.u_from)) / (lv.u - lv.u_from)  # the step's secant gain
+        assert lv.force_from == pytest.approx(g(lv.u_from), abs=3e-3)  # settled to e^-6
+        assert lv.force_to == pytest.approx(g(lv.u), abs=3e-3)
+        assert lv.model.gain == pytest.approx(k_true, rel=0.05)
+        assert lv.model.time_constant == pytest.approx(tau(lv.force), rel=0.05)
+        # a time constant that moves with the force during the step skews its shape,
+        # which one step's dead time absorbs (shorter going up, longer coming down) ...
+        assert lv.model.delay == pytest.approx(DELAY, abs=2 * TS)
+    mm = res.model_map()
+    assert len(mm.forces) == len(LEVELS)
+    for f, m in zip(mm.forces, mm.models, strict=True):
+        u = np.interp(f, [g(v) for v in np.linspace(0, 0.1, 1001)], np.linspace(0, 0.1, 1001))
+        assert m.gain == pytest.approx(60.0 - 200.0 * u, rel=0.05)  # g'(u) at the force
+        assert m.time_constant == pytest.approx(tau(f), rel=0.05)
+        assert m.delay == pytest.approx(DELAY, rel=0.05)  # ... and up and down cancel
+    assert all(abs(h["force_difference"]) < 3e-3 for h in res.hysteresis())  # none here
+
+
+def test_the_finger_shows_its_friction_as_hysteresis():
+    d = staircase_test(pfcdob.BalloonFinger(seed=0), LEVELS, hold=3.0)
+    res = identify_staircase(d.t, d.u, d.y)
+    hyst = res.hysteresis()
+    assert len(hyst) == len(LEVELS)  # every up step has its down step
+    # coming down, the force stays above where it was going up (friction); at the top
+    # level both are the same hold
+    assert all(h["force_difference"] > 0.05 for h in hyst[:-1])
+    assert hyst[-1]["force_difference"] == 0.0
+    assert res.warnings == []
+
+
+@pytest.mark.parametrize("levels, reason", [
+    ((0.04, 0.02), "strictly increasing"),
+    ((0.02, 0.02), "strictly increasing"),
+    ((0.0, 0.02), "above the rest input 0"),
+    ((0.02, 0.5), "outside the actuator's limits"),
+    ((0.02, float("nan")), "not finite"),
+    ((), "at least one level"),
+])
+def test_bad_levels_are_refused_in_one_line(levels, reason):
+    with pytest.raises(ValueError, match=reason) as e:
+        check_levels(levels, (0.0, 0.1))
+    assert "\n" not in str(e.value)
+
+
+def test_a_hold_too_short_to_settle_is_refused():
+    d = staircase_test(SyntheticPlant(), LEVELS, hold=0.6)
+    with pytest.raises(IdentificationError, match="too short to settle") as e:
+        identify_staircase(d.t, d.u, d.y)
+    assert "\n" not in str(e.value)
+
+
+def test_model_map_interpolates_and_holds_the_ends():
+    a, b = pfcdob.FOPDT(40.0, 0.3, 0.06), pfcdob.FOPDT(20.0, 0.5, 0.08)
+    mm = pfcdob.ModelMap([1.0, 3.0], [a, b])
+    assert mm.at(2.0) == pfcdob.FOPDT(30.0, 0.4, 0.07)
+    assert mm.at(0.0) == a and mm.at(9.0) == b
+    assert not mm.is_flat and pfcdob.ModelMap.flat(a).is_flat
+    assert pfcdob.ModelMap.flat(a).at(5.0) == a
+    for bad, reason in ((([2.0, 1.0], [a, b]), "strictly increasing"),
+                        (([1.0], [a, b]), "as many models"),
+                        (([1.0, 2.0], [a, pfcdob.FOPDT(-1.0, 0.3)]), "same sign")):
+        with pytest.raises(ValueError, match=reason):
+            pfcdob.ModelMap(*bad)
+
+
+def test_cli_identify_staircase_json_and_map_file(tmp_path, capsys):
+    from pfcdob.cli import main
+    from pfcdob.modelio import load_model_map
+
+    out = tmp_path / "map.toml"
+    assert main(["identify", "--virtual", "--staircase", "0.02,0.04,0.06", "--json",
+                 "--save", str(out)]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert len(doc["levels"]) == 6
+    for lv in doc["levels"]:
+        assert {"u", "force", "gain", "time_constant", "delay"} <= set(lv)
+    mm = load_model_map(out)
+    assert list(mm.forces) == pytest.approx(doc["map"]["forces"])
+    assert mm.models[0].gain == pytest.approx(doc["map"]["models"][0]["gain"])
+    for bad in ("0.04,0.02", "0.02,0.9", "x"):
+        assert main(["identify", "--virtual", "--staircase", bad]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "error" in err
+    assert main(["identify", "--virtual", "--staircase", "0.02,0.04", "--hold", "0.3"]) == 2
+    assert "too short to settle" in capsys.readouterr().err
