@@ -353,3 +353,30 @@ def test_the_report_has_the_loop_margins_of_both_q_readings(report_dir):
                n_freq=1500).to_dict()
     assert mg["identified model"]["pfc"]["ms"] == pytest.approx(ref["ms"], rel=1e-9)
     assert "Loop margins (both readings of eq. 11)" in (report_dir / "report.html").read_text()
+
+
+def test_scheduled_rows_are_the_map_controllers_rerun(report_dir):
+    """metrics.json ``scheduled``: the staircase's map, and PFC and PFC+DOB scheduled over it
+    on the experiment plant and the nominal finger; one row rerun independently here."""
+    from pfcdob.paper.config import ExperimentConfig
+    from pfcdob.staircase import identify_staircase, staircase_test
+
+    met = json.loads((report_dir / "metrics.json").read_text())
+    sch = met["scheduled"]
+    assert set(sch) >= {"step", "sinusoid", "improvement", "nominal_plant", "map"}
+    assert set(sch["step"]) == {"1", "2", "3"} and {"pfc", "pfc_dob"} <= set(sch["step"]["2"])
+    cfg = ExperimentConfig().quick()
+    d = staircase_test(cfg.make_plant(), sch["levels"], hold=3.0)
+    mm = identify_staircase(d.t, d.u, d.y).model_map()
+    assert sch["map"]["forces"] == pytest.approx(list(mm.forces), rel=1e-12)
+    assert [m["gain"] for m in sch["map"]["models"]] == pytest.approx(
+        [m.gain for m in mm.models], rel=1e-12)
+    plant = cfg.make_experiment_plant()
+    ctl = pfcdob.PFCDOB(mm, cfg.ts, cfg.tclrt, cutoff_hz=cfg.cutoff_hz, u_min=plant.u_min,
+                        u_max=plant.u_max)
+    res = pfcdob.simulate(ctl, plant, pfcdob.Step(cfg.steps[1]), cfg.step_duration)
+    st = step_metrics(res.t, res.r, res.y)
+    assert _close(sch["step"]["2"]["pfc_dob"]["settling_time"], st["settling_time"])
+    assert _close(sch["step"]["2"]["pfc_dob"]["overshoot_pct"], st["overshoot_pct"])
+    page = (report_dir / "report.html").read_text()
+    assert "Operating-point models" in page and "scheduled map" in page

@@ -155,6 +155,6 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the eager imports
     from pfcdob.models import FOPDT, DiscreteModel, ModelMap, discretize
     from pfcdob.pfc import PFC, PFCGains, default_coincidence_points
     from pfcdob.pfc_dob import PFCDOB
-    from pfcdob.staircase import identify_staircase, staircase_test
     from pfcdob.plants import LTIPlant
     from pfcdob.protocols import Controller, Plant
+    from pfcdob.staircase import identify_staircase, staircase_test

@@ -29,6 +29,8 @@ __all__ = [
     "pfcdob1_layout",
     "pfcdob1_step",
     "pfcdob1_step_preview",
+    "pfcdob1_step_scheduled",
+    "schedule_params",
 ]
 
 #: an empty preview: the setpoint is held constant
@@ -181,6 +183,34 @@ def pfcdob1_core(s, p, setpoint, y, preview):
     pfc1_update(ps, pp, u + dh)
     ps[S_ULAST] = u
     return u, dh, pred
+
+
+@numba.njit(cache=True)
+def schedule_params(table, grid, v, out):
+    """``out`` = the rows of ``table`` interpolated linearly at ``v`` over ``grid``.
+
+    Held at the end rows beyond the grid; entries equal in both rows come out
+    exactly (``a + w (b - a)``), so integer entries stay integers.
+    """
+    m = grid.shape[0]
+    if m == 1 or not np.isfinite(v) or v <= grid[0]:
+        out[:] = table[0]
+        return
+    if v >= grid[m - 1]:
+        out[:] = table[m - 1]
+        return
+    i = np.searchsorted(grid, v) - 1
+    w = (v - grid[i]) / (grid[i + 1] - grid[i])
+    for j in range(out.shape[0]):
+        a = table[i, j]
+        out[j] = a + w * (table[i + 1, j] - a)
+
+
+@numba.njit(cache=True)
+def pfcdob1_step_scheduled(s, table, grid, v, scratch, setpoint, y, preview):
+    """:func:`pfcdob1_core` with its parameters interpolated at the scheduling variable ``v``."""
+    schedule_params(table, grid, v, scratch)
+    return pfcdob1_core(s, scratch, setpoint, y, preview)
 
 
 @numba.njit(cache=True)

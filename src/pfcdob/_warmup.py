@@ -19,7 +19,7 @@ def warm_up() -> float:
     from pfcdob import batch
     from pfcdob.dob import DisturbanceObserver
     from pfcdob.finger import BalloonFinger
-    from pfcdob.models import FOPDT
+    from pfcdob.models import FOPDT, ModelMap
     from pfcdob.pfc import PFC
     from pfcdob.pfc_dob import PFCDOB
 
@@ -29,6 +29,10 @@ def warm_up() -> float:
         c = PFCDOB(m, 0.002, 0.1, dob=dob, u_min=-0.4, u_max=0.2)
         c.step(1.0, 0.0)
         c.step(1.0, 0.0, np.ones(c.preview_horizon))
+    s = PFCDOB(ModelMap([1.0, 2.0], [m, FOPDT(25.0, 0.2, 0.02)]), 0.002, 0.1)
+    s.reset(u0=0.01, y0=1.0)
+    s.step(1.0, 1.0)
+    s.step(1.0, 1.0, np.ones(s.preview_horizon))
     p = PFC(m, 0.002, 0.1)
     p.step(1.0, 0.0)
     p.step(1.0, 0.0, np.ones(p.preview_horizon))

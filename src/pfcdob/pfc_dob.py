@@ -16,13 +16,18 @@ from pfcdob.dob import (
     DisturbanceObserver,
     resolve_cutoff,
 )
-from pfcdob.models import DiscreteModel, check_positive, discretize
+from pfcdob.models import DiscreteModel, ModelMap, check_positive, discretize
 from pfcdob.pfc import PFC, clip_input
 
 __all__ = ["PFCDOB"]
 
 _pfcdob1_step = kernels.pfcdob1_step
 _pfcdob1_step_preview = kernels.pfcdob1_step_preview
+_pfcdob1_step_scheduled = kernels.pfcdob1_step_scheduled
+
+#: designs per interval of a model map in the scheduled controller's table
+SCHEDULE_STEPS = 32
+SCHEDULES = ("setpoint", "measurement")
 
 
 class PFCDOB:
@@ -30,8 +35,10 @@ class PFCDOB:
 
     Parameters
     ----------
-    model : FOPDT, control.TransferFunction or control.StateSpace
-        The identified (nominal) model, used by both the PFC and the DOB.
+    model : FOPDT, ModelMap, control.TransferFunction or control.StateSpace
+        The identified (nominal) model, used by both the PFC and the DOB. A
+        :class:`pfcdob.ModelMap` schedules the controller over the operating
+        force (see ``schedule``); a flat map is the plain controller.
     ts, tclrt : float
         Sample time and desired closed-loop response time in s (see :class:`PFC`).
     cutoff_hz : float or "auto"
@@ -51,6 +58,17 @@ class PFCDOB:
         observer's dead time.
     freq_response : tuple (freqs_hz, G), optional
         The plant's measured frequency response, for ``cutoff_hz="auto"`` only.
+    schedule : {"setpoint", "measurement"}
+        With a ModelMap: what the operating force is read from each sample.
+        The controller is designed at each map level and at
+        ``SCHEDULE_STEPS - 1`` forces between levels (K and T from
+        :meth:`ModelMap.at`; the dead time, which sets the length of the
+        delay lines, is one for all: the median of the levels'), and its
+        coefficients (the internal model's a and b, its gains, the observer's
+        nominal model) are interpolated linearly at the operating force. The
+        state carries over, so the input does not jump when the operating
+        point moves. Needs a first-order design (the compiled kernel); not yet
+        on the batch engine or in ``export-c``.
 
     Notes
     -----
@@ -94,7 +112,20 @@ class PFCDOB:
         error_degree: int = 0,
         error_window: int | None = None,
         freq_response: tuple[Any, Any] | None = None,
+        schedule: str = "setpoint",
     ) -> None:
+        if schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be 'setpoint' or 'measurement', got {schedule!r}")
+        self.model_map: ModelMap | None = None
+        self.schedule: str | None = None
+        if isinstance(model, ModelMap):
+            if model.is_flat:
+                model = model.models[0]
+            else:
+                self.model_map, self.schedule = model, schedule
+                delay = float(np.median([m.delay for m in model.models])) if delay is None \
+                    else delay
+                model = model.nominal()
         if not isinstance(dob, bool | np.bool_):
             raise TypeError(f"dob must be True or False, got {dob!r}")
         if isinstance(model, DiscreteModel) and delay is not None:
@@ -117,6 +148,18 @@ class PFCDOB:
         compiled = self.pfc.compiled and (self.dob is None or self.dob.compiled)
         self._impl: _CompiledPFCDOB | _PythonPFCDOB = (
             _CompiledPFCDOB if compiled else _PythonPFCDOB)(self.pfc, self.dob)
+        if self.model_map is not None:
+            if not compiled:
+                raise ValueError("a ModelMap needs a first-order design with error_degree 0 "
+                                 "(the compiled controller)")
+            self._design_kw = dict(cutoff_hz=cutoff_hz, dob=dob, u_min=u_min, u_max=u_max,
+                                   rate_limit=rate_limit, damping=damping, n_basis=n_basis,
+                                   coincidence=coincidence)
+            self._delay = delay
+            grid = _schedule_grid(self.model_map)
+            table = np.stack([self.at(f).kernel_vectors()[1] for f in grid])
+            self._impl = _ScheduledPFCDOB(self.pfc, self.dob, table, grid,
+                                          schedule == "measurement")
         self.reset()
 
     @property
@@ -212,14 +255,37 @@ class PFCDOB:
         """
         return self._y - self._impl.error()
 
+    def at(self, force: float) -> PFCDOB:
+        """The plain controller designed at one operating force of the map.
+
+        Parameters
+        ----------
+        force : float
+            The operating force (N).
+
+        Returns
+        -------
+        PFCDOB
+            Designed on ``model_map.at(force)`` with the scheduled controller's
+            dead time and options; without a map, a copy of this controller.
+        """
+        if self.model_map is None:
+            return copy.deepcopy(self)
+        return PFCDOB(self.model_map.at(force), self.ts, self.tclrt, delay=self._delay,
+                      **self._design_kw)
+
     def kernel_vectors(self) -> tuple[np.ndarray, np.ndarray]:
         """``(state, params)`` of the compiled kernel at rest (copies), for the batch engine.
 
         Raises
         ------
         ValueError
-            If this controller does not run the compiled first-order kernel.
+            If this controller does not run the compiled first-order kernel, or
+            is scheduled over a model map (not yet on the batch engine).
         """
+        if self.model_map is not None:
+            raise ValueError("a controller scheduled over a ModelMap does not run on the batch "
+                             "engine yet: use pfcdob.simulate")
         if not isinstance(self._impl, _CompiledPFCDOB):
             raise ValueError(
                 "controller must be a pfcdob.PFCDOB with a first-order model and error_degree 0 "
@@ -244,6 +310,9 @@ class PFCDOB:
         """
         from pfcdob.analysis import pfcdob_lti
 
+        if self.model_map is not None:
+            raise ValueError("a scheduled controller is linear only at an operating point: "
+                             "use ctl.at(force).to_lti()")
         return pfcdob_lti(self, preview)
 
     def __copy__(self) -> PFCDOB:
@@ -293,6 +362,36 @@ class _CompiledPFCDOB:
 
     def error(self) -> float:
         return float(self.s[kernels.S_E])  # the PFC block comes first in the state
+
+
+def _schedule_grid(mm: ModelMap) -> np.ndarray:
+    """The map's levels and ``SCHEDULE_STEPS - 1`` forces between each pair."""
+    f = np.asarray(mm.forces, dtype=float)
+    parts = [np.linspace(a, b, SCHEDULE_STEPS + 1)[:-1] for a, b in zip(f[:-1], f[1:],
+                                                                        strict=True)]
+    return np.concatenate([*parts, f[-1:]])
+
+
+class _ScheduledPFCDOB(_CompiledPFCDOB):
+    """The compiled PFC (+DOB) with its parameters interpolated each sample over a table."""
+
+    def __init__(self, pfc: PFC, dob: DisturbanceObserver | None, table: np.ndarray,
+                 grid: np.ndarray, on_measurement: bool) -> None:
+        super().__init__(pfc, dob)
+        if table.shape[1] != self.params.shape[0]:
+            raise ValueError("the scheduled designs do not share one kernel layout")
+        self.table, self.grid, self.on_measurement = table, grid, on_measurement
+        self.params = table[0].copy()  # the scratch row, interpolated in place
+
+    def set_steady(self, u0: float, y0: float) -> float:
+        kernels.schedule_params(self.table, self.grid, y0, self.params)
+        return super().set_steady(u0, y0)
+
+    def step(self, setpoint: float, y: float, preview: Sequence[float] | None
+             ) -> tuple[float, float, float]:
+        v = y if self.on_measurement else setpoint
+        return _pfcdob1_step_scheduled(self.s, self.table, self.grid, v, self.params, setpoint,
+                                       y, kernels.NO_PREVIEW if preview is None else preview)
 
 
 class _PythonPFCDOB:

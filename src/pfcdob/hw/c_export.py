@@ -143,6 +143,10 @@ def _law(controller: Any) -> _Law:
     if isinstance(controller, Design):
         controller = controller.controller()
     if isinstance(controller, PFCDOB):
+        if controller.model_map is not None:
+            raise ValueError("a controller scheduled over a ModelMap cannot be exported to C "
+                             "yet: export the design at one operating force "
+                             "(ctl.at(force))")
         pfc, dob, cutoff = controller.pfc, controller.dob, controller.cutoff_hz
     elif isinstance(controller, PFC):
         pfc, dob, cutoff = controller, None, None

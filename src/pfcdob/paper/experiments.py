@@ -509,6 +509,50 @@ def loop_margins(cfg: ExperimentConfig, model: FOPDT) -> dict[str, Any]:
     return out
 
 
+#: the staircase of the operating-point models (MPa): about 1, 2, 3 and 4 N on the finger
+STAIRCASE_LEVELS = (0.02, 0.04, 0.06, 0.08)
+STAIRCASE_HOLD = 3.0
+
+
+def scheduled_runs(cfg: ExperimentConfig, plan: list[tuple[str, Any, float]]
+                   ) -> dict[str, Any]:
+    """Supplementary: PFC and PFC+DOB scheduled over the operating-point map.
+
+    The map is identified by a staircase on the nominal finger (its own test, as
+    the FOPDT's); the scheduled controllers (schedule on the setpoint) run the
+    same experiments on the experiment plant and on the nominal finger.
+    metrics.json's ``scheduled``: ``step``, ``sinusoid``, ``improvement`` (the
+    experiment plant, as the top-level ones), ``nominal_plant`` (the same on
+    the nominal finger) and ``map``.
+    """
+    from pfcdob.models import ModelMap
+    from pfcdob.staircase import identify_staircase, staircase_test
+
+    nominal = cfg.make_plant()
+    data = staircase_test(nominal, STAIRCASE_LEVELS, hold=STAIRCASE_HOLD)
+    mm: ModelMap = identify_staircase(data.t, data.u, data.y).model_map()
+    out: dict[str, Any] = {"map": mm.to_dict(), "levels": list(STAIRCASE_LEVELS),
+                           "schedule": "setpoint"}
+    for where, plant in (("experiment", cfg.make_experiment_plant()), ("nominal", nominal)):
+        ctls = {"pfc": PFCDOB(mm, cfg.ts, cfg.tclrt, dob=False, u_min=plant.u_min,
+                              u_max=plant.u_max)}
+        if cfg.dob:
+            ctls["pfc_dob"] = PFCDOB(mm, cfg.ts, cfg.tclrt, cutoff_hz=cfg.cutoff_hz,
+                                     u_min=plant.u_min, u_max=plant.u_max)
+        runs: dict[str, dict[str, ClosedLoopResult]] = {}
+        for exp, ref, duration in plan:
+            for name, ctl in ctls.items():
+                runs.setdefault(exp, {})[name] = simulate(ctl, plant, ref, duration,
+                                                          preview=cfg.preview_for(exp))
+        m = compute_metrics(cfg, mm.nominal(), runs)
+        m = {k: m[k] for k in ("step", "sinusoid", "improvement")}
+        if where == "experiment":
+            out.update(m)
+        else:
+            out["nominal_plant"] = m
+    return out
+
+
 def _run_supplementary(cfg: ExperimentConfig, model: FOPDT, exp_plant: BalloonFinger,
                        plan: list[tuple[str, Any, float]], say: Callable[[str, float], None],
                        extra: dict[str, Any]) -> None:
@@ -523,6 +567,9 @@ def _run_supplementary(cfg: ExperimentConfig, model: FOPDT, exp_plant: BalloonFi
     if cfg.variation():
         say("the same experiments on the nominal finger", 1.0)
         extra["nominal"] = _nominal_runs(cfg, model, plan)
+    if cfg.model is None:  # the staircase runs on the finger itself
+        say("operating-point models (a staircase, scheduled controllers)", 1.0)
+        extra["scheduled"] = scheduled_runs(cfg, plan)
 
 
 def _plant_metrics(cfg: ExperimentConfig, met: dict[str, Any],
@@ -594,6 +641,8 @@ def run_reproduce(
     met = compute_metrics(cfg, model, runs)
     _plant_metrics(cfg, met, step_tests, exp_plant, nominal)
     _supplementary(met, sens, robust, extra.get("margins"))
+    if "scheduled" in extra:
+        met["scheduled"] = extra["scheduled"]
     met["design"] = design_summary(cfg, ctls["pfc"])
     if not interrupted:
         _predictions_and_observations(cfg, model, plant, met, out, files, say)

@@ -1,0 +1,113 @@
+"""PFC+DOB scheduled over a ModelMap: a flat map is the plain controller, a level is
+that level's design, the schedule is bumpless, and what does not support it says so."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+import pfcdob
+from pfcdob import _kernels as kernels
+
+TS = 0.002
+A = pfcdob.FOPDT(56.0, 0.42, 0.066)
+B = pfcdob.FOPDT(44.6, 0.38, 0.066)
+C = pfcdob.FOPDT(40.0, 0.36, 0.066)
+MAP = pfcdob.ModelMap([1.0, 2.0, 3.0], [A, B, C])
+KW = dict(cutoff_hz=2.0, u_min=-0.41, u_max=0.18)
+
+
+def _run(ctl, ref, duration=4.0, noise=None):
+    f = pfcdob.BalloonFinger(seed=0) if noise is None else pfcdob.BalloonFinger(
+        pfcdob.FingerParams(noise_std=noise), seed=0)
+    return pfcdob.simulate(ctl, f, ref, duration)
+
+
+@pytest.mark.parametrize("dob", [True, False])
+def test_a_flat_map_is_the_plain_controller(dob):
+    plain = pfcdob.PFCDOB(A, TS, 0.1, dob=dob, **KW)
+    for mm in (pfcdob.ModelMap.flat(A), pfcdob.ModelMap([1.0, 3.0], [A, A])):
+        ctl = pfcdob.PFCDOB(mm, TS, 0.1, dob=dob, **KW)
+        for ref in (pfcdob.Step(2.0), pfcdob.Sinusoid(2.0, 1.0, 0.5)):
+            a, b = _run(ctl, ref), _run(plain, ref)
+            np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(a.d_hat, b.d_hat, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("level", [0, 1, 2])
+def test_at_a_level_the_schedule_is_that_levels_design(level):
+    """With the setpoint held at a level's force the interpolation gives that level's row
+    exactly: the run equals the plain controller designed on the level's model."""
+    force = MAP.forces[level]
+    ctl = pfcdob.PFCDOB(MAP, TS, 0.1, **KW)
+    plain = pfcdob.PFCDOB(MAP.models[level], TS, 0.1, **KW)
+    a, b = _run(ctl, pfcdob.Step(force)), _run(plain, pfcdob.Step(force))
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
+    assert ctl.at(force).kernel_vectors()[1] == pytest.approx(plain.kernel_vectors()[1])
+
+
+def test_the_schedule_is_bumpless():
+    """Scheduled on the measurement, on a noise-free finger along a setpoint ramp through
+    every level: each sample's input differs from the input the controller frozen at
+    the previous sample's operating point gives from the same state by at most
+    0.05 MPa per N the operating point moved (the state carries over; only the
+    coefficients move, continuously). Switching to the nearest level instead jumps by
+    more than 1e-3 MPa at a crossing, where the operating point moves by about 1e-3 N."""
+    ctl = pfcdob.PFCDOB(MAP, TS, 0.1, schedule="measurement", **KW)
+    finger = pfcdob.BalloonFinger(pfcdob.FingerParams(noise_std=0.0), seed=0)
+    n = 3000
+    ref = np.linspace(0.8, 3.2, n)
+    impl = ctl._impl
+    ctl.reset()
+    y = finger.reset() or finger.output
+    v_prev, worst, nearest_jump = y, 0.0, 0.0
+    p_prev = np.empty_like(impl.params)
+    p_near = np.empty_like(impl.params)
+    for k in range(n):
+        kernels.schedule_params(impl.table, impl.grid, v_prev, p_prev)
+        s_before = impl.s.copy()
+        u = ctl.step(ref[k], y)
+        u_frozen = kernels.pfcdob1_core(s_before.copy(), p_prev, ref[k], y,
+                                        kernels.NO_PREVIEW)[0]
+        if k > 0 and y != v_prev:
+            worst = max(worst, abs(u - u_frozen) / abs(y - v_prev))
+        i = int(np.argmin(np.abs(np.asarray(MAP.forces) - y)))
+        kernels.schedule_params(impl.table, impl.grid, MAP.forces[i], p_near)
+        u_near = kernels.pfcdob1_core(s_before.copy(), p_near, ref[k], y,
+                                      kernels.NO_PREVIEW)[0]
+        nearest_jump = max(nearest_jump, abs(u_near - u_frozen))
+        v_prev = y
+        y = finger.step(u)
+    print(f"bumpless: |u - u_frozen| <= {worst:.3g} MPa per N the operating point moved; "
+          f"nearest-level switching jumps up to {nearest_jump:.3g} MPa")
+    assert worst < 0.05  # MPa per N: continuous in the operating point
+    assert nearest_jump > 1e-3  # the test can tell a bump from none
+
+
+def test_a_bumpless_start_on_the_map():
+    ctl = pfcdob.PFCDOB(MAP, TS, 0.1, **KW)
+    u0 = 0.05
+    y0 = 2.4
+    ctl.reset(u0=u0, y0=y0)
+    # between table rows the observer's static gain is 1 to about 1e-6 (the rows are
+    # designs 1/32 of a level apart, interpolated linearly)
+    assert ctl.step(y0, y0) == pytest.approx(u0, abs=1e-6)
+
+
+def test_what_does_not_schedule_says_so():
+    ctl = pfcdob.PFCDOB(MAP, TS, 0.1, **KW)
+    with pytest.raises(ValueError, match="batch engine"):
+        ctl.kernel_vectors()
+    with pytest.raises(ValueError, match="at an operating point"):
+        ctl.to_lti()
+    with pytest.raises(ValueError, match="schedule must be"):
+        pfcdob.PFCDOB(MAP, TS, 0.1, schedule="time")
+    with pytest.raises(ValueError, match="first-order"):
+        pfcdob.PFCDOB(MAP, TS, 0.1, error_degree=1)
+    from pfcdob.hw.c_export import render_c
+
+    with pytest.raises(ValueError, match="scheduled"):
+        render_c(ctl)
+    assert copy.copy(ctl).model_map == MAP
