@@ -25,7 +25,8 @@ PUBLIC = {
     "identify_fopdt", "metrics", "q_filter", "run_realtime", "simc_pi", "simulate",
     "step_test",
 }
-PUBLIC_ADDED = {"Controller", "Plant", "PAPER_CUTOFF_HZ", "TuneResult", "tune"}
+PUBLIC_ADDED = {"Controller", "Plant", "PAPER_CUTOFF_HZ", "TuneResult", "tune", "ModelMap",
+                "identify_staircase", "staircase_test"}
 
 
 def _modules() -> list[str]:

@@ -9,6 +9,7 @@ Discrete models have no direct feedthrough.
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 from dataclasses import dataclass
@@ -238,7 +239,7 @@ class ModelMap:
                              f"{len(forces)} forces and {len(models)} models")
         if not all(math.isfinite(f) for f in forces):
             raise ValueError(f"forces must be finite, got {list(forces)}")
-        if any(b <= a for a, b in zip(forces, forces[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(forces)):
             raise ValueError(f"forces must be strictly increasing, got {list(forces)}")
         for m in models:
             if not isinstance(m, FOPDT):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import itertools
 from collections.abc import Sequence
 from typing import Any
 
@@ -367,8 +368,7 @@ class _CompiledPFCDOB:
 def _schedule_grid(mm: ModelMap) -> np.ndarray:
     """The map's levels and ``SCHEDULE_STEPS - 1`` forces between each pair."""
     f = np.asarray(mm.forces, dtype=float)
-    parts = [np.linspace(a, b, SCHEDULE_STEPS + 1)[:-1] for a, b in zip(f[:-1], f[1:],
-                                                                        strict=True)]
+    parts = [np.linspace(a, b, SCHEDULE_STEPS + 1)[:-1] for a, b in itertools.pairwise(f)]
     return np.concatenate([*parts, f[-1:]])
 
 

@@ -88,7 +88,7 @@ def staircase_inputs(levels: Sequence[float], down: bool = True) -> list[float]:
         Come back down through the levels to rest.
     """
     up = [float(v) for v in levels]
-    return up + (up[-2::-1] + [0.0] if down else [])
+    return up + ([*up[-2::-1], 0.0] if down else [])
 
 
 def staircase_test(plant: Any, levels: Sequence[float], *, hold: float = 3.0,

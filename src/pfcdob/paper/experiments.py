@@ -474,12 +474,14 @@ def _nominal_runs(cfg: ExperimentConfig, model: FOPDT, plan: list[tuple[str, Any
 
 
 def _supplementary(met: dict[str, Any], sens: dict[str, Any] | None,
-                   robust: dict[str, Any] | None, margins: dict[str, Any] | None = None
-                   ) -> None:
-    """Add the Q-cutoff sensitivity, both readings of eq. (11), max |Q_d Delta| and the loop
-    margins to ``met``."""
+                   robust: dict[str, Any] | None, margins: dict[str, Any] | None = None,
+                   scheduled: dict[str, Any] | None = None) -> None:
+    """Add the Q-cutoff sensitivity, both readings of eq. (11), max |Q_d Delta|, the loop
+    margins and the scheduled controllers' runs to ``met``."""
     if margins is not None:
         met["margins"] = margins
+    if scheduled is not None:
+        met["scheduled"] = scheduled
     if sens is not None:
         for fc, v in sens.items():
             v["max_q_delta"] = (robust or {}).get("worst", {}).get(fc, math.nan)
@@ -640,9 +642,7 @@ def run_reproduce(
     sens, robust, nominal = (extra.get(k) for k in ("sens", "robust", "nominal"))
     met = compute_metrics(cfg, model, runs)
     _plant_metrics(cfg, met, step_tests, exp_plant, nominal)
-    _supplementary(met, sens, robust, extra.get("margins"))
-    if "scheduled" in extra:
-        met["scheduled"] = extra["scheduled"]
+    _supplementary(met, sens, robust, extra.get("margins"), extra.get("scheduled"))
     met["design"] = design_summary(cfg, ctls["pfc"])
     if not interrupted:
         _predictions_and_observations(cfg, model, plant, met, out, files, say)
