@@ -17,7 +17,7 @@ from pfcdob.dob import (
     DisturbanceObserver,
     resolve_cutoff,
 )
-from pfcdob.models import DiscreteModel, ModelMap, check_positive, discretize
+from pfcdob.models import DiscreteModel, ModelMap, check_positive, delay_samples, discretize
 from pfcdob.pfc import PFC, clip_input
 
 __all__ = ["PFCDOB"]
@@ -124,8 +124,9 @@ class PFCDOB:
                 model = model.models[0]
             else:
                 self.model_map, self.schedule = model, schedule
-                delay = float(np.median([m.delay for m in model.models])) if delay is None \
-                    else delay
+                if delay is None:  # one dead time for all: the levels' median, in samples
+                    delay = delay_samples(float(np.median([m.delay for m in model.models])),
+                                          check_positive("ts", ts), warn=False) * ts
                 model = model.nominal()
         if not isinstance(dob, bool | np.bool_):
             raise TypeError(f"dob must be True or False, got {dob!r}")
