@@ -111,3 +111,23 @@ def test_what_does_not_schedule_says_so():
     with pytest.raises(ValueError, match="scheduled"):
         render_c(ctl)
     assert copy.copy(ctl).model_map == MAP
+
+
+def test_run_takes_a_map_file_and_schedules_over_it(tmp_path, capsys):
+    """``pfcdob run --model MAP.toml``: the map from the file, scheduled; the log says so."""
+    import json
+
+    from pfcdob.cli import main
+    from pfcdob.modelio import save_model_map
+
+    save_model_map(tmp_path / "map.toml", MAP)
+    log = tmp_path / "run.csv"
+    assert main(["run", "--plant", "virtual", "--model", str(tmp_path / "map.toml"),
+                 "--schedule", "measurement", "--duration", "1.5", "--cutoff-hz", "2",
+                 "--log", str(log), "--no-status", "--quiet"]) == 0
+    head = [line for line in log.read_text().splitlines() if line.startswith("# model: ")][0]
+    model = json.loads(head.removeprefix("# model: "))
+    assert model["schedule"] == "measurement"
+    assert model["map"]["forces"] == list(MAP.forces)
+    report = json.loads(log.read_text().splitlines()[-1].removeprefix("# report: "))
+    assert report["stop_reason"] == "completed" and report["verdict"]["ok"]

@@ -44,7 +44,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="busy-wait before each deadline [us] (default 300)")
     p.add_argument("--reference", default="2.0",
                    help="VALUE, step:VALUE[:T0] or sin:OFFSET:AMP:FREQ [N, s, Hz] (default 2.0)")
-    p.add_argument("--model", default=None, help="FOPDT model file (TOML, pfcdob.modelio)")
+    p.add_argument("--model", default=None,
+                   help="FOPDT model file (TOML, pfcdob.modelio), or a model map file "
+                   "(identify --staircase --save): the controller is then scheduled over it")
+    p.add_argument("--schedule", choices=("setpoint", "measurement"), default="setpoint",
+                   help="with a model map: the operating force is the setpoint (default) or "
+                   "the measurement")
     p.add_argument("--design", default=None, metavar="FILE.toml",
                    help="design file (pfcdob tune, export-c --save-design): model, T_CLRT, "
                    "cutoff and limits instead of identifying")
@@ -167,12 +172,16 @@ def _model(args: argparse.Namespace, backend: Any, plant: Any,
     if args.model and any(v is not None for v in given):
         raise CLIError("give either --model or --gain/--time-constant/--delay, not both")
     if args.model:
-        from pfcdob.modelio import ModelFileError, load_model
+        from pfcdob.modelio import ModelFileError, load_model_map
 
         try:
-            m = load_model(args.model)
+            mm = load_model_map(args.model)  # a model file reads as its flat map
         except ModelFileError as exc:
             raise CLIError(str(exc)) from None
+        if not mm.is_flat:  # scheduled over the map (docs/identification.md)
+            return mm, {**mm.nominal().to_dict(), "map": mm.to_dict(),
+                        "schedule": args.schedule, "source": f"model map file {args.model}"}
+        m = mm.models[0]
         source = {"source": f"model file {args.model}"}
     elif any(v is not None for v in given):
         if any(v is None for v in given):
@@ -305,11 +314,14 @@ def _run_with(args: argparse.Namespace, reference: Any, log: Path, faults: list,
         model, model_info = _model(args, backend, plant, (u_min, u_max))
         if getattr(args, "start_input", None) is not None:
             cfg.start_input = min(max(args.start_input, u_min), u_max)
-        say(f"model: K={model.gain:.4g} N/MPa, T={model.time_constant:.4g} s, "
-            f"L={model.delay:.4g} s ({model_info['source']})")
+        say(f"model: K={model_info['gain']:.4g} N/MPa, T={model_info['time_constant']:.4g} s, "
+            f"L={model_info['delay']:.4g} s ({model_info['source']}"
+            + (f", scheduled on the {args.schedule} over {len(model.forces)} levels)"
+               if "map" in model_info else ")"))
         try:
             ctl = PFCDOB(model, args.ts, args.tclrt, cutoff_hz=args.cutoff_hz,
-                         dob=not args.no_dob, u_min=u_min, u_max=u_max)
+                         dob=not args.no_dob, u_min=u_min, u_max=u_max,
+                         schedule=args.schedule)
         except ValueError as exc:
             raise CLIError(f"controller design: {exc}") from None
         cost = calibrate(ctl)
