@@ -125,7 +125,7 @@ def test_run_takes_a_map_file_and_schedules_over_it(tmp_path, capsys):
     assert main(["run", "--plant", "virtual", "--model", str(tmp_path / "map.toml"),
                  "--schedule", "measurement", "--duration", "1.5", "--cutoff-hz", "2",
                  "--log", str(log), "--no-status", "--quiet"]) == 0
-    head = [line for line in log.read_text().splitlines() if line.startswith("# model: ")][0]
+    head = next(line for line in log.read_text().splitlines() if line.startswith("# model: "))
     model = json.loads(head.removeprefix("# model: "))
     assert model["schedule"] == "measurement"
     assert model["map"]["forces"] == list(MAP.forces)
