@@ -363,7 +363,9 @@ def test_scheduled_rows_are_the_map_controllers_rerun(report_dir):
 
     met = json.loads((report_dir / "metrics.json").read_text())
     sch = met["scheduled"]
-    assert set(sch) >= {"step", "sinusoid", "improvement", "nominal_plant", "map"}
+    assert set(sch) >= {"step", "sinusoid", "improvement", "nominal_plant", "map",
+                        "population"}
+    assert sch["population"]["n"] == met["population"]["n"]
     assert set(sch["step"]) == {"1", "2", "3"} and {"pfc", "pfc_dob"} <= set(sch["step"]["2"])
     cfg = ExperimentConfig().quick()
     d = staircase_test(cfg.make_plant(), sch["levels"], hold=3.0)

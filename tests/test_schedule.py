@@ -98,8 +98,6 @@ def test_a_bumpless_start_on_the_map():
 
 def test_what_does_not_schedule_says_so():
     ctl = pfcdob.PFCDOB(MAP, TS, 0.1, **KW)
-    with pytest.raises(ValueError, match="batch engine"):
-        ctl.kernel_vectors()
     with pytest.raises(ValueError, match="at an operating point"):
         ctl.to_lti()
     with pytest.raises(ValueError, match="schedule must be"):
@@ -131,3 +129,30 @@ def test_run_takes_a_map_file_and_schedules_over_it(tmp_path, capsys):
     assert model["map"]["forces"] == list(MAP.forces)
     report = json.loads(log.read_text().splitlines()[-1].removeprefix("# report: "))
     assert report["stop_reason"] == "completed" and report["verdict"]["ok"]
+
+
+@pytest.mark.parametrize("schedule", ["setpoint", "measurement"])
+def test_the_batch_engine_runs_the_schedule_as_simulate_does(schedule):
+    """Scheduled and plain controllers in one batch: each equals simulate() exactly."""
+    from pfcdob.batch import run_batch
+
+    ctls = [pfcdob.PFCDOB(MAP, TS, 0.1, schedule=schedule, **KW), pfcdob.PFCDOB(A, TS, 0.1, **KW),
+            pfcdob.PFCDOB(MAP, TS, 0.1, dob=False, schedule=schedule, **KW)]
+    finger = pfcdob.BalloonFinger(seed=3)
+    for ref, preview in ((pfcdob.Step(2.5), False), (pfcdob.Sinusoid(2.0, 1.0, 0.5), True)):
+        b = run_batch(ctls, finger, ref, 3.0, record=True, parallel=False, preview=preview)
+        for i, c in enumerate(ctls):
+            sim = pfcdob.simulate(c, finger, ref, 3.0, preview=preview)
+            np.testing.assert_array_equal(b.u[i], sim.u)
+            np.testing.assert_array_equal(b.y[i], sim.y)
+
+
+def test_the_table_is_each_forces_own_design_with_this_controllers_limits():
+    """The cached table (built once per design, limits set per controller) equals the
+    designs at the grid's forces made afresh with each controller's own limits."""
+    for kw in (dict(cutoff_hz=2.0, u_min=-0.41, u_max=0.18),
+               dict(cutoff_hz=2.0, u_min=-0.3, u_max=0.25, rate_limit=5.0)):
+        ctl = pfcdob.PFCDOB(MAP, TS, 0.1, **kw)
+        impl = ctl._impl
+        for i, f in enumerate(impl.grid):
+            np.testing.assert_array_equal(impl.table[i], ctl.at(f).kernel_vectors()[1])

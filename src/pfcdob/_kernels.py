@@ -30,7 +30,10 @@ __all__ = [
     "pfcdob1_step",
     "pfcdob1_step_preview",
     "pfcdob1_step_scheduled",
+    "interp_rows",
+    "schedule_block",
     "schedule_params",
+    "schedule_row",
 ]
 
 #: an empty preview: the setpoint is held constant
@@ -47,6 +50,8 @@ S_HEAD = 4  # then the ring of d+1 model outputs yM(k-d)..yM(k)
 # n_pfc_state, pfc params..., dob params...], state = [pfc state..., dob state...]
 C_USE_DOB, C_NPP, C_NPS = range(3)
 C_HEAD = 3
+#: entries of a DOB parameter block (dob1_params)
+Q_LEN = 7
 
 # DOB (first-order nominal) parameters
 Q_A1, Q_N0, Q_G0, Q_G1, Q_C1, Q_C2, Q_LAG = range(7)
@@ -186,30 +191,68 @@ def pfcdob1_core(s, p, setpoint, y, preview):
 
 
 @numba.njit(cache=True)
-def schedule_params(table, grid, v, out):
-    """``out`` = the rows of ``table`` interpolated linearly at ``v`` over ``grid``.
+def interp_rows(flat, width, grid, v, out):
+    """``out[:width]`` = the rows of the table ``flat`` (G rows of ``width``, row-major)
+    interpolated linearly at ``v`` over ``grid``.
 
-    Held at the end rows beyond the grid; entries equal in both rows come out
-    exactly (``a + w (b - a)``), so integer entries stay integers.
+    Held at the end rows beyond the grid (and for a non-finite ``v``); entries
+    equal in both rows come out exactly (``a + w (b - a)``), so integer
+    entries stay integers.
     """
     m = grid.shape[0]
     if m == 1 or not np.isfinite(v) or v <= grid[0]:
-        out[:] = table[0]
+        for j in range(width):
+            out[j] = flat[j]
         return
     if v >= grid[m - 1]:
-        out[:] = table[m - 1]
+        base = (m - 1) * width
+        for j in range(width):
+            out[j] = flat[base + j]
         return
     i = np.searchsorted(grid, v) - 1
     w = (v - grid[i]) / (grid[i + 1] - grid[i])
-    for j in range(out.shape[0]):
-        a = table[i, j]
-        out[j] = a + w * (table[i + 1, j] - a)
+    lo = i * width
+    hi = lo + width
+    for j in range(width):
+        a = flat[lo + j]
+        out[j] = a + w * (flat[hi + j] - a)
+
+
+def schedule_params(table: np.ndarray, grid: np.ndarray, v: float, out: np.ndarray) -> None:
+    """``out`` = the rows of ``table`` (G x L) interpolated at ``v`` (see :func:`interp_rows`)."""
+    interp_rows(np.ascontiguousarray(table).ravel(), table.shape[1], grid, v, out)
 
 
 @numba.njit(cache=True)
-def pfcdob1_step_scheduled(s, table, grid, v, scratch, setpoint, y, preview):
-    """:func:`pfcdob1_core` with its parameters interpolated at the scheduling variable ``v``."""
-    schedule_params(table, grid, v, scratch)
+def schedule_row(p, width, v):
+    """Interpolate a batch row's own schedule (after ``width`` entries) into ``p[:width]``."""
+    g = int(p[width + 2])
+    start = width + SCHED_HEAD
+    interp_rows(p[start + g:start + g + g * width], width, p[start:start + g], v, p)
+
+
+#: a parameter row followed by a schedule: ``[SCHED_MARK, kind, G, grid (G), table (G x L)]``
+SCHED_MARK = 7.0e300
+SCHED_HEAD = 3
+
+
+def schedule_block(table: np.ndarray, grid: np.ndarray, on_measurement: bool) -> np.ndarray:
+    """The schedule appended to a parameter row for the batch engine (see :data:`SCHED_MARK`)."""
+    return np.concatenate([[SCHED_MARK, 1.0 if on_measurement else 0.0, float(grid.size)],
+                           grid, table.ravel()])
+
+
+@numba.njit(cache=True)
+def base_length(p):
+    """Length of a combined parameter row without its schedule (``pfcdob1_layout``)."""
+    return C_HEAD + int(p[C_NPP]) + Q_LEN
+
+
+@numba.njit(cache=True)
+def pfcdob1_step_scheduled(s, flat, grid, v, scratch, setpoint, y, preview):
+    """:func:`pfcdob1_core` with its parameters interpolated at the scheduling variable ``v``
+    (``flat``: the table row-major, rows as long as ``scratch``)."""
+    interp_rows(flat, scratch.shape[0], grid, v, scratch)
     return pfcdob1_core(s, scratch, setpoint, y, preview)
 
 

@@ -191,6 +191,16 @@ def _block(a, b, CS, CP, FP, UI, Z, ref, H, win, out, YR, UR, DR, PR, record):
         S[fk.X_U, i] = UI[a + i]
         S[fk.X_Z, i] = Z[a + i, 0]
     fk.finger_block_reset(S, P)
+    # controllers scheduled over a model map: their rows carry the schedule after the
+    # parameters (kernels.schedule_block); -1: a plain controller
+    width = CP.shape[1]
+    soff = np.full(m, -1, dtype=np.int64)
+    skind = np.zeros(m, dtype=np.int64)
+    for i in range(m):
+        base = kernels.base_length(CP[a + i])
+        if base < width and CP[a + i, base] == kernels.SCHED_MARK:
+            soff[i] = base
+            skind[i] = int(CP[a + i, base + 1])
     for k in range(n):
         r = ref[k]
         pv = ref[k:k + H]  # the previewed setpoints, once per sample (empty: held)
@@ -204,6 +214,8 @@ def _block(a, b, CS, CP, FP, UI, Z, ref, H, win, out, YR, UR, DR, PR, record):
                 continue
             j = a + i
             y = S[fk.X_Y, i]
+            if soff[i] >= 0:
+                kernels.schedule_row(_row(CP, j), soff[i], y if skind[i] else r)
             u, dh, pred = _pfcdob1_inline(_row(CS, j), _row(CP, j), r, y, pv)
             if not (np.isfinite(u) and np.isfinite(y)):
                 bad[i] = True

@@ -29,6 +29,8 @@ _pfcdob1_step_scheduled = kernels.pfcdob1_step_scheduled
 #: designs per interval of a model map in the scheduled controller's table
 SCHEDULE_STEPS = 32
 SCHEDULES = ("setpoint", "measurement")
+#: scheduled designs' tables without their input limits, by design (see _schedule_table)
+_TABLES: dict[Any, np.ndarray] = {}
 
 
 class PFCDOB:
@@ -159,7 +161,7 @@ class PFCDOB:
                                    coincidence=coincidence)
             self._delay = delay
             grid = _schedule_grid(self.model_map)
-            table = np.stack([self.at(f).kernel_vectors()[1] for f in grid])
+            table = self._schedule_table(grid)
             self._impl = _ScheduledPFCDOB(self.pfc, self.dob, table, grid,
                                           schedule == "measurement")
         self.reset()
@@ -257,6 +259,25 @@ class PFCDOB:
         """
         return self._y - self._impl.error()
 
+    def _schedule_table(self, grid: np.ndarray) -> np.ndarray:
+        """The designs' parameter rows at ``grid``; cached apart from the input limits (a
+        population of fingers differs only in those), which are set from this design."""
+        kw = self._design_kw
+        key = (self.model_map, self.ts, self.tclrt, self._delay, kw["cutoff_hz"], kw["dob"],
+               kw["damping"], kw["n_basis"], None if kw["coincidence"] is None
+               else tuple(kw["coincidence"]), kw["rate_limit"] is None)
+        table = _TABLES.get(key)
+        if table is None:
+            table = np.stack([self.at(f).kernel_vectors()[1] for f in grid])
+            if len(_TABLES) >= 32:
+                _TABLES.clear()
+            _TABLES[key] = table
+        table = table.copy()
+        ref = self._impl.params
+        for j in (kernels.P_UMIN, kernels.P_UMAX, kernels.P_DU):
+            table[:, kernels.C_HEAD + j] = ref[kernels.C_HEAD + j]
+        return table
+
     def at(self, force: float) -> PFCDOB:
         """The plain controller designed at one operating force of the map.
 
@@ -282,12 +303,12 @@ class PFCDOB:
         Raises
         ------
         ValueError
-            If this controller does not run the compiled first-order kernel, or
-            is scheduled over a model map (not yet on the batch engine).
+            If this controller does not run the compiled first-order kernel.
+            A controller scheduled over a model map gives its parameters
+            followed by its schedule (:func:`pfcdob._kernels.schedule_block`).
         """
-        if self.model_map is not None:
-            raise ValueError("a controller scheduled over a ModelMap does not run on the batch "
-                             "engine yet: use pfcdob.simulate")
+        if isinstance(self._impl, _ScheduledPFCDOB):
+            return np.zeros_like(self._impl.s), self._impl.batch_params()
         if not isinstance(self._impl, _CompiledPFCDOB):
             raise ValueError(
                 "controller must be a pfcdob.PFCDOB with a first-order model and error_degree 0 "
@@ -382,16 +403,22 @@ class _ScheduledPFCDOB(_CompiledPFCDOB):
         if table.shape[1] != self.params.shape[0]:
             raise ValueError("the scheduled designs do not share one kernel layout")
         self.table, self.grid, self.on_measurement = table, grid, on_measurement
+        self.flat = np.ascontiguousarray(table).ravel().copy()
         self.params = table[0].copy()  # the scratch row, interpolated in place
 
     def set_steady(self, u0: float, y0: float) -> float:
         kernels.schedule_params(self.table, self.grid, y0, self.params)
         return super().set_steady(u0, y0)
 
+    def batch_params(self) -> np.ndarray:
+        """The parameter row of the batch engine: the table's first row, then the schedule."""
+        return np.concatenate([self.table[0], kernels.schedule_block(
+            self.table, self.grid, self.on_measurement)])
+
     def step(self, setpoint: float, y: float, preview: Sequence[float] | None
              ) -> tuple[float, float, float]:
         v = y if self.on_measurement else setpoint
-        return _pfcdob1_step_scheduled(self.s, self.table, self.grid, v, self.params, setpoint,
+        return _pfcdob1_step_scheduled(self.s, self.flat, self.grid, v, self.params, setpoint,
                                        y, kernels.NO_PREVIEW if preview is None else preview)
 
 

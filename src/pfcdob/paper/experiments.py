@@ -525,7 +525,8 @@ def scheduled_runs(cfg: ExperimentConfig, plan: list[tuple[str, Any, float]]
     same experiments on the experiment plant and on the nominal finger.
     metrics.json's ``scheduled``: ``step``, ``sinusoid``, ``improvement`` (the
     experiment plant, as the top-level ones), ``nominal_plant`` (the same on
-    the nominal finger) and ``map``.
+    the nominal finger), ``population`` (as the top-level one, the same
+    fingers) and ``map``.
     """
     from pfcdob.models import ModelMap
     from pfcdob.staircase import identify_staircase, staircase_test
@@ -552,6 +553,12 @@ def scheduled_runs(cfg: ExperimentConfig, plan: list[tuple[str, Any, float]]
             out.update(m)
         else:
             out["nominal_plant"] = m
+    if cfg.dob and cfg.population > 0:  # the same population as the plain controllers'
+        from pfcdob.paper import variation
+
+        params = cfg.variation().apply(cfg.nominal_params())
+        out["population"], _ = variation.population(cfg, mm, params, cfg.population,
+                                                    seed=cfg.seed)
     return out
 
 

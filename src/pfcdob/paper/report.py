@@ -769,6 +769,17 @@ def _section_scheduled(res: ReproduceResult) -> list[str]:
     mm = sch.get("map", {})
     pts = ", ".join(f"{f:.2f} N: K {m['gain']:.1f}, T {m['time_constant']:.3f} s"
                     for f, m in zip(mm.get("forces", []), mm.get("models", []), strict=False))
+    pops = [(label, p) for label, p in (("one FOPDT", met.get("population")),
+                                          ("scheduled map", sch.get("population"))) if p]
+    prow = [[label, names[c], _fmt(p[c]["settling_time"]["p50"], " s"),
+             _fmt(p[c]["sinusoid_max_error"]["p50"], " N"),
+             _fmt(p["dob_helps_fraction"]["settling_time"] * 100, " %") if c == "pfc_dob"
+             else ""] for label, p in pops for c in ("pfc", "pfc_dob")]
+    ptable = ([f"<p>On the population ({pops[0][1]['n']} fingers about the experiment "
+               "plant, the same fingers for both models):</p>",
+               _table(["model", "controller", "median settling (2 N)",
+                       "median sinusoid max error", "PFC+DOB settles faster"], prow)]
+              if pops else [])
     return ["<h2>Operating-point models (supplementary)</h2>",
             "<p>A staircase step test on the nominal finger (inputs "
             f"{', '.join(f'{v:g}' for v in sch.get('levels', []))} MPa, up and down) gives "
@@ -776,7 +787,7 @@ def _section_scheduled(res: ReproduceResult) -> list[str]:
             "setpoint as the operating force) run the same experiments beside the "
             "controllers designed on the one identified FOPDT, as measured.</p>",
             _table(["plant", "controller", "model", "settling 1 / 2 / 3 N",
-                    "overshoot 1 / 2 / 3 N", "sinusoid max error"], rows)]
+                    "overshoot 1 / 2 / 3 N", "sinusoid max error"], rows), *ptable]
 
 
 def _section_variation(res: ReproduceResult) -> list[str]:

@@ -158,8 +158,9 @@ def population(cfg: ExperimentConfig, model: FOPDT, params: FingerParams, n: int
     ----------
     cfg : ExperimentConfig
         The reproduction's settings (the 2 N step is ``cfg.steps[1]``).
-    model : FOPDT
-        The model identified on the nominal finger (the design of every scenario).
+    model : FOPDT or ModelMap
+        The model identified on the nominal finger (the design of every
+        scenario), or a map of them (the controllers scheduled over it).
     params : FingerParams
         The nominal finger.
     n : int
