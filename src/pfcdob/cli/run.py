@@ -88,6 +88,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force-model", action="store_true",
                    help="design from the identification step test even if its checks found "
                    "problems (printed as warnings)")
+    _add_watch_options(p)
+    p.set_defaults(func=cmd_run)
+
+
+# ---------------------------------------------------------------------------
+def _add_watch_options(p: argparse.ArgumentParser) -> None:
+    """The watched loop's options: the watchdog, the start, the status and the control channel."""
     p.add_argument("--on-loss", choices=("warn", "safe"), default="warn",
                    help="when the watchdog trips (tracking lost, oscillation, many held "
                    "samples): warn and go on, or go to the safe command and stop "
@@ -108,10 +115,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "publishes the samples and takes a safe-stop command (pfcdob studio "
                    "attaches to it; docs/hardware.md)")
     p.add_argument("--quiet", action="store_true", help="print only the report")
-    p.set_defaults(func=cmd_run)
 
 
-# ---------------------------------------------------------------------------
 def parse_reference(text: str) -> Any:
     """``2.0``, ``step:2.0[:T0]`` or ``sin:OFFSET:AMP:FREQ`` -> a reference object."""
     from pfcdob.loop import Sinusoid, Step
