@@ -104,7 +104,9 @@ def test_safe_stop_is_acknowledged_after_the_safe_command(tmp_path):
     t.start()
     client.wait("samples")
     client.send(b'{"cmd": "nonsense"}\nnot json\n')
-    client.send(b'{"cmd": "safe_stop"}\n')
+    client.send(b'{"cmd": "safe')  # a command in two pieces
+    time.sleep(0.1)
+    client.send(b'_stop"}\n')
     ack = client.wait("ack", timeout=5.0)
     t.join(30)
     rep = out["res"].report

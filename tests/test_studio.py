@@ -248,3 +248,79 @@ def test_the_docs_quote_the_recorded_browser_measurements():
     fps = json.loads((root / "docs" / "img" / "studio-live.json").read_text())["fps"]
     m = re.search(r"at (\d+) frames a\s+second", doc)
     assert m and int(m[1]) == round(fps) and fps >= 20
+
+
+def test_overflowing_nested_and_out_of_range_input_is_a_400(client):
+    for body, reason in (({"design": {"tclrt": 10 ** 400}}, "finite number"),
+                         ({"design": {}, "model": {"delay": 5000.0}}, "model:"),
+                         ({"design": {}, "plant": {"delay_add": 5000.0}}, "model:")):
+        r = client.post("/api/simulate", json=body)
+        assert r.status_code == 400 and reason in r.json()["error"], r.text
+    deep = b"[" * 100_000 + b"]" * 100_000
+    r = client.post("/api/simulate", content=deep, headers={"Content-Type": "application/json"})
+    assert r.status_code == 400
+    r = client.post("/api/simulate", content=b"x" * (2 << 20))
+    assert r.status_code == 400 and "too large" in r.json()["error"]
+
+
+def test_every_post_refuses_a_foreign_origin(client):
+    for path in ("/api/simulate", "/api/population", "/api/export/c", "/api/live/start"):
+        r = client.post(path, json={"design": {}}, headers={"Origin": "http://evil.example"})
+        assert r.status_code == 403, path
+    r = client.post("/api/simulate", json={"design": {}, "experiments": ["step_1"]},
+                    headers={"Origin": "http://testserver"})
+    assert r.status_code == 200
+
+
+def test_attach_refuses_what_is_not_a_control_socket(client, tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    r = client.post("/api/live/attach", json={"path": str(f)})
+    assert r.status_code == 400 and "not a control socket" in r.json()["error"]
+
+
+def test_stopping_the_studio_stops_a_run_it_started(tmp_path):
+    """SIGINT to ``pfcdob studio`` (Ctrl-C) with an open event stream and a run it
+    started: the server ends and the run ends on its safe command."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    import urllib.request
+
+    cli = [sys.executable, "-c", "import sys; from pfcdob.cli import main; sys.exit(main())"]
+    p = subprocess.Popen([*cli, "studio", "--port", "0"], stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+    try:
+        url = ""
+        while not url:
+            line = p.stdout.readline()
+            assert line, "the studio did not start"
+            if line.startswith("studio: "):
+                url = line.split(" ", 1)[1].strip()
+        req = urllib.request.Request(url + "api/live/start", method="POST", data=json.dumps(
+            {"design": {"cutoff_hz": 2.0}, "duration": 60}).encode())
+        started = json.loads(urllib.request.urlopen(req, timeout=60).read())
+        stream = urllib.request.urlopen(url + "api/live/stream", timeout=30)  # kept open
+        assert stream.readline()
+        p.send_signal(signal.SIGINT)
+        p.wait(30)
+        end = time.monotonic() + 30
+        while time.monotonic() < end:
+            try:
+                os.kill(started["pid"], 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            raise AssertionError("the started run is still running")
+        report = json.loads(Path(started["log"]).read_text().splitlines()[-1]
+                            .removeprefix("# report: "))
+        assert report["stop_reason"] in ("safe-stop requested on the control channel",
+                                         "SIGINT")
+        assert report["safe_command_written"] is True
+    finally:
+        if p.poll() is None:
+            p.kill()

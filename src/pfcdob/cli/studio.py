@@ -108,9 +108,14 @@ def cmd_studio(args: argparse.Namespace) -> int:
     port = sock.getsockname()[1]
     shown = f"[{args.host}]" if ":" in args.host else args.host
     hosts = {f"{h}:{port}" for h in ("127.0.0.1", "localhost", "[::1]")} if local else set()
-    app = create_app(studio, token=token, hosts=hosts)
+    from pfcdob.studio.live import Live
+
+    live = Live()
+    app = create_app(studio, token=token, hosts=hosts, live=live)
     url = f"http://{shown}:{port}/" + (f"?token={token}" if token else "")
-    config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="on")
+    # open event streams are cut after 2 s on Ctrl-C (uvicorn would wait for them)
+    config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="on",
+                            timeout_graceful_shutdown=2)
     server = uvicorn.Server(config)
     print(f"studio: {url}", flush=True)
     m = studio.model
@@ -124,4 +129,5 @@ def cmd_studio(args: argparse.Namespace) -> int:
         server.run(sockets=[sock])
     finally:
         sock.close()
+        live.close()  # also when a second Ctrl-C skipped the app's own shutdown
     return 0

@@ -9,8 +9,9 @@ the user's own processes only). Every connected client receives JSON lines:
   first one's index);
 - ``{"type": "ack", "cmd": "safe_stop", "state": "safe", "safe_command",
   "safe_command_written", "stop_reason"}`` as soon as the loop has written the
-  safe command after a ``safe_stop`` (``safe_command_written``: the plant
-  acknowledged it);
+  safe command after a ``safe_stop``; ``state`` is ``"safe"`` when the plant
+  confirmed it, ``"unconfirmed"`` when it did not (the run's end writes it
+  again), ``"stopped"`` when the run had already ended another way;
 - ``{"type": "end", "stop_reason", "samples"}`` when the run ends.
 
 A client sends one command per line: ``{"cmd": "safe_stop"}``; anything else
@@ -66,6 +67,7 @@ class ControlChannel:
         self._sock: socket.socket | None = None
         self._clients: list[socket.socket] = []
         self._buffers: dict[socket.socket, bytes] = {}
+        self._inbox: dict[socket.socket, bytes] = {}
         self._run: Any = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -86,7 +88,11 @@ class ControlChannel:
                 raise ControlChannelError(f"--control {p}: exists and is not a socket")
             if _listening(p):
                 raise ControlChannelError(f"--control {p}: another run is listening there")
-            p.unlink()
+            try:
+                p.unlink()
+            except OSError as exc:
+                raise ControlChannelError(f"--control {p}: cannot replace the old socket: "
+                                          f"{exc.strerror or exc}") from None
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         old = os.umask(0o177)
         try:
@@ -149,8 +155,9 @@ class ControlChannel:
             want_w = [c for c in self._clients if self._buffers.get(c)]
             try:
                 rd, wr, _ = select.select(socks, want_w, [], min(timeout, self.interval))
-            except (OSError, ValueError):
+            except (OSError, ValueError):  # a socket closed under us: do not spin on it
                 rd, wr = [], []
+                time.sleep(self.interval)
             for s in rd:
                 if s is self._sock:
                     self._accept()
@@ -185,7 +192,13 @@ class ControlChannel:
         if not data:
             self._drop(c, counted=False)
             return
-        for line in data.splitlines():
+        buf = self._inbox.get(c, b"") + data
+        *lines, rest = buf.split(b"\n")  # a command may come in pieces
+        if len(rest) > MAX_LINE:
+            rest = b""
+            self._send(c, {"type": "error", "message": "command line too long"})
+        self._inbox[c] = rest
+        for line in lines:
             if line.strip():
                 self._command(c, line)
 
@@ -206,8 +219,12 @@ class ControlChannel:
         run = self._run
         if not self._acks or not (run.safe_reached.is_set() or run.stopped.is_set()):
             return
-        ack = {"type": "ack", "cmd": "safe_stop", "state": "safe" if run.safe_tried else
-               "stopped", "safe_command": run.config.safe_command,
+        # "safe": the safe command was written and the plant confirmed it; "unconfirmed":
+        # written, not confirmed (the report says more); "stopped": the run ended otherwise
+        state = ("safe" if run.safe_written else "unconfirmed" if run.safe_tried
+                 else "stopped")
+        ack = {"type": "ack", "cmd": "safe_stop", "state": state,
+               "safe_command": run.config.safe_command,
                "safe_command_written": run.safe_written, "stop_reason": run.stop_reason}
         for c in self._acks:
             if c in self._clients:
@@ -275,6 +292,7 @@ class ControlChannel:
             if counted:
                 self.stats["dropped_clients"] += 1
         self._buffers.pop(c, None)
+        self._inbox.pop(c, None)
         with contextlib.suppress(OSError):
             c.close()
 

@@ -428,6 +428,7 @@ def _conclude(run: _Run, base: Any, paced: bool, error: BaseException | None) ->
         if run.safe_tried:
             run.warnings.append("the plant did not acknowledge the safe command; sent again")
         run.safe_written = _final_safe(backend, config.safe_command, run.warnings)
+    run.safe_reached.set()  # a safe stop asked for as the loop ended is answered now
     early = error is None and run.stop_reason != "completed"
     if early and base is not None:  # its comparison is of the whole duration: not to wait for
         run.warnings.append("the empty-loop baseline was stopped with the run (it stopped early)")

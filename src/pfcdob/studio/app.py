@@ -21,6 +21,7 @@ import contextlib
 import hmac
 import json
 import math
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +45,7 @@ __all__ = ["STATIC", "create_app"]
 
 #: the page's assets, shipped in the package
 STATIC = Path(__file__).parent / "static"
-COOKIE = "pfcdob_studio_token"
+COOKIE = "pfcdob_studio_token"  # + "_PORT": cookies do not tell ports apart
 #: the largest request body the API reads (bytes)
 MAX_BODY = 1 << 20
 #: seconds between event-stream polls (the Live view's frame rate is 1 / this)
@@ -69,7 +70,7 @@ class _Guard:
             return
         if self.token is not None:
             given = (req.query_params.get("token") or req.headers.get("x-studio-token")
-                     or req.cookies.get(COOKIE) or "")
+                     or req.cookies.get(_cookie(req)) or "")
             if not hmac.compare_digest(given.encode(), self.token.encode()):
                 await PlainTextResponse("forbidden: this studio needs its token",
                                         status_code=403)(scope, receive, send)
@@ -77,16 +78,26 @@ class _Guard:
         await self.app(scope, receive, send)
 
 
+def _cookie(request: Request) -> str:
+    """The token cookie's name for this server's port."""
+    port = request.url.port or (443 if request.url.scheme == "https" else 80)
+    return f"{COOKIE}_{port}"
+
+
 def _error(msg: str, status: int = 400) -> JSONResponse:
     return JSONResponse({"error": msg.splitlines()[0] if msg else "error"}, status_code=status)
 
 
 async def _body(request: Request) -> Any:
-    raw = await request.body()
-    if len(raw) > MAX_BODY:
-        raise StudioError(f"request body too large (at most {MAX_BODY} bytes)")
+    raw = bytearray()
+    async for chunk in request.stream():
+        raw += chunk
+        if len(raw) > MAX_BODY:
+            raise StudioError(f"request body too large (at most {MAX_BODY} bytes)")
     try:
-        return json.loads(raw or b"{}", parse_constant=_no_constant)
+        return json.loads(bytes(raw) or b"{}", parse_constant=_no_constant)
+    except RecursionError:
+        raise StudioError("the request is nested too deeply") from None
     except ValueError as exc:
         raise StudioError(f"the request is not valid JSON: {exc}") from None
 
@@ -109,26 +120,32 @@ class _Handlers:
 
     def __init__(self, studio: Studio, token: str | None, live: Live) -> None:
         self.studio, self.token, self.live = studio, token, live
+        #: set when the server shuts down: the event streams end
+        self.closing = threading.Event()
 
     async def page(self, request: Request) -> Response:
         resp = FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
         if self.token is not None and request.query_params.get("token") == self.token:
-            resp.set_cookie(COOKIE, self.token, httponly=True, samesite="strict")
+            resp.set_cookie(_cookie(request), self.token, httponly=True, samesite="strict")
         return resp
 
     async def defaults(self, request: Request) -> Response:
         return JSONResponse(self.studio.defaults())
 
     async def _api(self, request: Request, fn: Any) -> Response:
+        # every POST comes from the page itself (or a script, which sends no Origin): a
+        # foreign page must not make the studio compute, or command, anything
+        if not _same_origin(request):
+            return _error("forbidden: a request from another origin", 403)
         try:
             body = await _body(request)
             return await run_in_threadpool(fn, body)
         except (StudioError, LiveError) as exc:
             return _error(str(exc))
+        except (ValueError, OverflowError, RecursionError) as exc:  # a check missed: 400
+            return _error(f"bad request: {exc}")
 
     async def _command(self, request: Request, fn: Any) -> Response:
-        if not _same_origin(request):
-            return _error("forbidden: a command from another origin", 403)
         return await self._api(request, fn)
 
     async def simulate(self, request: Request) -> Response:
@@ -186,12 +203,17 @@ class _Handlers:
             {"ack": self.live.safe_stop()}))
 
     async def live_stream(self, request: Request) -> Response:
+        try:  # a reconnecting EventSource resumes after the last message it had
+            start = int(request.headers.get("last-event-id", "0"))
+        except ValueError:
+            start = 0
+
         async def events() -> Any:
-            seq = 0
-            while not await request.is_disconnected():
+            seq = start
+            while not (self.closing.is_set() or await request.is_disconnected()):
                 seq, msgs = self.live.messages_after(seq)
                 if msgs:
-                    yield f"data: {json.dumps(msgs, separators=(',', ':'))}\n\n"
+                    yield f"id: {seq}\ndata: {json.dumps(msgs, separators=(',', ':'))}\n\n"
                 await asyncio.sleep(STREAM_INTERVAL)
         return StreamingResponse(events(), media_type="text/event-stream",
                                  headers={"Cache-Control": "no-store"})
@@ -239,6 +261,7 @@ def create_app(studio: Studio, *, token: str | None = None, hosts: set[str] | No
     @contextlib.asynccontextmanager
     async def lifespan(app: Any) -> Any:
         yield
+        h.closing.set()
         await run_in_threadpool(live.close)
 
     app = Starlette(routes=routes, lifespan=lifespan)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import math
+import threading
 import zipfile
 from dataclasses import dataclass
 from typing import Any
@@ -75,9 +76,20 @@ class Request:
 
 
 def _number(where: str, v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise StudioError(f"{where} must be a finite number, got {v!r}")
-    return float(v)
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise StudioError(f"{where} must be a finite number, got {_short(v)}")
+    try:
+        x = float(v)
+    except OverflowError:  # an int beyond any float
+        x = math.inf
+    if not math.isfinite(x):
+        raise StudioError(f"{where} must be a finite number, got {_short(v)}")
+    return x
+
+
+def _short(v: Any) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def _table(where: str, v: Any, keys: tuple[str, ...]) -> dict[str, Any]:
@@ -121,6 +133,8 @@ class Studio:
         self._pid: dict[Any, Any] = {}
         self._response: dict[Any, list[np.ndarray]] = {}
         self._qd: dict[Any, dict[str, Any]] = {}
+        #: the plants and caches are shared: one computation at a time (two tabs, scripts)
+        self.lock = threading.Lock()
 
     def warm_up(self) -> None:
         """Compute the default design once: the kernels compiled or loaded, the plants'
@@ -166,9 +180,16 @@ class Studio:
         if not u_min < u_max:
             raise StudioError(f"design.u_min ({u_min!r}) must be below design.u_max "
                               f"({u_max!r})")
-        return Request(tclrt, cutoff, dob, u_min, u_max, self._model(body.get("model")),
-                       self._plant(body.get("plant", "experiment")),
-                       self._experiments(body.get("experiments", list(EXPERIMENTS))))
+        req = Request(tclrt, cutoff, dob, u_min, u_max, self._model(body.get("model")),
+                      self._plant(body.get("plant", "experiment")),
+                      self._experiments(body.get("experiments", list(EXPERIMENTS))))
+        try:  # the dead times in whole samples, within the delay line's limit
+            req.model.rounded(self.cfg.ts)
+            if not isinstance(req.plant, str):
+                self.plant_model(req).rounded(self.cfg.ts)
+        except ValueError as exc:
+            raise StudioError(f"model: {exc}") from None
+        return req
 
     def _model(self, m: Any) -> FOPDT:
         if m is None:
@@ -283,6 +304,8 @@ class Studio:
                for i, name in enumerate(("pfc", "pfc_dob"))}
         key = (exp, req.plant, req.model, req.u_min, req.u_max)
         if key not in self._pid:
+            if len(self._pid) >= 64:
+                self._pid.clear()
             self._pid[key] = _trace(simulate(ctls["pid"], finger, ref, duration))
         res["pid"] = self._pid[key]
         return res
@@ -319,6 +342,8 @@ class Studio:
         ts = self.cfg.ts
         model = req.model.rounded(ts)
         if req.plant_key() not in self._response:
+            if len(self._response) >= 64:
+                self._response.clear()
             if isinstance(req.plant, str):
                 f = self.finger(req.plant)
                 lins = [f.linearize(force) for force in Q_FORCES]
@@ -339,6 +364,10 @@ class Studio:
     def simulate(self, body: Any) -> dict[str, Any]:
         """``POST /api/simulate``: metrics, traces (decimated) and |Q_d Delta|."""
         req = self.parse(body)
+        with self.lock:
+            return self._simulate(req)
+
+    def _simulate(self, req: Request) -> dict[str, Any]:
         runs = self.runs(req)
         return {"metrics": self.metrics(runs), "traces": _traces(runs),
                 "q_delta": self.q_delta(req),
@@ -365,9 +394,10 @@ class Studio:
             raise StudioError(f"population size must be an integer in 1..{MAX_POPULATION}, "
                               f"got {n!r}")
         cfg = dataclasses.replace(self.cfg, tclrt=req.tclrt, cutoff_hz=req.cutoff_hz)
-        params = self.finger(req.plant).params
-        summary, table = variation.population(cfg, req.model.rounded(cfg.ts), params, n,
-                                              seed=seed)
+        with self.lock:
+            params = self.finger(req.plant).params
+            summary, table = variation.population(cfg, req.model.rounded(cfg.ts), params, n,
+                                                  seed=seed)
         cols = ("pfc_settling_time", "pfc_dob_settling_time", "pfc_sinusoid_max_error",
                 "pfc_dob_sinusoid_max_error")
         return {"n": n, "summary": _jsonable(summary),

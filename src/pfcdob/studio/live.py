@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import signal
 import socket
+import stat
 import subprocess
 import sys
 import tempfile
@@ -29,6 +32,8 @@ KEEP = 1000
 #: seconds to wait for a started run's control socket, and for a safe-stop's ack
 START_TIMEOUT = 30.0
 ACK_TIMEOUT = 5.0
+#: longest line read from a channel (the hello)
+MAX_LINE = 1 << 16
 
 
 class LiveError(ValueError):
@@ -51,20 +56,36 @@ class Live:
         self.path: str | None = None
         self.process: subprocess.Popen | None = None
         self.workdir: Path | None = None
+        self.started_path: str | None = None
+        self._attach_lock = threading.Lock()
+        self._start_lock = threading.Lock()
 
     # -- attaching ------------------------------------------------------------------
 
-    def attach(self, path: str) -> dict[str, Any]:
-        """Connect to the channel at ``path``; returns the runner's hello message."""
-        if not isinstance(path, str) or not path:
+    def attach(self, path: str, timeout: float = 2.0) -> dict[str, Any]:
+        """Connect to the channel at ``path``; returns the runner's hello message.
+
+        Parameters
+        ----------
+        path : str
+            The run's ``--control`` path: a Unix socket owned by this user.
+        timeout : float
+            Seconds to wait for the hello.
+        """
+        if not isinstance(path, str) or not path or "\0" in path:
             raise LiveError("attach needs the run's --control path")
-        self.detach()
+        try:
+            st = os.lstat(path)
+        except OSError:
+            raise LiveError(f"cannot attach to {path}: no such socket") from None
+        if not stat.S_ISSOCK(st.st_mode) or st.st_uid != os.getuid():
+            raise LiveError(f"cannot attach to {path}: not a control socket of this user's")
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
-            s.settimeout(2.0)
+            s.settimeout(timeout)
             s.connect(path)
             f = s.makefile("rb")
-            hello = json.loads(f.readline() or b"null")
+            hello = json.loads(f.readline(MAX_LINE) or b"null")
         except (OSError, ValueError) as exc:
             s.close()
             raise LiveError(f"cannot attach to {path}: "
@@ -73,13 +94,15 @@ class Live:
             s.close()
             raise LiveError(f"{path} is not a pfcdob run's control channel")
         s.settimeout(None)
-        with self._lock:
-            self._sock, self.path, self.hello = s, path, hello
-            self.last_ack = self.ended = None
-            self._push(hello)
-        self._thread = threading.Thread(target=self._reader, args=(s, f), daemon=True,
-                                        name="pfcdob-studio-live")
-        self._thread.start()
+        with self._attach_lock:
+            self.detach()
+            with self._lock:
+                self._sock, self.path, self.hello = s, path, hello
+                self.last_ack = self.ended = None
+                self._push(hello)
+            self._thread = threading.Thread(target=self._reader, args=(s, f), daemon=True,
+                                            name="pfcdob-studio-live")
+            self._thread.start()
         return hello
 
     def detach(self) -> None:
@@ -98,7 +121,11 @@ class Live:
                     msg = json.loads(line)
                 except ValueError:
                     continue
+                if not isinstance(msg, dict):
+                    continue
                 with self._lock:
+                    if self._sock is not s:  # detached: a newer attachment's state is not ours
+                        return
                     if msg.get("type") == "ack":
                         self.last_ack = msg
                         self._ack.notify_all()
@@ -144,10 +171,11 @@ class Live:
             if s is None:
                 raise LiveError("not attached to a run")
             self.last_ack = None
-            try:
-                s.sendall(b'{"cmd": "safe_stop"}\n')
-            except OSError as exc:
-                raise LiveError(f"the run's channel is closed ({exc.strerror or exc})") from None
+        try:  # outside the lock: the event streams go on reading meanwhile
+            s.sendall(b'{"cmd": "safe_stop"}\n')  # 21 bytes: the socket buffer takes them
+        except OSError as exc:
+            raise LiveError(f"the run's channel is closed ({exc.strerror or exc})") from None
+        with self._lock:
             end = time.monotonic() + timeout
             while self.last_ack is None and self.ended is None:
                 left = end - time.monotonic()
@@ -178,6 +206,15 @@ class Live:
                 ("udp://", "serial:"))):
             raise LiveError(f"plant must be virtual, udp://HOST:PORT or serial:DEVICE, "
                             f"got {plant!r}")
+        if not self._start_lock.acquire(blocking=False):
+            raise LiveError("a run is being started")
+        try:
+            return self._start(design_toml, plant, duration, reference)
+        finally:
+            self._start_lock.release()
+
+    def _start(self, design_toml: str, plant: str, duration: float, reference: str
+               ) -> dict[str, Any]:
         if self.process is not None and self.process.poll() is None:
             raise LiveError("a run started here is still running: safe-stop it first")
         work = Path(tempfile.mkdtemp(prefix="pfcdob-studio-run-"))
@@ -196,11 +233,17 @@ class Live:
         end = time.monotonic() + START_TIMEOUT
         while not ctl.exists():
             if self.process.poll() is not None or time.monotonic() > end:
+                self._stop_process()
                 text = (work / "run.out").read_text(errors="replace").strip().splitlines()
                 raise LiveError("the run did not start: " + (text[-1] if text else
                                                              "no output"))
             time.sleep(0.05)
-        hello = self.attach(str(ctl))
+        try:  # the run says hello once its loop starts (after its design and calibration)
+            hello = self.attach(str(ctl), timeout=max(1.0, end - time.monotonic()))
+        except LiveError:
+            self._stop_process()
+            raise
+        self.started_path = str(ctl)
         return {"pid": self.process.pid, "control": str(ctl), "log": str(work / "run.csv"),
                 "hello": hello}
 
@@ -215,12 +258,31 @@ class Live:
                              "log": str(self.workdir / "run.csv") if self.workdir else None}
         return st
 
+    def _stop_process(self) -> None:
+        """Interrupt the started run (it writes its safe command on SIGINT), then wait."""
+        p = self.process
+        if p is None or p.poll() is not None:
+            return
+        with contextlib.suppress(OSError):
+            p.send_signal(signal.SIGINT)
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
+
     def close(self) -> None:
-        """Detach; a run started here and still running is safe-stopped first.
+        """Detach; a run started here and still running is stopped on its safe command.
 
         A run the studio only attached to goes on (it is not the studio's).
         """
         if self.process is not None and self.process.poll() is None:
-            with contextlib.suppress(LiveError):
-                self.safe_stop()
+            stopped = False
+            if self.path is not None and self.path == self.started_path:
+                try:
+                    stopped = self.safe_stop().get("state") == "safe"
+                except LiveError:
+                    stopped = False
+            if not stopped:
+                self._stop_process()
         self.detach()
