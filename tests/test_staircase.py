@@ -141,3 +141,38 @@ def test_cli_identify_staircase_json_and_map_file(tmp_path, capsys):
         assert err.count("\n") == 1 and "error" in err
     assert main(["identify", "--virtual", "--staircase", "0.02,0.04", "--hold", "0.3"]) == 2
     assert "too short to settle" in capsys.readouterr().err
+
+
+def test_cli_staircase_over_udp_against_the_served_finger(tmp_path, capsys):
+    """``identify --staircase LEVELS --plant udp://...``: paced through the backend, the same
+    fits as the in-process finger within the noise (the served finger is the same)."""
+    import subprocess
+    import sys
+
+    from pfcdob.cli import main
+
+    cli = [sys.executable, "-c", "import sys; from pfcdob.cli import main; sys.exit(main())"]
+    srv = subprocess.Popen([*cli, "serve-plant", "--port", "0"], stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
+    try:
+        import re
+
+        port = None
+        while port is None:
+            line = srv.stdout.readline()
+            assert line, "serve-plant did not start"
+            m = re.search(r"udp://[^:\s]+:(\d+)", line)
+            port = m[1] if m else None
+        assert main(["identify", "--staircase", "0.02,0.04", "--hold", "2", "--plant",
+                     f"udp://127.0.0.1:{port}", "--u-min", "-0.41", "--u-max", "0.18",
+                     "--json"]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        assert [lv["direction"] for lv in doc["levels"]] == ["up", "up", "down", "down"]
+        for lv in doc["levels"]:
+            assert 35.0 < lv["gain"] < 70.0 and 0.3 < lv["time_constant"] < 0.5
+        assert main(["identify", "--staircase", "0.02", "--plant",
+                     f"udp://127.0.0.1:{port}"]) == 2
+        assert "needs its limits" in capsys.readouterr().err
+    finally:
+        srv.terminate()
+        srv.wait(10)

@@ -65,7 +65,10 @@ def register(subparsers: Any) -> None:
                     help="comma-separated input levels, e.g. 0.02,0.04,0.06,0.08 (with "
                     "--virtual); with DATA.csv the steps are read from the record")
     sc.add_argument("--hold", type=float, default=3.0,
-                    help="seconds at each level (--virtual; default 3)")
+                    help="seconds at each level (default 3)")
+    sc.add_argument("--plant", default=None, metavar="udp://HOST:PORT|serial:DEVICE",
+                    help="run the staircase on a real plant, paced at --ts (from rest at "
+                    "input 0; the safe command 0 is written at the end)")
     p.add_argument("--loss", choices=("linear", "soft_l1", "huber", "cauchy"), default="linear",
                    help="least-squares loss (soft_l1 resists outliers)")
     c = p.add_argument_group(
@@ -227,8 +230,9 @@ def _staircase(args: argparse.Namespace) -> int:
     from pfcdob.modelio import save_model_map
     from pfcdob.staircase import identify_staircase
 
-    if args.virtual == bool(args.data):
-        raise CLIError("--staircase needs --virtual (with LEVELS) or DATA.csv")
+    if (bool(args.virtual) + bool(args.data) + bool(args.plant)) != 1:
+        raise CLIError("--staircase needs one of --virtual or --plant (with LEVELS), or "
+                       "DATA.csv")
     check_outputs({"--save": args.save, "--save-data": args.save_data},
                   inputs={"DATA.csv": args.data}, overwrite=args.overwrite)
     t, u, y, source = _staircase_data(args)
@@ -280,6 +284,8 @@ def _staircase_data(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, n
     from pfcdob.cli import comma_floats
 
     levels = comma_floats(args.staircase, "--staircase")
+    if args.plant:
+        return _staircase_hw(args, levels)
     finger = BalloonFinger(seed=args.seed, ts=args.ts)
     lo = finger.u_min if args.u_min is None else args.u_min
     hi = finger.u_max if args.u_max is None else args.u_max
@@ -295,6 +301,43 @@ def _staircase_data(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, n
             raise CLIError(f"{args.save_data}: cannot write: {exc.strerror or exc}") from None
     source = (f"virtual finger staircase (seed {args.seed}, levels {args.staircase} MPa, "
               f"{args.hold:g} s each, up and down)")
+    return data.t, data.u, data.y, source
+
+
+def _staircase_hw(args: argparse.Namespace, levels: list[float]
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """The staircase through ``--plant`` (UDP or serial), paced at ``--ts``."""
+    from pfcdob.cli.run import open_backend
+    from pfcdob.hw.backends import BackendError, release
+    from pfcdob.hw.steptest import staircase_test_realtime
+    from pfcdob.staircase import check_levels
+
+    if args.plant == "virtual" or not args.plant.startswith(("udp://", "serial:")):
+        raise CLIError(f"--plant {args.plant!r}: expected udp://HOST:PORT or serial:DEVICE "
+                       "(or --virtual)")
+    if args.u_min is None or args.u_max is None:
+        raise CLIError("--staircase on a real plant needs its limits: give --u-min and --u-max")
+    try:
+        check_levels(levels, (args.u_min, args.u_max))
+        hold = float(args.hold)
+        if not (math.isfinite(hold) and hold > 0):
+            raise ValueError(f"--hold must be > 0 s, got {args.hold!r}")
+    except ValueError as exc:
+        raise CLIError(f"--staircase: {exc}") from None
+    backend, _ = open_backend(args.plant, args.ts)
+    try:
+        data = staircase_test_realtime(backend, args.ts, levels, hold=hold)
+    except (BackendError, ValueError) as exc:
+        raise CLIError(f"--plant {args.plant}: {exc}") from None
+    finally:
+        release(backend, 0.0)
+    if args.save_data:
+        try:
+            data.to_csv(args.save_data)
+        except OSError as exc:
+            raise CLIError(f"{args.save_data}: cannot write: {exc.strerror or exc}") from None
+    source = (f"staircase on {args.plant} (levels {args.staircase}, {hold:g} s each, up and "
+              f"down, paced at {args.ts:g} s)")
     return data.t, data.u, data.y, source
 
 

@@ -9,7 +9,9 @@ the next period before reading, so that the one step test,
 
 from __future__ import annotations
 
+import contextlib
 import math
+from typing import Any
 
 import numpy as np
 
@@ -123,4 +125,55 @@ def step_test_realtime(backend: Backend, ts: float, amplitude: float, duration: 
     if good.sum() < 0.9 * n:
         raise ValueError(f"identification step test: only {int(good.sum())} of {n} samples "
                          "read")
+    return StepTestData(t=data.t[good], u=data.u[good], y=data.y[good], ts=data.ts)
+
+
+def staircase_test_realtime(backend: Backend, ts: float, levels: Any, hold: float = 3.0,
+                            t_first: float = 0.5, spin: float = 0.0003,
+                            safe_command: float = 0.0) -> StepTestData:
+    """:func:`pfcdob.staircase.staircase_test` through ``backend``, paced at ``ts``.
+
+    The plant is assumed at rest at input 0 when it starts (it is not reset);
+    the staircase ends back at 0, and ``safe_command`` is written after it
+    (and on any error).
+
+    Parameters
+    ----------
+    backend : Backend
+        The connection to the plant.
+    ts : float
+        Sample time in s.
+    levels : sequence of float
+        Input levels in MPa, strictly increasing, above 0.
+    hold, t_first : float
+        Seconds at each level, and at rest before the first step.
+    spin : float
+        Busy-wait before each deadline in s.
+    safe_command : float
+        Written when the test ends.
+
+    Returns
+    -------
+    StepTestData
+        The samples read (samples that could not be read are dropped).
+
+    Raises
+    ------
+    ValueError
+        If fewer than 90 % of the samples could be read, or for bad levels.
+    BackendError
+        If a command cannot be written.
+    """
+    from pfcdob.staircase import staircase_test
+
+    try:
+        data = staircase_test(PacedPlant(backend, ts, spin), levels, hold=hold,
+                              t_first=t_first)
+    finally:
+        with contextlib.suppress(BackendError):
+            backend.write(float(safe_command), True)
+    good = np.isfinite(data.y)
+    n = len(data)
+    if good.sum() < 0.9 * n:
+        raise ValueError(f"staircase: only {int(good.sum())} of {n} samples read")
     return StepTestData(t=data.t[good], u=data.u[good], y=data.y[good], ts=data.ts)
