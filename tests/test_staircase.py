@@ -176,3 +176,28 @@ def test_cli_staircase_over_udp_against_the_served_finger(tmp_path, capsys):
     finally:
         srv.terminate()
         srv.wait(10)
+
+
+def test_the_static_map_of_a_ramp_with_and_without_friction(capsys):
+    """A ramp up and down, binned: on the frictionless synthetic plant, aligned by its
+    lag (T + L), the characteristic is g(u) within 0.015 N between the end bins and shows
+    no hysteresis (< 0.03 N); the finger's friction shows as more than 0.05 N."""
+    from pfcdob.cli import main
+    from pfcdob.staircase import static_map, static_map_test
+
+    d = static_map_test(SyntheticPlant(), 0.08, ramp_time=30.0)
+    raw = static_map(d.t, d.u, d.y)
+    sm = static_map(d.t, d.u, d.y, lag=0.4)
+    inner = slice(1, -1)  # the ramp's start and turn are not quasi-static
+    np.testing.assert_allclose(sm.force_up[inner], g(sm.u[inner]), atol=0.015)
+    np.testing.assert_allclose(sm.force_down[inner], g(sm.u[inner]), atol=0.015)
+    assert np.max(np.abs(sm.hysteresis[inner])) < 0.03
+    assert np.max(np.abs(raw.hysteresis[inner])) > 0.08  # unaligned: the lag looks like it
+    assert main(["identify", "--virtual", "--static-map", "0.08", "--lag", "0.45",
+                 "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert len(doc["u"]) == 16 and min(doc["hysteresis"][1:-1]) > 0.05
+    assert main(["identify", "--virtual", "--static-map", "0.9"]) == 2
+    assert "outside the actuator's limits" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="lag"):
+        static_map(d.t, d.u, d.y, lag=-1.0)

@@ -23,8 +23,9 @@ import numpy as np
 from pfcdob.identify import FitResult, IdentificationError, StepTestData, fit_fopdt
 from pfcdob.models import FOPDT, ModelMap, check_finite, check_positive
 
-__all__ = ["StaircaseLevel", "StaircaseResult", "check_levels", "identify_staircase",
-           "staircase_inputs", "staircase_test"]
+__all__ = ["StaircaseLevel", "StaircaseResult", "StaticMap", "check_levels",
+           "identify_staircase", "staircase_inputs", "staircase_test", "static_map",
+           "static_map_test"]
 
 #: seconds of each level's record before its step that its fit uses
 PRE_STEP = 0.3
@@ -307,3 +308,131 @@ def identify_staircase(t: Any, u: Any, y: Any, *, pre: float = PRE_STEP,
     if strict and res.warnings:
         raise IdentificationError(f"staircase not trustworthy: {'; '.join(res.warnings)}")
     return res
+
+
+# -- the static map: a slow ramp up and down ---------------------------------------------
+
+
+def static_map_test(plant: Any, u_top: float, *, ramp_time: float = 30.0,
+                    t_first: float = 0.5, reset: bool = True) -> StepTestData:
+    """A slow ramp of the input from 0 to ``u_top`` and back, recorded (from rest).
+
+    Parameters
+    ----------
+    plant : object
+        Follows the plant protocol; its ``u_min``/``u_max`` bound ``u_top``.
+    u_top : float
+        The ramp's top (input units), above 0.
+    ramp_time : float
+        Seconds up, and as many down (> 0): slow against the plant's T + L.
+    t_first : float
+        Seconds at rest first.
+    reset : bool
+        Reset the plant first.
+
+    Returns
+    -------
+    StepTestData
+    """
+    (u_top,) = check_levels([u_top], (getattr(plant, "u_min", None),
+                                      getattr(plant, "u_max", None)))
+    ramp_time = check_positive("ramp_time", ramp_time)
+    t_first = check_positive("t_first", t_first)
+    ts = check_positive("plant.ts", plant.ts)
+    from pfcdob.loop import run_samples
+
+    n = run_samples(t_first + 2 * ramp_time, ts) + 1
+    t = np.arange(n) * ts
+    u = u_top * np.clip(1.0 - np.abs(t - t_first - ramp_time) / ramp_time, 0.0, None)
+    u[t < t_first] = 0.0
+    if reset:
+        plant.reset()
+    y = np.empty(n)
+    y[0] = float(plant.output)
+    for k in range(n - 1):
+        y[k + 1] = plant.step(float(u[k]))
+    return StepTestData(t=t, u=u, y=y, ts=ts)
+
+
+@dataclass(frozen=True)
+class StaticMap:
+    """The static force-input characteristic from a ramp up and down, binned.
+
+    Parameters
+    ----------
+    u : numpy.ndarray
+        The bins' centres (input units).
+    force_up, force_down : numpy.ndarray
+        The mean force in each bin going up and coming down (nan: no sample).
+    lag : float
+        The delay (s) by which the force was aligned with the input.
+    """
+
+    u: np.ndarray
+    force_up: np.ndarray
+    force_down: np.ndarray
+    lag: float
+
+    @property
+    def hysteresis(self) -> np.ndarray:
+        """``force_down - force_up`` per bin."""
+        return self.force_down - self.force_up
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"u", "force_up", "force_down", "hysteresis", "max_hysteresis", "lag"}``."""
+        def js(a: np.ndarray) -> list[float | None]:
+            return [None if not math.isfinite(v) else float(v) for v in a]
+
+        h = self.hysteresis
+        return {"u": js(self.u), "force_up": js(self.force_up),
+                "force_down": js(self.force_down), "hysteresis": js(h),
+                "max_hysteresis": float(np.nanmax(np.abs(h))) if np.isfinite(h).any()
+                else None, "lag": self.lag}
+
+
+def static_map(t: Any, u: Any, y: Any, *, bins: int = 16, lag: float = 0.0) -> StaticMap:
+    """Bin a ramp's record into the static characteristic, going up and coming down.
+
+    A ramp at rate r shows a first-order plant's force late by about K r (T + L):
+    give ``lag`` = T + L (of the identified model) to align the force with the
+    input that caused it; the hysteresis that remains is the plant's.
+
+    Parameters
+    ----------
+    t, u, y : array_like
+        The record (:func:`static_map_test`): ``u`` rises to its peak, then falls.
+    bins : int
+        Bins over ``[0, max(u)]`` (>= 2).
+    lag : float
+        Seconds the force is shifted back by, >= 0.
+
+    Returns
+    -------
+    StaticMap
+    """
+    t, u, y = (np.asarray(a, dtype=float).reshape(-1) for a in (t, u, y))
+    if not (t.shape == u.shape == y.shape) or t.size < 10:
+        raise IdentificationError("t, u and y must be 1-D arrays of the same length (>= 10)")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
+        raise IdentificationError("the record has non-finite values")
+    lag = check_finite("lag", lag)
+    if lag < 0:
+        raise ValueError(f"lag must be >= 0 s, got {lag!r}")
+    if isinstance(bins, bool) or not isinstance(bins, int) or bins < 2:
+        raise ValueError(f"bins must be an integer >= 2, got {bins!r}")
+    top = float(np.max(u))
+    if top <= 0:
+        raise IdentificationError("the input never rises above 0: no ramp")
+    k_peak = int(np.argmax(u))
+    u_cause = np.interp(t - lag, t, u)  # the input the force at t answers
+    edges = np.linspace(0.0, top, bins + 1)
+    rising = np.arange(t.size) <= k_peak
+    up, down = np.full(bins, math.nan), np.full(bins, math.nan)
+    for out, mask in ((up, rising & (t - lag >= t[0])), (down, ~rising)):
+        idx = np.clip(np.digitize(u_cause[mask], edges) - 1, 0, bins - 1)
+        ys = y[mask]
+        for b in range(bins):
+            sel = ys[idx == b]
+            if sel.size:
+                out[b] = float(np.mean(sel))
+    return StaticMap(0.5 * (edges[:-1] + edges[1:]), up, down, lag)

@@ -66,6 +66,15 @@ def register(subparsers: Any) -> None:
                     "--virtual); with DATA.csv the steps are read from the record")
     sc.add_argument("--hold", type=float, default=3.0,
                     help="seconds at each level (default 3)")
+    sc.add_argument("--static-map", metavar="U_TOP", type=float, default=None,
+                    help="instead: a slow ramp of the input from 0 to U_TOP and back "
+                    "(--ramp-time s each way), binned into the static force-input "
+                    "characteristic going up and coming down (its hysteresis)")
+    sc.add_argument("--ramp-time", type=float, default=30.0,
+                    help="seconds of each ramp of --static-map (default 30)")
+    sc.add_argument("--lag", type=float, default=0.0,
+                    help="--static-map: align the force with the input this many s "
+                    "earlier (about T + L of the model: a ramp's force is late by it)")
     sc.add_argument("--plant", default=None, metavar="udp://HOST:PORT|serial:DEVICE",
                     help="run the staircase on a real plant, paced at --ts (from rest at "
                     "input 0; the safe command 0 is written at the end)")
@@ -194,6 +203,8 @@ def _report(fit: FitResult, source: str) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     if args.show:
         return _show(args)
+    if args.static_map is not None:
+        return _static_map(args)
     if args.staircase is not None:
         return _staircase(args)
     if args.virtual and args.data:
@@ -302,6 +313,52 @@ def _staircase_data(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, n
     source = (f"virtual finger staircase (seed {args.seed}, levels {args.staircase} MPa, "
               f"{args.hold:g} s each, up and down)")
     return data.t, data.u, data.y, source
+
+
+def _static_map(args: argparse.Namespace) -> int:
+    """``--static-map U_TOP``: the ramp up and down, binned (virtual finger or --plant)."""
+    from pfcdob.staircase import check_levels, static_map, static_map_test
+
+    if bool(args.virtual) + bool(args.plant) != 1 or args.data:
+        raise CLIError("--static-map needs one of --virtual or --plant")
+    try:
+        if args.plant:
+            from pfcdob.cli.run import open_backend
+            from pfcdob.hw.backends import BackendError, release
+            from pfcdob.hw.steptest import PacedPlant
+
+            if args.u_min is None or args.u_max is None:
+                raise CLIError("--static-map on a real plant needs its limits: give --u-min "
+                               "and --u-max")
+            check_levels([args.static_map], (args.u_min, args.u_max))
+            backend, _ = open_backend(args.plant, args.ts)
+            try:
+                data = static_map_test(PacedPlant(backend, args.ts), args.static_map,
+                                       ramp_time=args.ramp_time)
+            except BackendError as exc:
+                raise CLIError(f"--plant {args.plant}: {exc}") from None
+            finally:
+                release(backend, 0.0)
+            source = f"ramp on {args.plant}"
+        else:
+            from pfcdob.finger import BalloonFinger
+
+            finger = BalloonFinger(seed=args.seed, ts=args.ts)
+            data = static_map_test(finger, args.static_map, ramp_time=args.ramp_time)
+            source = f"virtual finger ramp (seed {args.seed})"
+        good = np.isfinite(data.y)
+        sm = static_map(data.t[good], data.u[good], data.y[good], lag=args.lag)
+    except (IdentificationError, ValueError) as exc:
+        raise CLIError(f"--static-map: {exc}") from None
+    source += f", 0 -> {args.static_map:g} -> 0 in {args.ramp_time:g} s each way"
+    if args.json:
+        print(json.dumps({**sm.to_dict(), "source": source}, indent=2))
+        return 0
+    print(f"data: {source}; force aligned {args.lag:g} s back")
+    print("   u     force up  force down  hysteresis")
+    for uu, fu, fd in zip(sm.u, sm.force_up, sm.force_down, strict=True):
+        print(f"{uu:7.4f} {fu:9.3f} {fd:10.3f} {fd - fu:11.3f}")
+    return 0
 
 
 def _staircase_hw(args: argparse.Namespace, levels: list[float]
