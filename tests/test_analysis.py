@@ -185,3 +185,65 @@ def test_the_observers_inner_loop_is_q_delta(force):
     np.testing.assert_allclose(ours, rule, rtol=1e-7, atol=1e-10)
     assert res.q_delta_peak == pytest.approx(np.max(rule), rel=0.02)
     assert loop(pfcdob.PFC(FINGER_MODEL, TS, 0.1), plant).inner is None
+
+
+def test_margins_from_a_measured_response_agree_with_the_model():
+    """loop_measured on the response of a model (a dense grid) gives loop()'s numbers;
+    a band that misses the crossover gives no phase margin rather than a wrong one."""
+    from pfcdob.analysis import loop_measured
+    from pfcdob.robustness import discrete_response
+
+    plant = pfcdob.BalloonFinger(seed=0, ts=TS).linearize(2.0)
+    for ctl in (pfcdob.PFC(FINGER_MODEL, TS, 0.1), pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1,
+                                                                 cutoff_hz=2.0)):
+        f = np.geomspace(0.02, 200.0, 600)
+        got = loop_measured(ctl, f, discrete_response(plant.rounded(TS), TS, f))
+        ref = loop(ctl, plant)
+        assert got.stable is None and got.to_dict()["stable"] is None
+        for k in ("gain_margin_db", "phase_margin_deg", "crossover_hz", "delay_margin_ms",
+                  "disk_margin", "ms", "mt", "q_delta_peak"):
+            a, b = getattr(got, k), getattr(ref, k)
+            if b is None:
+                assert a is None, k
+            else:
+                assert a == pytest.approx(b, rel=5e-3), k
+        high = np.geomspace(5.0, 200.0, 50)  # above the crossover
+        part = loop_measured(ctl, high, discrete_response(plant.rounded(TS), TS, high))
+        assert part.phase_margin_deg is None and part.crossover_hz is None
+    with pytest.raises(ValueError, match="increasing"):
+        loop_measured(ctl, [2.0, 1.0, 3.0], [1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="finite"):
+        loop_measured(ctl, [1.0, 2.0, 3.0], [1.0, np.nan, 1.0])
+
+
+def test_cli_analyze_a_measured_response(tmp_path, capsys):
+    import csv
+    import json
+
+    from pfcdob.analysis import loop_measured
+    from pfcdob.cli import main
+    from pfcdob.modelio import save_model
+    from pfcdob.robustness import discrete_response
+
+    f = np.geomspace(0.1, 100.0, 60)
+    finger = pfcdob.BalloonFinger(seed=0, ts=TS)
+    with open(tmp_path / "frf.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["force", "freq_hz", "re", "im"])
+        for force in (1.0, 2.0):
+            g = discrete_response(finger.linearize(force).rounded(TS), TS, f)
+            for fr, v in zip(f, g, strict=True):
+                w.writerow([force, repr(float(fr)), repr(float(v.real)), repr(float(v.imag))])
+    save_model(tmp_path / "m.toml", FINGER_MODEL)
+    out = tmp_path / "a"
+    assert main(["analyze", "--model", str(tmp_path / "m.toml"), "--tclrt", "0.1",
+                 "--cutoff-hz", "2", "--plant-frf", str(tmp_path / "frf.csv"), "--out",
+                 str(out)]) == 0
+    doc = json.loads((out / "analysis.json").read_text())
+    assert set(doc["designs"]["pfc_dob"]) == {"1", "2"}
+    d = doc["designs"]["pfc_dob"]["2"]
+    assert d["stable"] is None and d["bandwidth_hz"] is None
+    g2 = discrete_response(finger.linearize(2.0).rounded(TS), TS, f)
+    ref = loop_measured(pfcdob.PFCDOB(FINGER_MODEL.rounded(TS), TS, 0.1, cutoff_hz=2.0), f, g2)
+    assert d["ms"] == pytest.approx(ref.ms, rel=1e-12)
+    assert "n/a" in capsys.readouterr().out

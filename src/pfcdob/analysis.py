@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LoopAnalysis", "loop", "to_lti"]
+__all__ = ["LoopAnalysis", "MeasuredLoop", "loop", "loop_measured", "to_lti"]
 
 
 def _pfc_ss(pfc: Any, k0: float | None = None) -> Any:
@@ -441,3 +441,110 @@ def _margins(w: np.ndarray, Lw: np.ndarray) -> tuple[float | None, float | None,
         if m > 0 and (gm is None or abs(math.log(1.0 / m)) < abs(math.log(gm))):
             gm = 1.0 / m
     return gm, pm, wp
+
+
+@dataclass(frozen=True)
+class MeasuredLoop:
+    """The loop of a controller and a plant's *measured* frequency response.
+
+    The numbers of :class:`LoopAnalysis` that a frequency response gives, read on
+    the measured grid only: a crossover outside the measured band is not seen
+    (its margin is None), and the peaks are those at the measured frequencies
+    (a lower bound of the true ones). Stability cannot be judged from a
+    response measured over a band, so ``stable`` is None: judge it on a model
+    (:func:`loop`).
+
+    Parameters
+    ----------
+    gain_margin_db, phase_margin_deg, crossover_hz, delay_margin_ms : float or None
+        As in :class:`LoopAnalysis`, within the measured band.
+    disk_margin, ms, mt : float
+        On the measured frequencies.
+    q_delta_peak : float or None
+        The peak of the observer's inner loop ``F_u z^-1 + F_y P`` (= Q_d Delta)
+        on the measured plant (None without an observer).
+    freqs_hz : numpy.ndarray
+        The measured frequencies, increasing.
+    L, inner : numpy.ndarray
+        The loop transfer and the inner loop there (complex; ``inner`` None
+        without an observer).
+    """
+
+    gain_margin_db: float | None
+    phase_margin_deg: float | None
+    crossover_hz: float | None
+    delay_margin_ms: float | None
+    disk_margin: float
+    ms: float
+    mt: float
+    q_delta_peak: float | None
+    freqs_hz: Any
+    L: Any
+    inner: Any = None
+    stable: None = None
+    bandwidth_hz: None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The numbers, as :meth:`LoopAnalysis.to_dict` (``stable`` and ``bandwidth_hz``
+        null: a measured band does not tell them)."""
+        keys = ("stable", "gain_margin_db", "phase_margin_deg", "crossover_hz",
+                "delay_margin_ms", "disk_margin", "ms", "mt", "bandwidth_hz", "q_delta_peak")
+        return {k: (None if getattr(self, k) is None else float(getattr(self, k)))
+                for k in keys}
+
+
+def loop_measured(controller: Any, freqs_hz: Any, response: Any) -> MeasuredLoop:
+    """Close the loop of ``controller`` around a measured frequency response.
+
+    Parameters
+    ----------
+    controller : PFC or PFCDOB
+        The designed controller.
+    freqs_hz : array_like
+        Frequencies in Hz (> 0, below Nyquist), strictly increasing; at least 3.
+    response : array_like of complex
+        The plant's measured response there (e.g. ``pfcdob tune``'s
+        ``frequency_response.csv``, or :func:`pfcdob.robustness.frequency_response`).
+
+    Returns
+    -------
+    MeasuredLoop
+
+    Raises
+    ------
+    ValueError
+        For frequencies that are not increasing, positive and below Nyquist, a
+        response of another length or with non-finite values.
+    """
+    f = np.asarray(freqs_hz, dtype=float).reshape(-1)
+    P = np.asarray(response, dtype=complex).reshape(-1)
+    ts = float(controller.ts)
+    if f.size < 3 or P.shape != f.shape:
+        raise ValueError(f"need at least 3 frequencies and as many responses, got {f.size} "
+                         f"and {P.size}")
+    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(P))):
+        raise ValueError("the frequencies and the response must be finite")
+    if np.any(np.diff(f) <= 0) or f[0] <= 0 or f[-1] >= 0.5 / ts:
+        raise ValueError(f"frequencies must be increasing, > 0 and below Nyquist "
+                         f"({0.5 / ts:g} Hz)")
+    K = to_lti(controller)
+    z = np.exp(2j * np.pi * f * ts)
+    Ky = np.squeeze(K[0, 1](z))
+    Lw = -Ky * P
+    Sw, Tw = 1.0 / (1.0 + Lw), Lw / (1.0 + Lw)
+    w = 2 * np.pi * f
+    gm, pm, wp = _margins(w, Lw)
+    inner = None
+    dob = getattr(controller, "dob", None)
+    if dob is not None:
+        F_u, F_y = _dob_tf(dob)
+        inner = np.squeeze(F_u(z)) / z + np.squeeze(F_y(z)) * P
+    return MeasuredLoop(
+        gain_margin_db=None if gm is None else 20.0 * math.log10(gm),
+        phase_margin_deg=pm, crossover_hz=None if wp is None else wp / (2 * math.pi),
+        delay_margin_ms=(None if pm is None or wp is None else
+                         1e3 * math.radians(pm) / wp if pm > 0 else 0.0),
+        disk_margin=float(2.0 / np.max(np.abs(Sw - Tw))), ms=float(np.max(np.abs(Sw))),
+        mt=float(np.max(np.abs(Tw))),
+        q_delta_peak=None if inner is None else float(np.max(np.abs(inner))),
+        freqs_hz=f, L=Lw, inner=inner)

@@ -48,6 +48,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="the virtual finger, linearised at each force (default)")
     plant.add_argument("--plant-model", metavar="FILE.toml",
                        help="an FOPDT model file for the plant (every force)")
+    plant.add_argument("--plant-frf", metavar="FILE.csv",
+                       help="the plant's measured frequency response (force,freq_hz,re,im: "
+                       "pfcdob tune's frequency_response.csv), at its forces: margins within "
+                       "the measured band, stability not judged")
     p.add_argument("--force", default="1,2,3", help="operating forces [N], comma-separated")
     p.add_argument("--seed", type=int, default=0, help="virtual finger seed")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
@@ -91,6 +95,8 @@ def analyze(args: argparse.Namespace) -> dict[str, Any]:
     from pfcdob.pfc_dob import PFCDOB
 
     model, ts, tclrt, cutoff = _design(args)
+    if args.plant_frf:
+        return _analyze_measured(args, model, ts, tclrt, cutoff)
     forces = _forces(args.force)
     if args.plant_model:
         from pfcdob.modelio import ModelFileError, load_model
@@ -130,6 +136,34 @@ def analyze(args: argparse.Namespace) -> dict[str, Any]:
             "_results": results}
 
 
+def _analyze_measured(args: argparse.Namespace, model: Any, ts: float, tclrt: float,
+                      cutoff: float) -> dict[str, Any]:
+    """``--plant-frf``: the loops on the measured response at each of its forces."""
+    from pfcdob.analysis import loop_measured
+    from pfcdob.cli.tune import read_freq_csv
+    from pfcdob.pfc_dob import PFCDOB
+
+    forces, freqs, G = read_freq_csv(args.plant_frf)
+    designs: dict[str, dict[str, Any]] = {"pfc": {}, "pfc_dob": {}}
+    results: dict[tuple[str, float], Any] = {}
+    try:
+        ctls = {"pfc": PFCDOB(model, ts, tclrt, dob=False),
+                "pfc_dob": PFCDOB(model, ts, tclrt, cutoff_hz=cutoff)}
+        for name, ctl in ctls.items():
+            for f, g in zip(forces, G, strict=True):
+                res = loop_measured(ctl, freqs, g)
+                results[(name, f)] = res
+                d = res.to_dict()
+                designs[name][f"{f:g}"] = {k: d[k] for k in KEYS}
+    except ValueError as exc:
+        raise CLIError(f"--plant-frf {args.plant_frf}: {exc}") from None
+    return {"designs": designs,
+            "design": {"model": model.to_dict(), "ts": ts, "tclrt": tclrt, "cutoff_hz": cutoff},
+            "plants": {"measured": str(args.plant_frf),
+                       "freq_range_hz": [float(freqs[0]), float(freqs[-1])]},
+            "_results": results}
+
+
 def cmd_analyze(args: argparse.Namespace) -> int:
     from pfcdob._jsonio import atomic_open, write_json
     from pfcdob._outdir import OutputExists, existing_results, staged_output
@@ -163,7 +197,8 @@ def _rows(summary: dict[str, Any]) -> list[list[str]]:
     for name, per in summary["designs"].items():
         for force, d in per.items():
             rows.append([{"pfc": "PFC", "pfc_dob": "PFC+DOB"}[name], f"{force} N",
-                         "yes" if d["stable"] else "NO", _f(d["gain_margin_db"], ".1f"),
+                         "n/a" if d["stable"] is None else "yes" if d["stable"] else "NO",
+                         _f(d["gain_margin_db"], ".1f"),
                          _f(d["phase_margin_deg"], ".1f"), _f(d["delay_margin_ms"], ".0f"),
                          f"{d['ms']:.2f}", f"{d['disk_margin']:.2f}"])
     return rows
@@ -190,10 +225,7 @@ def _panels(name: str, results: dict[tuple[str, float], Any]) -> Any:
     for (n, f), res in results.items():
         if n != name:
             continue
-        ts = res.L.dt
-        w = np.pi / ts * np.geomspace(1e-4, 1.0, 800)[:-1]
-        hz = w / (2 * np.pi)
-        Lw = np.squeeze(res.L(np.exp(1j * w * ts)))
+        hz, Lw, qd = _curves(res)
         line, = a_mag.loglog(hz, np.abs(Lw), label=f"|L| at {f:g} N")
         c = line.get_color()
         ph = np.degrees(np.unwrap(np.angle(Lw)))
@@ -209,8 +241,7 @@ def _panels(name: str, results: dict[tuple[str, float], Any]) -> Any:
                     label=f"|T| at {f:g} N (Mt {res.mt:.2f})")
         a_nyq.plot(Lw.real, Lw.imag, color=c, label=f"L at {f:g} N")
         _disk(a_nyq, res.disk_margin, c)
-        if res.inner is not None:
-            qd = np.abs(np.squeeze(res.inner(np.exp(1j * w * ts))))
+        if qd is not None:
             a_qd.loglog(hz, qd, color=c, label=f"{f:g} N (peak {res.q_delta_peak:.2f})")
     a_mag.axhline(1.0, color="k", lw=0.5)
     a_ph.axhline(-180.0, color="k", lw=0.5)
@@ -235,6 +266,19 @@ def _panels(name: str, results: dict[tuple[str, float], Any]) -> Any:
     fig.suptitle({"pfc": "PFC alone", "pfc_dob": "PFC+DOB"}[name], fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def _curves(res: Any) -> tuple[Any, Any, Any]:
+    """``(hz, L, |Q_d Delta| or None)`` of a model's loop (a fine grid) or a measured one."""
+    import numpy as np
+
+    if isinstance(res.L, np.ndarray):  # measured: its own frequencies
+        return res.freqs_hz, res.L, None if res.inner is None else np.abs(res.inner)
+    ts = res.L.dt
+    w = np.pi / ts * np.geomspace(1e-4, 1.0, 800)[:-1]
+    z = np.exp(1j * w * ts)
+    qd = None if res.inner is None else np.abs(np.squeeze(res.inner(z)))
+    return w / (2 * np.pi), np.squeeze(res.L(z)), qd
 
 
 def _disk(ax: Any, disk_margin: float, color: str) -> None:
