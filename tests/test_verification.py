@@ -131,3 +131,40 @@ def test_tune_refuses_designs_beyond_the_sensitivity_peak_and_says_why():
     assert strict.chosen is None
     assert any("loop margins: Ms" in r for v in strict.verdicts for r in v.reasons)
     assert "Ms > 1" in strict.margins_note
+
+
+def test_the_constraint_also_reads_ms_on_the_measured_responses():
+    """tune's own sine-test responses count too: the design's measured margins are those of
+    loop_measured, and a measured Ms above the limit rejects a candidate."""
+    from pfcdob.analysis import loop_measured
+    from pfcdob.tuning import _check_margins
+
+    plant = pfcdob.LTIPlant(MODEL, TS)
+    sine = pfcdob.tuning.SineTest(freqs_hz=(0.5, 1.0, 2.0, 5.0), settle=0.2, min_duration=0.5,
+                                  transient=0.3)
+    res = tune(plant, [1.0], u_limits=(-1.0, 1.0), sine=sine, rest=0.2, trial_duration=1.5,
+               tclrts=(0.2, 0.1))
+    assert set(res.margins_measured) == {"1"} and "measured" in res.margins_note
+    ctl = res.chosen.candidate.controller(res.model, TS, -1.0, 1.0)
+    ref = loop_measured(ctl, res.freqs_hz, res.response[0]).to_dict()
+    assert res.margins_measured["1"] == ref and ref["stable"] is None
+    assert res.to_dict()["margins"]["measured"]["1"]["ms"] == pytest.approx(ref["ms"])
+    # the same candidates against a denser "measured" response of a plant with more gain
+    # and dead time: a candidate goes exactly when its measured Ms exceeds the limit
+    from pfcdob.robustness import discrete_response
+
+    f = np.geomspace(0.05, 100.0, 300)
+    worse = discrete_response(pfcdob.FOPDT(MODEL.gain * 2.0, MODEL.time_constant,
+                                           MODEL.delay + 0.04).rounded(TS), TS, f)[None, :]
+    chosen, verdicts, _, note, seen = _check_margins(res.chosen, res.verdicts, res.model, TS,
+                                                     None, [1.0], -1.0, 1.0, 2.5,
+                                                     measured=(f, worse))
+    ms = {v.candidate.label: loop_measured(v.candidate.controller(res.model, TS, -1.0, 1.0),
+                                           f, worse[0]).ms for v in res.verdicts if v.verified}
+    print("measured Ms on the worse plant:", {k: round(m, 2) for k, m in ms.items()})
+    assert any(m > 2.5 for m in ms.values())  # the check has something to reject
+    for v in verdicts:
+        if v.candidate.label in ms and ms[v.candidate.label] > 2.5:
+            assert not v.verified and any("measured Ms" in r for r in v.reasons)
+    fine = [lab for lab, m in ms.items() if m <= 2.5]
+    assert (chosen is None) == (not fine)

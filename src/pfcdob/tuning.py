@@ -196,6 +196,9 @@ class TuneResult:
         model there (``plant.linearize``) or, without one, the identified model.
     margins_note : str
         What the margins were computed on, and which candidates they rejected.
+    margins_measured : dict
+        The design's margins on the measured responses per force
+        (:func:`pfcdob.analysis.loop_measured`; ``stable`` null).
     """
 
     model: FOPDT
@@ -217,6 +220,7 @@ class TuneResult:
     verification_note: str = ""
     margins: dict[str, Any] = field(default_factory=dict, repr=False)
     margins_note: str = ""
+    margins_measured: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
     def cutoff_hz(self) -> float:
@@ -293,7 +297,8 @@ class TuneResult:
                              self.chosen.to_dict() | {"runs": None},
                              "why_not": self.why_not_verified() or None,
                              "candidates": [v.to_dict() for v in self.verdicts]},
-            "margins": {"note": self.margins_note, "per_force": self.margins},
+            "margins": {"note": self.margins_note, "per_force": self.margins,
+                        "measured": self.margins_measured},
         }
 
 
@@ -629,8 +634,9 @@ def tune(
         cands = candidates(choice, trials, tclrt)
         chosen, verdicts = _verify_all(cands, model, ts, safe, forces, population, u_safe,
                                        rest, trial_duration, criteria, clock)
-        chosen, verdicts, margins, mnote = _check_margins(chosen, verdicts, model, ts, plant,
-                                                          forces, lo, hi, max_ms)
+        chosen, verdicts, margins, mnote, measured = _check_margins(
+            chosen, verdicts, model, ts, plant, forces, lo, hi, max_ms,
+            measured=(freqs, np.array(G)))
     finally:
         safe.hold(u_safe, ts)  # leave the plant at the safe input
     if safe.missing > 0.1 * (total / ts):
@@ -643,7 +649,7 @@ def tune(
                       u_min=lo, u_max=hi, verdicts=verdicts, chosen=chosen,
                       verification_note=_note(len(verdicts), forces, len(population))
                       + _edge(chosen, [v.candidate for v in verdicts], trials),
-                      margins=margins, margins_note=mnote)
+                      margins=margins, margins_note=mnote, margins_measured=measured)
 
 
 def _why_not_robust(m: dict[str, Any], force: str) -> str:
@@ -658,16 +664,21 @@ MAX_MS = 2.5
 
 def _check_margins(chosen: Verdict | None, verdicts: tuple[Verdict, ...], model: FOPDT,
                    ts: float, plant: Any, forces: Sequence[float], lo: float, hi: float,
-                   max_ms: float) -> tuple[Verdict | None, tuple[Verdict, ...],
-                                           dict[str, Any], str]:
+                   max_ms: float, measured: tuple[Any, Any] | None = None
+                   ) -> tuple[Verdict | None, tuple[Verdict, ...], dict[str, Any], str,
+                              dict[str, Any]]:
     """The robustness constraint: the cheapest verified candidate whose loop is stable with
-    Ms <= ``max_ms`` at every force, on ``plant.linearize(force)`` (else the model)."""
+    Ms <= ``max_ms`` at every force, on ``plant.linearize(force)`` (else the model), and
+    with Ms <= ``max_ms`` on the measured responses ``(freqs_hz, G)`` too."""
     import dataclasses
 
-    from pfcdob.analysis import loop
+    from pfcdob.analysis import loop, loop_measured
 
     if chosen is None:
-        return chosen, verdicts, {}, ""
+        return chosen, verdicts, {}, "", {}
+    skipped = ""
+    if measured is not None and len(measured[0]) < 3:
+        measured, skipped = None, "; too few measured frequencies for their margins"
     linearize = getattr(plant, "linearize", None)
     try:
         plants = ({f"{f:g}": linearize(f) for f in forces} if callable(linearize)
@@ -684,17 +695,24 @@ def _check_margins(chosen: Verdict | None, verdicts: tuple[Verdict, ...], model:
         margins = {f: loop(ctl, p).to_dict() for f, p in plants.items()}
         bad = [_why_not_robust(m, f) for f, m in margins.items()
                if not m["stable"] or m["ms"] > max_ms]
+        seen: dict[str, Any] = {}
+        if measured is not None:  # the sine tests' own responses: Ms (stability not judged)
+            seen = {f"{f:g}": loop_measured(ctl, measured[0], g).to_dict()
+                    for f, g in zip(forces, measured[1], strict=True)}
+            bad += [f"measured Ms {m['ms']:.2f} at {f} N" for f, m in seen.items()
+                    if m["ms"] > max_ms]
         if not bad:
             note = f"margins on {where}" + (
+                "; Ms also on the measured responses" if measured is not None else skipped) + (
                 f"; rejected for Ms > {max_ms:g} or instability: {', '.join(rejected)}"
                 if rejected else "")
-            return v, tuple(out), margins, note
+            return v, tuple(out), margins, note, seen
         rejected.append(v.candidate.label)
         i = out.index(v)
         out[i] = dataclasses.replace(v, verified=False, reasons=(
             f"loop margins: {', '.join(bad)} (Ms must be <= {max_ms:g})",), cost=math.nan)
     return None, tuple(out), {}, (f"margins on {where}: every verified candidate is "
-                                  f"unstable or has Ms > {max_ms:g}")
+                                  f"unstable or has Ms > {max_ms:g}"), {}
 
 
 def _edge(chosen: Verdict | None, cands: Sequence[Candidate],
@@ -783,6 +801,8 @@ def tune_from_records(
     chosen, verdicts = _verify_all(cands, model, step.ts, safe, forces, (), min(max(0.0, lo), hi),
                                    0.0, 3.0,
                                    criteria, _Clock(None, 1.0))
+    chosen, verdicts, margins, mnote, measured = _check_margins(
+        chosen, verdicts, model, step.ts, None, forces, lo, hi, MAX_MS, measured=(freqs, G))
     return TuneResult(model=model, fit=fit, step_test=step, ts=step.ts, forces=forces,
                       inputs=tuple(math.nan for _ in forces), freqs_hz=freqs, response=G,
                       cutoff=choice, trials=(), tclrt=tclrt,
@@ -790,4 +810,5 @@ def tune_from_records(
                       u_max=hi, verdicts=verdicts, chosen=chosen,
                       verification_note=_note(len(verdicts), forces, 0, "the identified model "
                                               "only (no plant offline: check the design on "
-                                              "the plant, pfcdob run)"))
+                                              "the plant, pfcdob run)"),
+                      margins=margins, margins_note=mnote, margins_measured=measured)

@@ -257,6 +257,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f} deg"
         print(f"  margins at {f} N: GM {gm}, PM {pm}, Ms {m['ms']:.2f}, disk margin "
               f"{m['disk_margin']:.2f} ({'stable' if m['stable'] else 'UNSTABLE'})")
+    for f, m in res.margins_measured.items():
+        pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f} deg"
+        print(f"  on the measured response at {f} N: PM {pm}, Ms {m['ms']:.2f}")
     print(f"wrote {out / 'design.toml'} and {out / 'tune.html'}")
     return 0
 
@@ -443,7 +446,14 @@ def _margins_table(res: Any) -> str:
                   [[f"{k} N", "yes" if m["stable"] else "no", f(m["gain_margin_db"], ".1f"),
                     f(m["phase_margin_deg"], ".1f"), f(m["delay_margin_ms"], ".0f"),
                     f"{m['ms']:.2f}", f"{m['mt']:.2f}", f"{m['disk_margin']:.2f}"]
-                   for k, m in res.margins.items()])
+                   for k, m in res.margins.items()]) + (
+        "<p>On the measured responses (the sine tests; within their band, stability "
+        "not judged):</p>" + _table(
+            ["force", "GM [dB]", "PM [deg]", "delay margin [ms]", "Ms", "Mt", "disk margin"],
+            [[f"{k} N", f(m["gain_margin_db"], ".1f"), f(m["phase_margin_deg"], ".1f"),
+              f(m["delay_margin_ms"], ".0f"), f"{m['ms']:.2f}", f"{m['mt']:.2f}",
+              f"{m['disk_margin']:.2f}"] for k, m in res.margins_measured.items()])
+        if res.margins_measured else "")
 
 
 def _table(head: list[str], rows: list[list[str]]) -> str:
