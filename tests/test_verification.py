@@ -156,7 +156,7 @@ def test_the_constraint_also_reads_ms_on_the_measured_responses():
     f = np.geomspace(0.05, 100.0, 300)
     worse = discrete_response(pfcdob.FOPDT(MODEL.gain * 2.0, MODEL.time_constant,
                                            MODEL.delay + 0.04).rounded(TS), TS, f)[None, :]
-    chosen, verdicts, _, note, seen = _check_margins(res.chosen, res.verdicts, res.model, TS,
+    chosen, verdicts, _, _note, _seen = _check_margins(res.chosen, res.verdicts, res.model, TS,
                                                      None, [1.0], -1.0, 1.0, 2.5,
                                                      measured=(f, worse))
     ms = {v.candidate.label: loop_measured(v.candidate.controller(res.model, TS, -1.0, 1.0),
