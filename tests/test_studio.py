@@ -81,17 +81,20 @@ def test_simulate_equals_pfcdob_simulate(client, studio, plant):
     assert got["q_delta"]["peak"] > 0
 
 
-def test_q_delta_curve_is_the_rule_on_the_linearised_finger(client, studio):
-    from pfcdob.robustness import discrete_response, q_delta
+def test_q_delta_curve_is_the_observers_inner_loop_on_the_linearised_finger(client, studio):
+    """The page's |Q_d Delta| at 2 N is the observer's inner loop F_u z^-1 + F_y P built by
+    pfcdob.analysis from the controller's own coefficients (not the rule's formula the
+    studio itself uses) on the finger's small-signal model there."""
+    from pfcdob.analysis import loop
 
     got = client.post("/api/simulate", json={"design": {"cutoff_hz": 2.0},
                                              "plant": "nominal",
                                              "experiments": ["step_1"]}).json()["q_delta"]
     f = np.asarray(got["freq_hz"])
     lin = ExperimentConfig().make_plant().linearize(2.0)
-    truth = q_delta(discrete_response(lin.rounded(0.002), 0.002, f), MODEL.rounded(0.002),
-                    0.002, f, 2.0)
-    np.testing.assert_allclose(got["curves"]["2 N"], truth, rtol=1e-9)
+    inner = loop(pfcdob.PFCDOB(MODEL.rounded(0.002), 0.002, 0.1, cutoff_hz=2.0), lin).inner
+    truth = np.abs(np.squeeze(inner(np.exp(2j * np.pi * f * 0.002))))
+    np.testing.assert_allclose(got["curves"]["2 N"], truth, rtol=1e-7)
 
 
 @pytest.mark.parametrize("body, reason", [

@@ -354,23 +354,14 @@ def loop(controller: Any, plant_model: Any, *, n_freq: int = 4000) -> LoopAnalys
     stable = bool(np.all(np.abs(np.linalg.eigvals(Acl)) < 1.0 - 1e-9)) if Acl.size else True
     w = np.pi / ts * np.geomspace(1e-6, 1.0, n_freq)[:-1]
     Lw = np.squeeze(L(np.exp(1j * w * ts)))
-    Sw, Tw = 1.0 / (1.0 + Lw), Lw / (1.0 + Lw)
     wr = w[:: max(1, n_freq // 400)]  # the setpoint response on a coarser grid
     eye = np.eye(Acl.shape[0])
     Ryw = np.array([complex((Ccl @ np.linalg.solve(np.exp(1j * wi * ts) * eye - Acl,
                                                    Bcl))[0, 0]) for wi in wr])
-    gm, pm, wp = _margins(w, Lw)
     below = np.flatnonzero(np.abs(Ryw) < abs(Ryw[0]) / math.sqrt(2.0))
     inner = _inner(controller, P)
     return LoopAnalysis(
-        stable=stable,
-        gain_margin_db=None if gm is None else 20.0 * math.log10(gm),
-        phase_margin_deg=pm,
-        crossover_hz=None if wp is None else wp / (2 * math.pi),
-        delay_margin_ms=(None if pm is None or wp is None else
-                         1e3 * math.radians(pm) / wp if pm > 0 else 0.0),
-        disk_margin=float(2.0 / np.max(np.abs(Sw - Tw))),
-        ms=float(np.max(np.abs(Sw))), mt=float(np.max(np.abs(Tw))),
+        stable=stable, **_grid_numbers(w, Lw),
         bandwidth_hz=None if not below.size else float(wr[below[0]] / (2 * math.pi)),
         L=L, S=S, T=T, closed=control.ss(Acl, Bcl, Ccl, 0.0, ts), inner=inner,
         q_delta_peak=(None if inner is None else
@@ -387,6 +378,19 @@ def _inner(controller: Any, P: Any) -> Any:
     F_u, F_y = _dob_tf(dob)
     zinv = control.tf([1.0], [1.0, 0.0], dob.ts)
     return control.ss(F_u * zinv) + control.ss(F_y) * control.ss(P)
+
+
+def _grid_numbers(w: np.ndarray, Lw: np.ndarray) -> dict[str, float | None]:
+    """Margins (``_margins``), the disk margin and the peaks of S and T from L on a grid."""
+    gm, pm, wp = _margins(w, Lw)
+    Sw, Tw = 1.0 / (1.0 + Lw), Lw / (1.0 + Lw)
+    return {"gain_margin_db": None if gm is None else 20.0 * math.log10(gm),
+            "phase_margin_deg": pm,
+            "crossover_hz": None if wp is None else wp / (2 * math.pi),
+            "delay_margin_ms": (None if pm is None or wp is None else
+                                1e3 * math.radians(pm) / wp if pm > 0 else 0.0),
+            "disk_margin": float(2.0 / np.max(np.abs(Sw - Tw))),
+            "ms": float(np.max(np.abs(Sw))), "mt": float(np.max(np.abs(Tw)))}
 
 
 def _closed_loop(K: Any, P: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -531,20 +535,12 @@ def loop_measured(controller: Any, freqs_hz: Any, response: Any) -> MeasuredLoop
     z = np.exp(2j * np.pi * f * ts)
     Ky = np.squeeze(K[0, 1](z))
     Lw = -Ky * P
-    Sw, Tw = 1.0 / (1.0 + Lw), Lw / (1.0 + Lw)
-    w = 2 * np.pi * f
-    gm, pm, wp = _margins(w, Lw)
     inner = None
     dob = getattr(controller, "dob", None)
     if dob is not None:
         F_u, F_y = _dob_tf(dob)
         inner = np.squeeze(F_u(z)) / z + np.squeeze(F_y(z)) * P
     return MeasuredLoop(
-        gain_margin_db=None if gm is None else 20.0 * math.log10(gm),
-        phase_margin_deg=pm, crossover_hz=None if wp is None else wp / (2 * math.pi),
-        delay_margin_ms=(None if pm is None or wp is None else
-                         1e3 * math.radians(pm) / wp if pm > 0 else 0.0),
-        disk_margin=float(2.0 / np.max(np.abs(Sw - Tw))), ms=float(np.max(np.abs(Sw))),
-        mt=float(np.max(np.abs(Tw))),
+        **_grid_numbers(2 * np.pi * f, Lw),
         q_delta_peak=None if inner is None else float(np.max(np.abs(inner))),
         freqs_hz=f, L=Lw, inner=inner)

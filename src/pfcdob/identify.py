@@ -54,6 +54,7 @@ __all__ = [
     "StepTestData",
     "fit_fopdt",
     "identify_fopdt",
+    "record_input",
     "step_test",
 ]
 
@@ -1208,7 +1209,27 @@ def step_test(
     for _ in range(int(round(settle / ts))):
         plant.step(u0)
     t = np.arange(n) * ts
-    u = np.where(t >= t_step - 1e-9 * ts, u0 + amplitude, u0)
+    return record_input(plant, np.where(t >= t_step - 1e-9 * ts, u0 + amplitude, u0), ts)
+
+
+def record_input(plant: Any, u: np.ndarray, ts: float) -> StepTestData:
+    """Apply ``u[k]`` from ``t[k] = k ts`` to a plant at its present state and record it.
+
+    Parameters
+    ----------
+    plant : object
+        Follows the plant protocol; ``y[0]`` is its ``output`` now.
+    u : numpy.ndarray
+        The input, one value per sample.
+    ts : float
+        Sample time in s.
+
+    Returns
+    -------
+    StepTestData
+        ``y_true`` too when the plant has ``true_force``.
+    """
+    n = len(u)
     y = np.empty(n)
     has_true = hasattr(plant, "true_force")
     y_true = np.empty(n) if has_true else None
@@ -1220,4 +1241,4 @@ def step_test(
         y[k + 1] = step(float(u[k]))
         if y_true is not None:
             y_true[k + 1] = float(plant.true_force)
-    return StepTestData(t=t, u=u, y=y, ts=ts, y_true=y_true)
+    return StepTestData(t=np.arange(n) * ts, u=u, y=y, ts=ts, y_true=y_true)

@@ -20,7 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from pfcdob.identify import FitResult, IdentificationError, StepTestData, fit_fopdt
+from pfcdob.identify import (
+    FitResult,
+    IdentificationError,
+    StepTestData,
+    fit_fopdt,
+    record_input,
+)
 from pfcdob.models import FOPDT, ModelMap, check_finite, check_positive
 
 __all__ = ["StaircaseLevel", "StaircaseResult", "StaticMap", "check_levels",
@@ -131,17 +137,7 @@ def staircase_test(plant: Any, levels: Sequence[float], *, hold: float = 3.0,
         u[n_first + i * n_hold:] = v
     if reset:
         plant.reset()
-    y = np.empty(n)
-    y[0] = float(plant.output)
-    has_true = hasattr(plant, "true_force")
-    y_true = np.empty(n) if has_true else None
-    if y_true is not None:
-        y_true[0] = float(plant.true_force)
-    for k in range(n - 1):
-        y[k + 1] = plant.step(float(u[k]))
-        if y_true is not None:
-            y_true[k + 1] = float(plant.true_force)
-    return StepTestData(t=np.arange(n) * ts, u=u, y=y, ts=ts, y_true=y_true)
+    return record_input(plant, u, ts)
 
 
 @dataclass(frozen=True)
@@ -347,11 +343,7 @@ def static_map_test(plant: Any, u_top: float, *, ramp_time: float = 30.0,
     u[t < t_first] = 0.0
     if reset:
         plant.reset()
-    y = np.empty(n)
-    y[0] = float(plant.output)
-    for k in range(n - 1):
-        y[k + 1] = plant.step(float(u[k]))
-    return StepTestData(t=t, u=u, y=y, ts=ts)
+    return record_input(plant, u, ts)
 
 
 @dataclass(frozen=True)

@@ -305,11 +305,7 @@ def _staircase_data(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, n
         data = staircase_test(finger, levels, hold=args.hold)
     except ValueError as exc:
         raise CLIError(f"--staircase: {exc}") from None
-    if args.save_data:
-        try:
-            data.to_csv(args.save_data)
-        except OSError as exc:
-            raise CLIError(f"{args.save_data}: cannot write: {exc.strerror or exc}") from None
+    _save_data(args, data)
     source = (f"virtual finger staircase (seed {args.seed}, levels {args.staircase} MPa, "
               f"{args.hold:g} s each, up and down)")
     return data.t, data.u, data.y, source
@@ -388,11 +384,7 @@ def _staircase_hw(args: argparse.Namespace, levels: list[float]
         raise CLIError(f"--plant {args.plant}: {exc}") from None
     finally:
         release(backend, 0.0)
-    if args.save_data:
-        try:
-            data.to_csv(args.save_data)
-        except OSError as exc:
-            raise CLIError(f"{args.save_data}: cannot write: {exc.strerror or exc}") from None
+    _save_data(args, data)
     source = (f"staircase on {args.plant} (levels {args.staircase}, {hold:g} s each, up and "
               f"down, paced at {args.ts:g} s)")
     return data.t, data.u, data.y, source
@@ -429,12 +421,17 @@ def _virtual_data(args: argparse.Namespace) -> _Data:
                 finger.u_max if args.u_max is None else args.u_max)
     source = (f"virtual finger step test (seed {args.seed}, amplitude {args.amplitude:g} MPa "
               f"at {args.t_step:g} s, {args.duration:g} s)")
+    _save_data(args, data)
+    return t, u, y, u_limits, source
+
+
+def _save_data(args: argparse.Namespace, data: Any) -> None:
+    """``--save-data``: the recorded test as CSV (one line on failure)."""
     if args.save_data:
         try:
             data.to_csv(args.save_data)
         except OSError as exc:
             raise CLIError(f"{args.save_data}: cannot write: {exc.strerror or exc}") from None
-    return t, u, y, u_limits, source
 
 
 def _csv_data(args: argparse.Namespace) -> _Data:

@@ -120,11 +120,15 @@ def step_test_realtime(backend: Backend, ts: float, amplitude: float, duration: 
     """
     data = step_test(PacedPlant(backend, ts, spin), amplitude, duration=duration,
                      t_step=t_step)
+    return _samples_read(data, "identification step test")
+
+
+def _samples_read(data: StepTestData, what: str) -> StepTestData:
+    """The samples that could be read; ValueError if fewer than 90 % were."""
     good = np.isfinite(data.y)
     n = len(data)
     if good.sum() < 0.9 * n:
-        raise ValueError(f"identification step test: only {int(good.sum())} of {n} samples "
-                         "read")
+        raise ValueError(f"{what}: only {int(good.sum())} of {n} samples read")
     return StepTestData(t=data.t[good], u=data.u[good], y=data.y[good], ts=data.ts)
 
 
@@ -172,8 +176,4 @@ def staircase_test_realtime(backend: Backend, ts: float, levels: Any, hold: floa
     finally:
         with contextlib.suppress(BackendError):
             backend.write(float(safe_command), True)
-    good = np.isfinite(data.y)
-    n = len(data)
-    if good.sum() < 0.9 * n:
-        raise ValueError(f"staircase: only {int(good.sum())} of {n} samples read")
-    return StepTestData(t=data.t[good], u=data.u[good], y=data.y[good], ts=data.ts)
+    return _samples_read(data, "staircase")
