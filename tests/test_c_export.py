@@ -679,3 +679,224 @@ def test_export_c_api_errors(tmp_path):
     with pytest.raises(ValueError, match="out_dir"):
         ce.export_c(finger_design(), blocker / "x")
     assert [p.name for p in tmp_path.iterdir()] == ["f"]
+
+
+# -- a controller scheduled over a model map ----------------------------------------------
+
+#: a map like the finger's staircase (docs/identification.md), its top below the 5 N step
+MAP = pfcdob.ModelMap([1.0, 2.0, 3.5], [pfcdob.FOPDT(55.8, 0.33, 0.064),
+                                        pfcdob.FOPDT(51.2, 0.385, 0.068),
+                                        pfcdob.FOPDT(44.6, 0.45, 0.072)])
+
+
+def scheduled_design(schedule: str = "setpoint", dob: bool = True) -> pfcdob.PFCDOB:
+    f = pfcdob.BalloonFinger()
+    return pfcdob.PFCDOB(MAP, TS, TCLRT, cutoff_hz=CUTOFF, dob=dob, u_min=f.u_min,
+                         u_max=f.u_max, rate_limit=RATE, schedule=schedule)
+
+
+def sweep_setpoints(n: int = N) -> np.ndarray:
+    """Steps below, inside and above the map, and a sine across its levels."""
+    t = np.arange(n) * TS
+    return np.select([t < 0.2, t < 2.0, t < 3.0, t < 7.0, t < 8.5],
+                     [0.0, 1.0, 5.0, 2.2 + 1.3 * np.sin(2.0 * np.pi * 0.5 * (t - 3.0)), 2.7],
+                     0.5)
+
+
+def finger_loop_scheduled(h: ce.HostController) -> dict[str, np.ndarray]:
+    finger = pfcdob.BalloonFinger(seed=0)
+    r = sweep_setpoints()
+    sp, ys, u, dh, pred, fault = (np.empty(N) for _ in range(6))
+    h.reset()
+    y = finger.output
+    for k in range(N):
+        spk = BAD_SP.get(k, r[k])
+        yk = BAD_Y.get(k, y)
+        u[k] = h.step(spk, yk)
+        sp[k], ys[k], dh[k], pred[k], fault[k] = spk, yk, h.d_hat, h.prediction, h.fault
+        h.clear_fault()
+        y = finger.step(u[k])
+    return {"sp": sp, "y": ys, "u": u, "d_hat": dh, "prediction": pred, "fault": fault}
+
+
+@pytest.fixture(scope="module")
+def sched_loops(tmp_path_factory):
+    """Both schedules and precisions in closed loop on the finger, and PFCDOB on the data."""
+    if CC is None:
+        pytest.skip("no host C compiler (cc) on PATH")
+    tmp = tmp_path_factory.mktemp("sched")
+    out = {}
+    for schedule in ("setpoint", "measurement"):
+        for single in (False, True):
+            ctl = scheduled_design(schedule)
+            name = f"{schedule}-{'float' if single else 'double'}"
+            h = build(ctl, tmp, name, single)
+            c = finger_loop_scheduled(h)
+            out[(schedule, single)] = {"c": c, "py": replay(ctl, c["sp"], c["y"]),
+                                       "dir": tmp / name, "ctl": ctl}
+    return out
+
+
+def test_scheduled_table_is_the_designs_at_their_forces():
+    """k_grid is the controller's table of forces; each row holds the design there."""
+    ctl = scheduled_design("measurement")
+    ex = ce.render_c(ctl, date="2026-01-01")
+    src = ex.source
+    grid = re.search(r"k_grid\[N_G\] = \{([^}]*)\}", src).group(1)
+    assert [float(v) for v in grid.split(",")] == list(ctl.schedule_forces)
+    assert "#define PFCDOB_SCHEDULED 1" in ex.header
+    assert "scheduled on the measurement over a model map of 3 levels (1, 2, 3.5 N)" in src
+    body = re.search(r"k_tab\[N_G\]\[N_COEF\] = \{(.*?)\};", src, re.S).group(1)
+    rows = [[float(v) for v in r.split(",")] for r in re.findall(r"\{([^{}]*)\}", body)]
+    assert len(rows) == len(ctl.schedule_forces) == 2 * 32 + 1
+    law = ce._law(ctl)
+    names = law.sched.names
+    assert {"A", "B", "k0", "vx", "cg0", "cg", "N", "fnum"} <= set(names)
+    assert "C" not in names and "pe" not in names  # the same for every design: constants
+    col = 0
+    for name in names[:names.index("k0")]:
+        col += law.sched.values[names.index(name)][0].size
+    for i in (0, 17, 32, 64):  # a level, between, a level, the top
+        at = ctl.at(float(ctl.schedule_forces[i]))
+        assert rows[i][col] == at.pfc.gains.k0
+    assert ex.table_reals == len(rows) * (1 + len(rows[0]))
+
+
+@pytest.mark.parametrize("schedule", ["setpoint", "measurement"])
+def test_scheduled_loop_premises(sched_loops, schedule):
+    """The scheduling variable runs through most intervals of the table, and beyond both ends."""
+    loop = sched_loops[(schedule, False)]
+    c, grid = loop["c"], loop["ctl"].schedule_forces
+    v = c["y"] if schedule == "measurement" else c["sp"]
+    v = v[np.isfinite(v)]
+    inside = np.searchsorted(grid, v[(v > grid[0]) & (v < grid[-1])])
+    assert len(np.unique(inside)) >= 40, len(np.unique(inside))
+    assert np.any(v < grid[0]) and np.any(v > grid[-1])
+    assert sorted(np.flatnonzero(c["fault"])) == sorted({*BAD_Y, *BAD_SP})
+    assert np.sum(np.abs(c["u"] - loop["ctl"].u_max) < 1e-9) >= 20  # saturated on the 5 N step
+
+
+@pytest.mark.parametrize("schedule", ["setpoint", "measurement"])
+def test_scheduled_double_matches_pfcdob_step_sample_by_sample(sched_loops, schedule):
+    loop = sched_loops[(schedule, False)]
+    c, py = loop["c"], loop["py"]
+    for key in ("u", "d_hat", "prediction"):
+        scale = np.max(np.abs(py[key]))
+        np.testing.assert_allclose(c[key], py[key], rtol=1e-12, atol=1e-12 * scale,
+                                   err_msg=key)
+    # and it is not the plain controller at the nominal model
+    plain = replay(scheduled_design(schedule).at(2.0), c["sp"], c["y"])
+    assert np.max(np.abs(plain["u"] - py["u"])) > 1e-3
+
+
+@pytest.mark.parametrize("schedule", ["setpoint", "measurement"])
+def test_scheduled_float_matches_to_1e_4(sched_loops, schedule):
+    loop = sched_loops[(schedule, True)]
+    err = np.max(np.abs(loop["c"]["u"] - loop["py"]["u"]))
+    assert 0.0 < err <= 1e-4, err
+
+
+@needs_cc
+@pytest.mark.parametrize("schedule", ["setpoint", "measurement"])
+def test_scheduled_reset_at_and_preview_match(tmp_path, schedule):
+    """pfcdob_reset_at inside an interval of the table, then a previewed sine, as Python."""
+    ctl = scheduled_design(schedule)
+    for single in (False, True):
+        h = build(ctl, tmp_path, f"{schedule}{int(single)}", single)
+        tol = 1e-5 if single else 1e-12
+        u0, y0 = 0.021, 2.3  # between two designs of the table
+        h.reset(u0, y0)
+        ctl.reset(u0=u0, y0=y0)
+        assert h.d_hat == pytest.approx(ctl.d_hat, abs=tol)
+        # holds (between two designs, the interpolated coefficients keep the rest only to
+        # second order in the table's step: 2e-5 of u0 here, as in Python)
+        held = ctl.step(y0, y0)
+        assert h.step(y0, y0) == pytest.approx(held, abs=tol)
+        assert held == pytest.approx(u0, rel=1e-4)
+        t = np.arange(1500 + ctl.preview_horizon) * TS
+        ref = 2.3 + 0.8 * np.sin(2.0 * np.pi * 0.7 * t)
+        plant = pfcdob.LTIPlant(pfcdob.FOPDT(50.0, 0.4, 0.068), TS, noise_std=0.005, seed=4)
+        y, got, want = y0, [], []
+        for k in range(1500):
+            window = ref[k:k + ctl.preview_horizon]
+            got.append(h.step(ref[k], y, window))
+            want.append(ctl.step(ref[k], y, window))
+            y = plant.step(want[-1]) + y0
+        np.testing.assert_allclose(got, want, atol=1e-4 if single else 1e-12)
+        for bad in ((math.nan, 2.0), (0.05, math.inf), (0.5, 2.0)):  # 0.5 > u_max
+            h.clear_fault()
+            h.reset(*bad)
+            assert h.fault and h.u == 0.0 and h.d_hat == 0.0
+
+
+@needs_cc
+@pytest.mark.parametrize("single", [False, True])
+@pytest.mark.parametrize("dob", [True, False])
+def test_scheduled_compiles_warning_free_with_no_external_symbols(tmp_path, single, dob):
+    out = tmp_path / "ctl"
+    ce.export_c(scheduled_design(dob=dob), out, single_precision=single)
+    obj = tmp_path / "ctl.o"
+    proc = subprocess.run([CC, *ce.CFLAGS, "-c", str(out / "pfcdob_ctl.c"), "-o", str(obj)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    nm = shutil.which("nm")
+    if nm is None:
+        pytest.skip("no nm")
+    assert subprocess.run([nm, "-u", str(obj)], capture_output=True,
+                          text=True).stdout.strip() == ""
+
+
+@needs_arm
+@needs_qemu
+@pytest.mark.parametrize("single", [True, False], ids=["float", "double"])
+def test_scheduled_cortex_m4_under_qemu_matches(sched_loops, tmp_path, single):
+    loop = sched_loops[("measurement", single)]
+    u = _run_qemu(loop, tmp_path, single)
+    py = loop["py"]["u"]
+    if single:
+        assert np.max(np.abs(u - py)) <= 1e-4
+    else:
+        np.testing.assert_allclose(u, py, rtol=1e-12, atol=1e-12 * np.max(np.abs(py)))
+    np.testing.assert_array_equal(u, loop["c"]["u"])  # the same C on two IEEE machines
+
+
+@needs_arm
+def test_scheduled_cortex_m4_size(sched_loops, tmp_path):
+    for single in (True, False):
+        loop = sched_loops[("measurement", single)]
+        s = ce.target_size(loop["dir"], tmp_path / str(single))
+        assert s["data"] == 0 and s["bss"] == 0
+        ex = ce.render_c(loop["ctl"], single_precision=single)
+        table = ex.table_reals * (4 if single else 8)
+        assert table < s["text"] < table + 8192  # the table is most of the flash
+        print(f"\nscheduled Cortex-M4F size ({'float' if single else 'double'}): {s}")
+
+
+def test_cli_exports_a_map_and_a_scheduled_design(tmp_path, capsys):
+    from pfcdob.modelio import load_design, save_model_map
+
+    f = pfcdob.BalloonFinger()
+    save_model_map(tmp_path / "map.toml", MAP)
+    rc, out, err = _cli(capsys, "--model", str(tmp_path / "map.toml"), "--schedule",
+                        "measurement", "--tclrt", "0.1", "--cutoff-hz", repr(CUTOFF),
+                        "--u-min", repr(f.u_min), "--u-max", repr(f.u_max), "--rate-limit",
+                        "2", "--out", str(tmp_path / "a"), "--save-design",
+                        str(tmp_path / "d.toml"))
+    assert rc == 0, err
+    assert "scheduled: a table of" in out and "at the measurement each step" in out
+    d = load_design(tmp_path / "d.toml")
+    assert d.model == MAP and d.schedule == "measurement" and d.scheduled
+    rc, out, err = _cli(capsys, "--design", str(tmp_path / "d.toml"), "--out",
+                        str(tmp_path / "b"))
+    assert rc == 0, err
+    want = ce.render_c(scheduled_design("measurement")).files()
+    for name in ce.FILES:
+        for got in (tmp_path / "a" / name, tmp_path / "b" / name):
+            assert got.read_text().split("*/", 1)[1] == want[name].split("*/", 1)[1]
+    save_model(tmp_path / "m.toml", MODEL)
+    rc, _, err = _cli(capsys, "--model", str(tmp_path / "m.toml"), "--schedule", "setpoint",
+                      "--tclrt", "0.1", "--out", str(tmp_path / "c"))
+    assert rc == 2 and "holds one model, not a model map" in err and err.count("\n") == 1
+    rc, _, err = _cli(capsys, "--design", str(tmp_path / "d.toml"), "--schedule", "setpoint",
+                      "--out", str(tmp_path / "c"))
+    assert rc == 2 and "--schedule: not with --design" in err

@@ -44,6 +44,10 @@ T_CLRT, whether the DOB is used and its Q cutoff, and the plant-input limits
     u_max = 0.2036
     rate_limit = 2.0        # input units per s
 
+A design scheduled over a model map holds the map's ``[[level]]`` tables (as
+in a map file, below) instead of ``[model]``, and ``schedule = "setpoint"``
+(or ``"measurement"``) in ``[design]``.
+
 Written by a small hand-formatted writer (no extra dependency), read with the
 standard library's ``tomllib``. :func:`load_model` and :func:`load_design`
 validate every field and raise :class:`ModelFileError` naming the field (e.g.
@@ -61,7 +65,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pfcdob.dob import PAPER_CUTOFF_HZ
-from pfcdob.models import FOPDT, check_finite, check_positive
+from pfcdob.models import FOPDT, ModelMap, check_finite, check_positive
 
 if TYPE_CHECKING:
     from pfcdob.pfc_dob import PFCDOB
@@ -317,9 +321,10 @@ class Design:
 
     Parameters
     ----------
-    model : FOPDT
+    model : FOPDT or ModelMap
         The (identified) plant model. Its delay is rounded to whole samples of
-        ``ts`` at design time.
+        ``ts`` at design time. A :class:`pfcdob.ModelMap` schedules the
+        controller over the operating force (``schedule``).
     ts : float
         Sample time in s.
     tclrt : float
@@ -332,6 +337,9 @@ class Design:
     u_min, u_max, rate_limit : float, optional
         Plant-input limits (input units) and rate limit (input units per s);
         ``None`` is no limit.
+    schedule : {"setpoint", "measurement"}
+        With a model map: what the operating force is read from (see
+        :class:`pfcdob.PFCDOB`); ignored for a single model.
 
     Examples
     --------
@@ -340,7 +348,7 @@ class Design:
     22
     """
 
-    model: FOPDT
+    model: FOPDT | ModelMap
     ts: float = 0.002
     tclrt: float = 0.1
     dob: bool = True
@@ -348,10 +356,15 @@ class Design:
     u_min: float | None = None
     u_max: float | None = None
     rate_limit: float | None = None
+    schedule: str = "setpoint"
 
     def __post_init__(self) -> None:
-        if not isinstance(self.model, FOPDT):
-            raise TypeError(f"model must be a pfcdob.FOPDT, got {type(self.model).__name__}")
+        if not isinstance(self.model, FOPDT | ModelMap):
+            raise TypeError("model must be a pfcdob.FOPDT or a pfcdob.ModelMap, got "
+                            f"{type(self.model).__name__}")
+        if self.schedule not in ("setpoint", "measurement"):
+            raise ValueError("schedule must be 'setpoint' or 'measurement', got "
+                             f"{self.schedule!r}")
         for name in ("ts", "tclrt", "cutoff_hz"):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
         if not isinstance(self.dob, bool):
@@ -371,17 +384,42 @@ class Design:
         from pfcdob.pfc_dob import PFCDOB
 
         return PFCDOB(self.model, self.ts, self.tclrt, cutoff_hz=self.cutoff_hz, dob=self.dob,
-                      u_min=self.u_min, u_max=self.u_max, rate_limit=self.rate_limit)
+                      u_min=self.u_min, u_max=self.u_max, rate_limit=self.rate_limit,
+                      schedule=self.schedule)
+
+    @property
+    def scheduled(self) -> bool:
+        """Whether the design is scheduled over a model map of more than one level."""
+        return isinstance(self.model, ModelMap) and not self.model.is_flat
 
     def describe(self) -> str:
         """One line: the model and the design parameters (for logs and provenance)."""
         m = self.model
+        if isinstance(m, ModelMap):
+            if self.scheduled:
+                return (f"{_describe_map(m)}, scheduled on the {self.schedule}; "
+                        + self._describe_design())
+            m = m.models[0]
+        return (f"FOPDT K={m.gain!r}, T={m.time_constant!r} s, L={m.delay!r} s; "
+                + self._describe_design())
+
+    def _describe_design(self) -> str:
         lim = ", ".join(f"{k}={v!r}" for k, v in (("u_min", self.u_min), ("u_max", self.u_max),
                                                    ("rate_limit", self.rate_limit))
                         if v is not None) or "no input limits"
         dob = f"DOB cutoff {self.cutoff_hz!r} Hz" if self.dob else "no DOB"
-        return (f"FOPDT K={m.gain!r}, T={m.time_constant!r} s, L={m.delay!r} s; "
-                f"Ts={self.ts!r} s, T_CLRT={self.tclrt!r} s, {dob}; {lim}")
+        return f"Ts={self.ts!r} s, T_CLRT={self.tclrt!r} s, {dob}; {lim}"
+
+
+def _describe_map(mm: ModelMap) -> str:
+    """The map in a few words: its levels and the ranges of K, T and L."""
+    def rng(vals: list[float], unit: str) -> str:
+        return f"{min(vals):.4g}-{max(vals):.4g}{unit}"
+
+    ms = mm.models
+    return (f"model map of {len(ms)} levels at " + ", ".join(f"{f:.4g}" for f in mm.forces)
+            + f" N (K {rng([m.gain for m in ms], '')}, T {rng([m.time_constant for m in ms], ' s')}"
+            f", L {rng([m.delay for m in ms], ' s')})")
 
 
 def dumps_design(design: Design) -> str:
@@ -411,7 +449,8 @@ def dumps_design(design: Design) -> str:
         f"format = {_toml_value('format', DESIGN_FORMAT)}",
         f"version = {DESIGN_VERSION}",
         "",
-        *_model_table(design.model),
+        *(_model_table(design.model) if isinstance(design.model, FOPDT)
+          else _level_tables(design.model)),
         "",
         "[design]",
         f"ts = {_toml_value('design.ts', design.ts)}  # s",
@@ -419,6 +458,8 @@ def dumps_design(design: Design) -> str:
         f"dob = {_toml_value('design.dob', design.dob)}",
         f"cutoff_hz = {_toml_value('design.cutoff_hz', design.cutoff_hz)}  # Hz",
     ]
+    if isinstance(design.model, ModelMap):
+        lines.append(f"schedule = {json.dumps(design.schedule)}  # the operating force")
     limits = [(k, getattr(design, k)) for k in ("u_min", "u_max", "rate_limit")]
     if any(v is not None for _, v in limits):
         lines += ["", "[limits]  # absent: no limit"]
@@ -472,11 +513,20 @@ def load_design(path: str | Path) -> Design:
         the field name (``design.tclrt``, ``limits.u_max``, ...).
     """
     doc = _read_toml(path, "design", DESIGN_FORMAT, DESIGN_VERSION)
-    unknown = sorted(set(doc) - {"format", "version", "model", "design", "limits"})
+    unknown = sorted(set(doc) - {"format", "version", "model", "level", "design", "limits"})
     if unknown:
         raise ModelFileError(f"{unknown[0]}: unknown field")
-    model = _parse_model(doc)
-    d = _table(doc, "design", {"ts", "tclrt", "dob", "cutoff_hz"})
+    if "level" in doc and "model" in doc:
+        raise ModelFileError("level: a design holds either a [model] table or a map's "
+                             "[[level]] tables, not both")
+    model: FOPDT | ModelMap = _parse_levels(doc) if "level" in doc else _parse_model(doc)
+    d = _table(doc, "design", {"ts", "tclrt", "dob", "cutoff_hz", "schedule"})
+    schedule = d.get("schedule", "setpoint")
+    if "schedule" in d and not isinstance(model, ModelMap):
+        raise ModelFileError("design.schedule: only with a model map ([[level]] tables)")
+    if schedule not in ("setpoint", "measurement"):
+        raise ModelFileError(f"design.schedule: must be \"setpoint\" or \"measurement\", "
+                             f"got {schedule!r}")
     ts = _number(d, "design", "ts")
     tclrt = _number(d, "design", "tclrt")
     for name, v in (("ts", ts), ("tclrt", tclrt)):
@@ -501,7 +551,8 @@ def load_design(path: str | Path) -> Design:
             and vals["u_min"] > vals["u_max"]):
         raise ModelFileError(f"limits.u_min: must be <= limits.u_max, got {vals['u_min']!r} "
                              f"> {vals['u_max']!r}")
-    return Design(model, ts=ts, tclrt=tclrt, dob=dob, cutoff_hz=cutoff, **vals)
+    return Design(model, ts=ts, tclrt=tclrt, dob=dob, cutoff_hz=cutoff, schedule=schedule,
+                  **vals)
 
 
 # -- the model map ------------------------------------------------------------------------
@@ -528,16 +579,11 @@ def dumps_model_map(mm: Any, *, source: Mapping[str, str] | None = None) -> str:
     source : mapping of str to str, optional
         Notes on its origin (a ``[source]`` table).
     """
-    from pfcdob.models import ModelMap
 
     if not isinstance(mm, ModelMap):
         raise TypeError(f"expected a pfcdob.ModelMap, got {type(mm).__name__}")
-    lines = [f'format = "{MAP_FORMAT}"', f"version = {MAP_VERSION}", ""]
-    for f, m in zip(mm.forces, mm.models, strict=True):
-        lines += ["[[level]]", f"force = {_toml_value('level.force', f)}  # N",
-                  f"gain = {_toml_value('level.gain', m.gain)}",
-                  f"time_constant = {_toml_value('level.time_constant', m.time_constant)}  # s",
-                  f"delay = {_toml_value('level.delay', m.delay)}  # s", ""]
+    lines = [f'format = "{MAP_FORMAT}"', f"version = {MAP_VERSION}", "",
+             *_level_tables(mm), ""]
     if source:
         lines.append("[source]")
         lines += [f"{k} = {json.dumps(str(v))}" for k, v in source.items()]
@@ -581,8 +627,6 @@ def load_model_map(path: str | Path) -> Any:
     ModelFileError
         For a missing file, bad TOML, or a missing or invalid field (its name first).
     """
-    from pfcdob.models import ModelMap
-
     p = Path(path)
     try:
         head = tomllib.loads(p.read_text(encoding="utf-8")).get("format")
@@ -595,6 +639,22 @@ def load_model_map(path: str | Path) -> Any:
     if unknown:
         raise ModelFileError(f"{unknown[0]}: unknown field (a map file has format, version, "
                              "[[level]] tables and optionally [source])")
+    return _parse_levels(doc)
+
+
+def _level_tables(mm: ModelMap) -> list[str]:
+    """The ``[[level]]`` tables of a map (blank lines between)."""
+    lines: list[str] = []
+    for f, m in zip(mm.forces, mm.models, strict=True):
+        lines += ["", "[[level]]", f"force = {_toml_value('level.force', f)}  # N",
+                  f"gain = {_toml_value('level.gain', m.gain)}",
+                  f"time_constant = {_toml_value('level.time_constant', m.time_constant)}  # s",
+                  f"delay = {_toml_value('level.delay', m.delay)}  # s"]
+    return lines[1:]
+
+
+def _parse_levels(doc: Mapping[str, Any]) -> ModelMap:
+    """The map of a document's ``[[level]]`` tables, validated."""
     levels = doc.get("level")
     if not isinstance(levels, list) or not levels:
         raise ModelFileError("level: missing [[level]] tables")

@@ -70,8 +70,8 @@ class PFCDOB:
         coefficients (the internal model's a and b, its gains, the observer's
         nominal model) are interpolated linearly at the operating force. The
         state carries over, so the input does not jump when the operating
-        point moves. Needs a first-order design (the compiled kernel); not yet
-        on the batch engine or in ``export-c``.
+        point moves. Needs a first-order design (the compiled kernel). The
+        batch engine and ``export-c`` run it too.
 
     Notes
     -----
@@ -277,6 +277,14 @@ class PFCDOB:
         for j in (kernels.P_UMIN, kernels.P_UMAX, kernels.P_DU):
             table[:, kernels.C_HEAD + j] = ref[kernels.C_HEAD + j]
         return table
+
+    @property
+    def schedule_forces(self) -> np.ndarray | None:
+        """The forces (N) of the scheduled controller's table of designs (a copy); ``None``
+        without a map. Its coefficients are interpolated linearly between them."""
+        if not isinstance(self._impl, _ScheduledPFCDOB):
+            return None
+        return self._impl.grid.copy()
 
     def at(self, force: float) -> PFCDOB:
         """The plain controller designed at one operating force of the map.

@@ -60,17 +60,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_analyze)
 
 
+def _rounded(model: Any, ts: float) -> Any:
+    """An FOPDT rounded to whole samples; a scheduled map as it is (PFCDOB rounds its delay)."""
+    from pfcdob.models import ModelMap
+
+    if isinstance(model, ModelMap):
+        return model.models[0].rounded(ts) if model.is_flat else model
+    return model.rounded(ts)
+
+
 def _design(args: argparse.Namespace) -> tuple[Any, float, float, float]:
-    """``(model, ts, tclrt, cutoff_hz)`` from --design or --model."""
+    """``(model, ts, tclrt, cutoff_hz)`` from --design or --model (a model, or a model map:
+    the scheduled controller is analysed frozen at each operating force)."""
     from pfcdob.dob import PAPER_CUTOFF_HZ
-    from pfcdob.modelio import ModelFileError, load_design, load_model
+    from pfcdob.modelio import ModelFileError, load_design, load_model_map
 
     try:
         if args.design:
             d = load_design(args.design)
             cutoff = d.cutoff_hz if args.cutoff_hz is None else args.cutoff_hz
-            return d.model.rounded(d.ts), d.ts, d.tclrt, cutoff
-        m = load_model(args.model)
+            return _rounded(d.model, d.ts), d.ts, d.tclrt, cutoff
+        m = load_model_map(args.model)  # a model file reads as its flat map
     except ModelFileError as exc:
         raise CLIError(str(exc)) from None
     if args.tclrt is None:
@@ -79,7 +89,33 @@ def _design(args: argparse.Namespace) -> tuple[Any, float, float, float]:
         if not (math.isfinite(v) and v > 0):
             raise CLIError(f"{name} must be > 0, got {v!r}")
     cutoff = PAPER_CUTOFF_HZ if args.cutoff_hz is None else args.cutoff_hz
-    return m.rounded(args.ts), args.ts, args.tclrt, cutoff
+    return _rounded(m, args.ts), args.ts, args.tclrt, cutoff
+
+
+def _frozen(ctl: Any, force: float) -> Any:
+    """The controller at one operating force: a scheduled one frozen there, else itself."""
+    return ctl if ctl.model_map is None else ctl.at(force)
+
+
+def _model_words(d: dict[str, Any]) -> str:
+    """The design's model in words, for the page."""
+    m = d["model"]
+    if "forces" in m:
+        return (f"Model map of {len(m['forces'])} levels at "
+                + ", ".join(f"{f:.4g}" for f in m["forces"]) + " N, the scheduled controller "
+                "frozen at each operating force")
+    return (f"Model K {m['gain']:.4g} N/MPa, T {m['time_constant']:.4g} s, "
+            f"L {m['delay']:.4g} s")
+
+
+def _design_info(model: Any, ts: float, tclrt: float, cutoff: float) -> dict[str, Any]:
+    """The ``design`` entry of analysis.json (a map adds ``scheduled``: frozen at each force)."""
+    from pfcdob.models import ModelMap
+
+    info = {"model": model.to_dict(), "ts": ts, "tclrt": tclrt, "cutoff_hz": cutoff}
+    if isinstance(model, ModelMap):
+        info["scheduled"] = "frozen at each operating force (PFCDOB.at)"
+    return info
 
 
 def _forces(text: str) -> list[float]:
@@ -123,14 +159,12 @@ def analyze(args: argparse.Namespace) -> dict[str, Any]:
         raise CLIError(f"controller design: {exc}") from None
     for name, ctl in ctls.items():
         for f, p in plants.items():
-            res = loop(ctl, p)
+            res = loop(_frozen(ctl, f), p)
             results[(name, f)] = res
             d = res.to_dict()
             designs[name][f"{f:g}"] = {k: d[k] for k in KEYS}
     return {"designs": designs,
-            "design": {"model": {"gain": model.gain, "time_constant": model.time_constant,
-                                 "delay": model.delay}, "ts": ts, "tclrt": tclrt,
-                       "cutoff_hz": cutoff},
+            "design": _design_info(model, ts, tclrt, cutoff),
             "plants": {f"{f:g}": {"gain": p.gain, "time_constant": p.time_constant,
                                   "delay": p.delay} for f, p in plants.items()},
             "_results": results}
@@ -151,14 +185,14 @@ def _analyze_measured(args: argparse.Namespace, model: Any, ts: float, tclrt: fl
                 "pfc_dob": PFCDOB(model, ts, tclrt, cutoff_hz=cutoff)}
         for name, ctl in ctls.items():
             for f, g in zip(forces, G, strict=True):
-                res = loop_measured(ctl, freqs, g)
+                res = loop_measured(_frozen(ctl, f), freqs, g)
                 results[(name, f)] = res
                 d = res.to_dict()
                 designs[name][f"{f:g}"] = {k: d[k] for k in KEYS}
     except ValueError as exc:
         raise CLIError(f"--plant-frf {args.plant_frf}: {exc}") from None
     return {"designs": designs,
-            "design": {"model": model.to_dict(), "ts": ts, "tclrt": tclrt, "cutoff_hz": cutoff},
+            "design": _design_info(model, ts, tclrt, cutoff),
             "plants": {"measured": str(args.plant_frf),
                        "freq_range_hz": [float(freqs[0]), float(freqs[-1])]},
             "_results": results}
@@ -320,8 +354,7 @@ def _html(summary: dict[str, Any], results: dict[tuple[str, float], Any]) -> str
             "<style>body{font-family:sans-serif;max-width:1000px;margin:auto}"
             "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"
             "img{max-width:100%}</style></head><body><h1>pfcdob analyze</h1>"
-            f"<p>Model K {d['model']['gain']:.4g} N/MPa, T {d['model']['time_constant']:.4g} s,"
-            f" L {d['model']['delay']:.4g} s; T_CLRT {d['tclrt']:g} s; Q cutoff "
+            f"<p>{html.escape(_model_words(d))}; T_CLRT {d['tclrt']:g} s; Q cutoff "
             f"{d['cutoff_hz']:.4g} Hz. The loop gain L = -K_y P at the plant input; "
             "S = 1/(1+L), T = L/(1+L).</p>"
             f"<table id='margins'><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"

@@ -3,6 +3,7 @@
 Examples::
 
     pfcdob export-c --design finger_design.toml --out fw/
+    pfcdob export-c --model finger_map.toml --schedule measurement --tclrt 0.1 --out fw/
     pfcdob export-c --model finger.toml --tclrt 0.1 --cutoff-hz 9.55 \\
         --u-min -0.396 --u-max 0.2036 --float --out fw/ --save-design fw/design.toml
 
@@ -33,7 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--design", metavar="FILE.toml",
                      help="design file (format pfcdob-design: model, ts, tclrt, dob, limits)")
     src.add_argument("--model", metavar="MODEL.toml",
-                     help="model file (pfcdob identify --save); give --tclrt and the rest")
+                     help="model file (pfcdob identify --save), or a model map file "
+                     "(identify --staircase --save: the controller is scheduled over it); "
+                     "give --tclrt and the rest")
     g = p.add_argument_group("design (with --model)")
     g.add_argument("--tclrt", type=float, default=None, help="T_CLRT [s] (required)")
     g.add_argument("--ts", type=float, default=None, help="sample time [s] (default 0.002)")
@@ -45,6 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--u-max", type=float, default=None, help="plant-input upper limit [MPa]")
     g.add_argument("--rate-limit", type=float, default=None,
                    help="plant-input rate limit [MPa/s]")
+    g.add_argument("--schedule", choices=("setpoint", "measurement"), default=None,
+                   help="with a model map: the operating force is the setpoint (default) or "
+                   "the measurement")
     g.add_argument("--save-design", metavar="FILE.toml", default=None,
                    help="also write the design as a design file")
     p.add_argument("--float", dest="single", action="store_true",
@@ -56,7 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _design(args: argparse.Namespace) -> tuple[Any, dict[str, str]]:
-    from pfcdob.modelio import Design, ModelFileError, load_design, load_model
+    from pfcdob.modelio import Design, ModelFileError, load_design, load_model_map
 
     if args.design is not None:
         given = [f"--{k.replace('_', '-')}" for k in _DESIGN_OPTIONS
@@ -65,6 +71,8 @@ def _design(args: argparse.Namespace) -> tuple[Any, dict[str, str]]:
             given.append("--no-dob")
         if args.save_design:
             given.append("--save-design")
+        if args.schedule:
+            given.append("--schedule")
         if given:
             raise CLIError(f"{', '.join(given)}: not with --design (the design file holds the "
                            "design; edit it or use --model)")
@@ -76,13 +84,16 @@ def _design(args: argparse.Namespace) -> tuple[Any, dict[str, str]]:
     if args.tclrt is None:
         raise CLIError("--tclrt is required with --model")
     try:
-        model = load_model(args.model)
+        mm = load_model_map(args.model)  # a model file reads as its flat map
     except ModelFileError as exc:
         raise CLIError(f"{args.model}: {exc}" if not str(exc).startswith(args.model)
                        else str(exc)) from None
+    if mm.is_flat and args.schedule:
+        raise CLIError(f"--schedule: {args.model} holds one model, not a model map")
+    model = mm.models[0] if mm.is_flat else mm
     kw = {k: getattr(args, k) for k in _DESIGN_OPTIONS if getattr(args, k) is not None}
     try:
-        design = Design(model, dob=not args.no_dob, **kw)
+        design = Design(model, dob=not args.no_dob, schedule=args.schedule or "setpoint", **kw)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     return design, {"model file": str(args.model)}
@@ -129,6 +140,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {', '.join(str(p) for p in paths)}")
     print(f"{real}; model order {ctl.pfc.model.order}, dead time {ctl.delay_samples} samples; "
           f"{ex.flops} flops per step; struct pfcdob_state about {size} bytes")
+    if ex.table_reals:
+        print(f"scheduled: a table of {ex.table_reals} constants (about "
+              f"{ex.table_reals * (4 if args.single else 8)} bytes of flash), interpolated "
+              f"at the {design.schedule} each step")
     if not (math.isfinite(ctl.u_min) and math.isfinite(ctl.u_max)):
         print("note: no input limit on one side; give --u-min/--u-max (your actuator's range)")
     return 0

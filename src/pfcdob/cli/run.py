@@ -176,6 +176,10 @@ def _model(args: argparse.Namespace, backend: Any, plant: Any,
     given = [args.gain, args.time_constant, args.delay]
     if args.model and any(v is not None for v in given):
         raise CLIError("give either --model or --gain/--time-constant/--delay, not both")
+    mm = getattr(args, "design_map", None)
+    if mm is not None:
+        return mm, {**mm.nominal().to_dict(), "map": mm.to_dict(), "schedule": args.schedule,
+                    "source": f"design file {args.design}"}
     if args.model:
         from pfcdob.modelio import ModelFileError, load_model_map
 
@@ -240,9 +244,15 @@ def _apply_design(args: argparse.Namespace) -> None:
     if abs(d.ts - args.ts) > 1e-12:
         raise CLIError(f"--design {args.design}: designed for ts = {d.ts:g} s, not --ts "
                        f"{args.ts:g} s")
-    args.gain, args.time_constant, args.delay = (d.model.gain, d.model.time_constant,
-                                                 d.model.delay)
+    from pfcdob.models import ModelMap
+
+    if isinstance(d.model, ModelMap) and not d.model.is_flat:
+        args.design_map, args.schedule = d.model, d.schedule  # scheduled over the map
+    else:
+        m = d.model.models[0] if isinstance(d.model, ModelMap) else d.model
+        args.gain, args.time_constant, args.delay = m.gain, m.time_constant, m.delay
     args.tclrt, args.cutoff_hz, args.no_dob = d.tclrt, d.cutoff_hz, not d.dob
+    args.rate_limit = d.rate_limit
     args.u_min = d.u_min if args.u_min is None else args.u_min
     args.u_max = d.u_max if args.u_max is None else args.u_max
 
@@ -326,7 +336,7 @@ def _run_with(args: argparse.Namespace, reference: Any, log: Path, faults: list,
         try:
             ctl = PFCDOB(model, args.ts, args.tclrt, cutoff_hz=args.cutoff_hz,
                          dob=not args.no_dob, u_min=u_min, u_max=u_max,
-                         schedule=args.schedule)
+                         rate_limit=getattr(args, "rate_limit", None), schedule=args.schedule)
         except ValueError as exc:
             raise CLIError(f"controller design: {exc}") from None
         cost = calibrate(ctl)

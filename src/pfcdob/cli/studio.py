@@ -45,6 +45,7 @@ def _studio(args: argparse.Namespace) -> Any:
     import dataclasses
 
     from pfcdob.modelio import ModelFileError, load_design, load_model
+    from pfcdob.models import ModelMap
     from pfcdob.paper.config import ExperimentConfig
     from pfcdob.studio.compute import Studio
 
@@ -52,6 +53,12 @@ def _studio(args: argparse.Namespace) -> Any:
     try:
         if args.design:
             d = load_design(args.design)
+            if d.scheduled:
+                raise CLIError(f"--design {args.design}: the studio designs from one model, "
+                               "and this design is scheduled over a model map (run it with "
+                               "pfcdob run --design, or give --model with one model)")
+            if isinstance(d.model, ModelMap):
+                d = dataclasses.replace(d, model=d.model.models[0])
             cfg = dataclasses.replace(cfg, ts=d.ts, tclrt=d.tclrt, cutoff_hz=d.cutoff_hz)
             return Studio(d.model, cfg, dob=d.dob, u_min=d.u_min, u_max=d.u_max,
                           source=f"design file {args.design}")

@@ -13,6 +13,12 @@ names)::
     void   pfcdob_reset(struct pfcdob_state *s);
     void   pfcdob_reset_at(struct pfcdob_state *s, double u0, double y0);
 
+A controller scheduled over a model map (:class:`pfcdob.ModelMap`) carries
+its table of designs as constants (``k_grid``, ``k_tab``: the coefficients
+that vary over the operating force); each step interpolates them linearly at
+the setpoint or the measurement, as :class:`pfcdob.PFCDOB` does, before the
+same law runs; ``pfcdob_reset_at`` takes them at ``y0``.
+
 ``pfcdob_reset_at`` starts at a steady operating point (bumpless), as
 :meth:`pfcdob.PFCDOB.reset` with ``u0`` and ``y0``: the observer at its steady
 estimate ``y0/K - u0``, the model at rest with the input it would have seen,
@@ -62,12 +68,13 @@ import ctypes
 import datetime
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
 import tempfile
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -125,6 +132,8 @@ class _Law:
     # DOB (None without): D, N (z^-1 coefficients), filter numerator, denominator, u lag
     cutoff_hz: float | None
     dob: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int] | None
+    # the coefficients scheduled over the operating force (None: a plain design)
+    sched: _Schedule | None = None
 
     @property
     def order(self) -> int:
@@ -133,6 +142,74 @@ class _Law:
     @property
     def window(self) -> int:
         return len(self.eg)
+
+
+#: the law's coefficients a schedule may vary (the DOB's last four: members of ``_Law.dob``)
+_COEFS = ("A", "B", "C", "vx", "k0", "eg", "pe", "cg0", "cg", "D", "N", "fnum", "fden")
+_DOB_COEFS = ("D", "N", "fnum", "fden")
+
+
+@dataclass(frozen=True)
+class _Schedule:
+    """The coefficients that vary over a scheduled controller's table of designs.
+
+    ``values[i]`` holds coefficient ``names[i]`` of every design, shape ``(G, *shape)``,
+    at the forces ``grid`` (the table of :class:`pfcdob.PFCDOB`'s schedule).
+    """
+
+    grid: np.ndarray
+    on_measurement: bool
+    names: tuple[str, ...]
+    values: tuple[np.ndarray, ...]
+    levels: tuple[float, ...]
+
+    @property
+    def width(self) -> int:
+        """Reals per table row."""
+        return int(sum(v[0].size for v in self.values))
+
+    def table(self) -> np.ndarray:
+        """The table, one row per design: the varying coefficients flattened in order."""
+        return np.concatenate([v.reshape(len(self.grid), -1) for v in self.values], axis=1)
+
+
+def _coef(law: _Law, name: str) -> np.ndarray:
+    if name in _DOB_COEFS:
+        assert law.dob is not None
+        return np.atleast_1d(np.asarray(law.dob[_DOB_COEFS.index(name)], dtype=float))
+    return np.atleast_1d(np.asarray(getattr(law, name), dtype=float))
+
+
+def _scheduled_law(controller: Any) -> _Law:
+    """The law of a controller scheduled over a model map: one design per table force."""
+    grid = np.asarray(controller.schedule_forces, dtype=float)
+    laws = [_law(controller.at(float(f))) for f in grid]
+    base = laws[0]
+    if base.order != 1 or base.window != 1:
+        raise ValueError("a scheduled export needs a first-order design with error_degree 0")
+    shape = ("d", "cidx", "u_min", "u_max", "du", "preview_horizon", "n_basis")
+    for lw in laws[1:]:
+        same = all(getattr(lw, k) == getattr(base, k) for k in shape)
+        if (not same or (lw.dob is None) != (base.dob is None)
+                or (lw.dob is not None and base.dob is not None and lw.dob[4] != base.dob[4])):
+            raise ValueError("the scheduled designs differ in their structure (dead time, "
+                             "coincidence points, limits): they cannot share one C law")
+    names, values = [], []
+    for name in _COEFS:
+        if base.dob is None and name in _DOB_COEFS:
+            continue
+        v = np.stack([_coef(lw, name) for lw in laws])
+        if v.shape[1:] != _coef(base, name).shape:
+            raise ValueError(f"the scheduled designs' {name} differ in size")
+        if not np.all(v == v[0]):
+            names.append(name)
+            values.append(v)
+    if not names:
+        return base
+    sched = _Schedule(grid=grid, on_measurement=controller.schedule == "measurement",
+                      names=tuple(names), values=tuple(values),
+                      levels=tuple(float(f) for f in controller.model_map.forces))
+    return replace(base, sched=sched)
 
 
 def _law(controller: Any) -> _Law:
@@ -144,9 +221,7 @@ def _law(controller: Any) -> _Law:
         controller = controller.controller()
     if isinstance(controller, PFCDOB):
         if controller.model_map is not None:
-            raise ValueError("a controller scheduled over a ModelMap cannot be exported to C "
-                             "yet: export the design at one operating force "
-                             "(ctl.at(force))")
+            return _scheduled_law(controller)
         pfc, dob, cutoff = controller.pfc, controller.dob, controller.cutoff_hz
     elif isinstance(controller, PFC):
         pfc, dob, cutoff = controller, None, None
@@ -241,6 +316,9 @@ class CExport:
     state_reals, state_ints : int
         Members of ``struct pfcdob_state``: reals and ints (its size before
         padding).
+    table_reals : int
+        Constants of a scheduled controller's table (its forces and the
+        varying coefficients of each design); 0 for a plain design.
     """
 
     header: str
@@ -249,6 +327,7 @@ class CExport:
     flops: int
     state_reals: int
     state_ints: int
+    table_reals: int = 0
 
     def files(self) -> dict[str, str]:
         """``{file name: text}`` for :data:`FILES`."""
@@ -266,6 +345,8 @@ def _flops(law: _Law) -> int:
     if math.isfinite(law.du):
         f += 2
     f += n * (1 + 2 * n) + (2 * n - 1)  # model update and its output
+    if law.sched is not None:
+        f += 3 + 3 * law.sched.width  # the interpolation weight, each coefficient
     return f
 
 
@@ -282,7 +363,10 @@ def render_c(
     ----------
     controller : PFCDOB, PFC or pfcdob.modelio.Design
         The designed controller (a ``Design`` is built first). A ``PFC``, or a
-        ``PFCDOB`` with ``dob=False``, gives plain PFC.
+        ``PFCDOB`` with ``dob=False``, gives plain PFC. A ``PFCDOB`` scheduled
+        over a :class:`pfcdob.ModelMap` gives its table of designs
+        (``schedule_forces``) and the linear interpolation between them, as
+        the Python controller does (no libm: a search and ``a + w (b - a)``).
     single_precision : bool
         Generate ``float`` code (default ``double``).
     provenance : mapping of str to str, optional
@@ -323,8 +407,9 @@ def render_c(
     header = _render_header(g, prov_block, state_lines)
     source = "".join((_render_source_top(g, prov_block), _render_core(g),
                       _render_entry_points(g)))
+    table = 0 if law.sched is None else len(law.sched.grid) * (1 + law.sched.width)
     return CExport(header=header, source=source, single_precision=g.single, flops=_flops(law),
-                   state_reals=n_reals, state_ints=n_ints)
+                   state_reals=n_reals, state_ints=n_ints, table_reals=table)
 
 
 @dataclass(frozen=True)
@@ -374,6 +459,34 @@ class _Gen:
         assert self.law.dob is not None
         return self.law.dob
 
+    @property
+    def sched(self) -> _Schedule | None:
+        """The schedule of a controller scheduled over a model map (None: plain)."""
+        return self.law.sched
+
+    @property
+    def varying(self) -> tuple[str, ...]:
+        """The coefficients interpolated each step (members of ``struct pfcdob_coef``)."""
+        return () if self.law.sched is None else self.law.sched.names
+
+    @property
+    def derived(self) -> tuple[str, ...]:
+        """The rest-state constants that follow the varying coefficients (``reset_at``)."""
+        v = set(self.varying)
+        out = []
+        if v & {"A", "B"}:
+            out.append("xss")
+        if self.has_dob:
+            out += [name for name, deps in (("Dsum", {"D"}), ("Nsum", {"N"}),
+                                            ("Fdc", {"fnum", "fden"})) if v & deps]
+        return tuple(out)
+
+    def coefs(self, text: str) -> str:
+        """``text`` with the varying coefficients ``k_X`` read from the interpolated ``p->X``."""
+        if not self.varying:
+            return text
+        return re.sub(r"\bk_(" + "|".join(self.varying) + r")\b", r"p->\1", text)
+
     def lit(self, v: float) -> str:
         return _lit(v, self.single)
 
@@ -406,6 +519,12 @@ def _provenance_block(g: _Gen, info: Mapping[str, str], date: str | None) -> str
         "limits: " + ", ".join(lim),
         f"precision: {g.real}",
     ]
+    if g.sched is not None:
+        sc = g.sched
+        prov.insert(-2, f"scheduled on the {'measurement' if sc.on_measurement else 'setpoint'}"
+                    f" over a model map of {len(sc.levels)} levels ("
+                    + ", ".join(f"{f:.6g}" for f in sc.levels) + f" N): {len(sc.grid)} designs, "
+                    f"{', '.join(sc.names)} interpolated linearly between them")
     return "\n".join((" * " + line).rstrip() for line in prov)
 
 
@@ -461,6 +580,15 @@ def _limit_macros(g: _Gen) -> str:
     return "".join(m + "\n" for m in macros)
 
 
+def _sched_macro(g: _Gen) -> str:
+    """``PFCDOB_SCHEDULED`` (with a newline) for a scheduled controller, else nothing."""
+    if g.sched is None:
+        return ""
+    on = "measurement y" if g.sched.on_measurement else "setpoint"
+    return (f"#define PFCDOB_SCHEDULED 1  /* the coefficients follow the operating force "
+            f"({on}) */\n")
+
+
 def _render_header(g: _Gen, prov_block: str, state_lines: Sequence[str]) -> str:
     """``pfcdob_ctl.h``: the usage comment, the macros, the state and the prototypes."""
     R, law = g.real, g.law
@@ -490,7 +618,7 @@ typedef {R} pfcdob_real;
 #define PFCDOB_ORDER {law.order}  /* model order */
 #define PFCDOB_HAS_DOB {int(g.has_dob)}  /* 0: plain PFC */
 #define PFCDOB_PREVIEW_LEN {law.preview_horizon}  /* preview entries the law uses at most */
-{_limit_macros(g)}
+{_sched_macro(g)}{_limit_macros(g)}
 struct pfcdob_state {{
 {chr(10).join(state_lines)}
 }};
@@ -569,7 +697,73 @@ def _constants(g: _Gen) -> list[str]:
             f"static const {R} k_Fdc = {lit(sum(fnum) / (1.0 + sum(fden)))};  "
             "/* Qn/(Qd N) at z = 1 */",
         ]
+    if g.sched is not None:
+        drop = set(g.varying) | set(g.derived)
+        consts = [c for c in consts
+                  if (m := re.match(r"static const \w+ k_(\w+)", c)) is None
+                  or m.group(1) not in drop]
+        consts.append(_schedule_block(g))
     return consts
+
+
+def _schedule_block(g: _Gen) -> str:
+    """The table of designs, ``struct pfcdob_coef`` and ``pfcdob_coef_at`` (interpolation)."""
+    sc, R = g.sched, g.real
+    assert sc is not None
+    table = sc.table()
+    rows = ",\n    ".join(g.vec(row) for row in table)
+    members, assign, col = [], [], 0
+    for name, v in zip(sc.names, sc.values, strict=True):
+        shape = v.shape[1:]
+        if name in ("k0", "cg0"):
+            members.append(f"    {R} {name};")
+            elems = [name]
+        elif name == "A":
+            members.append(f"    {R} A[{shape[0]}][{shape[1]}];")
+            elems = [f"A[{i}][{j}]" for i in range(shape[0]) for j in range(shape[1])]
+        else:
+            members.append(f"    {R} {name}[{shape[0]}];")
+            elems = [f"{name}[{i}]" for i in range(shape[0])]
+        for e in elems:
+            assign.append(f"    p->{e} = a[{col}] + w * (b[{col}] - a[{col}]);")
+            col += 1
+    on = "the measurement y(k)" if sc.on_measurement else "the setpoint"
+    return f"""
+/* -- the schedule: {len(sc.grid)} designs over the operating force ({on}) ----------- */
+#define N_G {len(sc.grid)}  /* designs in the table */
+#define N_COEF {table.shape[1]}  /* varying coefficients per design */
+static const {R} k_grid[N_G] = {g.vec(sc.grid)};  /* their forces, increasing */
+static const {R} k_tab[N_G][N_COEF] = {{
+    {rows}}};
+
+/* the coefficients at one operating force */
+struct pfcdob_coef {{
+{chr(10).join(members)}
+}};
+
+/* p = the table interpolated linearly at v (held at its ends): between the forces
+ * grid[i] < v <= grid[i+1], w = (v - grid[i]) / (grid[i+1] - grid[i]) and each
+ * coefficient a + w (b - a), a and b its values there */
+static void pfcdob_coef_at(struct pfcdob_coef *p, {R} v)
+{{
+    const {R} *a = k_tab[0], *b = k_tab[0];
+    {R} w = {g.zero};
+    int lo = 0, hi = N_G - 1, mid;
+    if (v >= k_grid[N_G - 1]) {{
+        a = k_tab[N_G - 1];
+        b = a;
+    }} else if (v > k_grid[0]) {{
+        while (hi - lo > 1) {{
+            mid = (lo + hi) / 2;
+            if (k_grid[mid] < v) lo = mid;
+            else hi = mid;
+        }}
+        a = k_tab[lo];
+        b = k_tab[hi];
+        w = (v - k_grid[lo]) / (k_grid[hi] - k_grid[lo]);
+    }}
+{chr(10).join(assign)}
+}}"""
 
 
 def _render_source_top(g: _Gen, prov_block: str) -> str:
@@ -684,11 +878,12 @@ def _render_core(g: _Gen) -> str:
         dob_update = "        xn[i] += k_B[i] * d_hat;\n"
     else:
         model_input, dob_update = "u", ""
-    return f"""/* One good sample, given the setpoint term of the law and y(k). */
-static {R} pfcdob_core(struct pfcdob_state *s, {R} cterm, {R} y)
+    coef = "const struct pfcdob_coef *p, " if g.sched is not None else ""
+    return g.coefs(f"""/* One good sample, given the setpoint term of the law and y(k). */
+static {R} pfcdob_core(struct pfcdob_state *s, {coef}{R} cterm, {R} y)
 {{
 {chr(10).join(_core_declarations(g))}
-{_DOB_BLOCK if has_dob else ''}
+{"    (void)p;" + chr(10) if coef else ""}{_DOB_BLOCK if has_dob else ''}
     /* 2. PFC: u_pfc = eg . e + setpoint term + vx . x(k), e(k) = y(k) - yM(k-d); the
      *    terms that do not depend on x come first, to keep the chain x -> u -> x short */
     j = s->iym + 1;
@@ -726,7 +921,7 @@ static {R} pfcdob_core(struct pfcdob_state *s, {R} cterm, {R} y)
     return u;
 }}
 
-"""
+""")
 
 
 def _reset_lines(g: _Gen) -> list[str]:
@@ -755,24 +950,31 @@ def _reset_lines(g: _Gen) -> list[str]:
 def _render_entry_points(g: _Gen) -> str:
     """The public functions: the two steps (input checks), reset and init."""
     R = g.real
-    return f"""{R} pfcdob_step(struct pfcdob_state *s, {R} setpoint, {R} y)
+    decl, at, at_preview, p = "", "", "", ""
+    if g.sched is not None:
+        decl = "    struct pfcdob_coef cf;\n    const struct pfcdob_coef *p = &cf;\n"
+        v = "y" if g.sched.on_measurement else "setpoint"
+        at = f"    pfcdob_coef_at(&cf, {v});\n"
+        at_preview = f"    pfcdob_coef_at(&cf, {'y' if v == 'y' else 'preview[0]'});\n"
+        p = "p, "
+    text = f"""{R} pfcdob_step(struct pfcdob_state *s, {R} setpoint, {R} y)
 {{
-    if (!(is_finite_value(setpoint) && is_finite_value(y))) {{
+{decl}    if (!(is_finite_value(setpoint) && is_finite_value(y))) {{
         s->fault = 1;
         return s->u;
     }}
-    return pfcdob_core(s, k_k0 * setpoint, y);
+{at}    return pfcdob_core(s, {p}k_k0 * setpoint, y);
 }}
 
 {R} pfcdob_step_preview(struct pfcdob_state *s, const {R} *preview, int n, {R} y)
 {{
-    {R} c, cterm;
+{decl}    {R} c, cterm;
     int j, last;
     if (preview == 0 || n < 1 || !(is_finite_value(preview[0]) && is_finite_value(y))) {{
         s->fault = 1;
         return s->u;
     }}
-    last = n - 1;
+{at_preview}    last = n - 1;
     c = preview[PFCDOB_DELAY < last ? PFCDOB_DELAY : last];
     if (!is_finite_value(c)) {{
         s->fault = 1;
@@ -787,7 +989,7 @@ def _render_entry_points(g: _Gen) -> str:
         }}
         cterm += k_cg[j] * c;
     }}
-    return pfcdob_core(s, cterm, y);
+    return pfcdob_core(s, {p}cterm, y);
 }}
 
 void pfcdob_reset(struct pfcdob_state *s)
@@ -803,6 +1005,7 @@ void pfcdob_init(struct pfcdob_state *s)
     pfcdob_reset(s);
 }}
 """
+    return g.coefs(text)
 
 
 def _render_reset_at(g: _Gen) -> str:
@@ -823,16 +1026,36 @@ def _render_reset_at(g: _Gen) -> str:
     for (i = 0; i < N_F; ++i) s->dh[i] = d;
 """
     err = ("    for (i = 0; i < N_E; ++i) s->eh[i] = y0 - ym;\n" if g.law.window > 1 else "")
+    decl, at = "", ""
+    if g.sched is not None:  # the coefficients at y0, the rest constants from them
+        decl = "    struct pfcdob_coef cf;\n    const struct pfcdob_coef *p = &cf;\n"
+        at = "    pfcdob_coef_at(&cf, y0);\n    (void)p;\n"
+        one = g.lit(1.0)
+        law = g.law
+        for name in g.derived:
+            if name == "xss":  # first order: B / (1 - A)
+                decl += f"    {R} k_xss[1];\n"
+                at += f"    k_xss[0] = k_B[0] / ({one} - k_A[0][0]);\n"
+                continue
+            decl += f"    {R} k_{name};\n"
+            if name in ("Dsum", "Nsum"):
+                arr, n = ("D", len(g.dob[0])) if name == "Dsum" else ("N", len(g.dob[1]))
+                at += f"    k_{name} = {' + '.join(f'k_{arr}[{i}]' for i in range(n))};\n"
+            else:
+                num = " + ".join(f"k_fnum[{i}]" for i in range(len(g.dob[2])))
+                den = " + ".join(f"k_fden[{i}]" for i in range(len(g.dob[3])))
+                at += f"    k_Fdc = ({num}) / ({one} + {den});\n"
+        assert law.order == 1
     return f"""void pfcdob_reset_at(struct pfcdob_state *s, {R} u0, {R} y0)
 {{
-    {R} d = {g.zero}, um, ym;
+{decl}    {R} d = {g.zero}, um, ym;
 {f"    {R} res;" + chr(10) if g.has_dob else ""}    int i;
     pfcdob_reset(s);
     if ({" || ".join(checks)}) {{
         s->fault = 1;
         return;
     }}
-{dob}    um = u0 + d;
+{at}{dob}    um = u0 + d;
     ym = {g.zero};
     for (i = 0; i < N_X; ++i) {{
         s->x[i] = k_xss[i] * um;
