@@ -104,10 +104,6 @@ def test_what_does_not_schedule_says_so():
         pfcdob.PFCDOB(MAP, TS, 0.1, schedule="time")
     with pytest.raises(ValueError, match="first-order"):
         pfcdob.PFCDOB(MAP, TS, 0.1, error_degree=1)
-    from pfcdob.hw.c_export import render_c
-
-    with pytest.raises(ValueError, match="scheduled"):
-        render_c(ctl)
     assert copy.copy(ctl).model_map == MAP
 
 
@@ -156,3 +152,102 @@ def test_the_table_is_each_forces_own_design_with_this_controllers_limits():
         impl = ctl._impl
         for i, f in enumerate(impl.grid):
             np.testing.assert_array_equal(impl.table[i], ctl.at(f).kernel_vectors()[1])
+
+
+# -- design files holding a map -----------------------------------------------------------
+
+
+def test_a_design_file_holds_a_map_and_its_schedule(tmp_path):
+    """save_design / load_design round trip; the controller it builds is the scheduled one."""
+    from pfcdob.modelio import Design, ModelFileError, load_design, save_design
+
+    d = Design(MAP, tclrt=0.1, cutoff_hz=2.0, u_min=-0.41, u_max=0.18, schedule="measurement")
+    assert d.scheduled and "model map of 3 levels at 1, 2, 3 N" in d.describe()
+    save_design(tmp_path / "d.toml", d)
+    text = (tmp_path / "d.toml").read_text()
+    assert text.count("[[level]]") == 3 and "[model]" not in text
+    back = load_design(tmp_path / "d.toml")
+    assert back == d
+    ctl, ref = back.controller(), pfcdob.PFCDOB(MAP, TS, 0.1, schedule="measurement", **KW)
+    finger = pfcdob.BalloonFinger(seed=1)
+    np.testing.assert_array_equal(pfcdob.simulate(ctl, finger, pfcdob.Step(2.5), 2.0).u,
+                                  pfcdob.simulate(ref, finger, pfcdob.Step(2.5), 2.0).u)
+    # a single-model design has no schedule
+    plain = Design(A, cutoff_hz=2.0)
+    save_design(tmp_path / "p.toml", plain)
+    assert "schedule" not in (tmp_path / "p.toml").read_text()
+    for edit, message in (
+            (lambda s: s.replace('"measurement"', '"time"'), "design.schedule: must be"),
+            (lambda s: s.replace("[design]", "[model]\ntype = \"FOPDT\"\ngain = 1.0\n"
+                                 "time_constant = 1.0\ndelay = 0.0\n\n[design]"),
+             "either a .model. table or a map's"),
+            (lambda s: s.replace("force = 2.0", "force = 0.5"), "level: "),
+    ):
+        (tmp_path / "bad.toml").write_text(edit(text))
+        with pytest.raises(ModelFileError, match=message):
+            load_design(tmp_path / "bad.toml")
+    (tmp_path / "bad.toml").write_text((tmp_path / "p.toml").read_text().replace(
+        "[design]", '[design]\nschedule = "setpoint"'))
+    with pytest.raises(ModelFileError, match=r"design\.schedule: only with a model map"):
+        load_design(tmp_path / "bad.toml")
+
+
+def test_run_design_with_a_map_runs_the_scheduled_controller(tmp_path):
+    """``pfcdob run --design`` of a scheduled design: the map and its schedule, in the log."""
+    import json
+
+    from pfcdob.cli import main
+    from pfcdob.modelio import Design, save_design
+
+    save_design(tmp_path / "d.toml", Design(MAP, tclrt=0.1, cutoff_hz=2.0, u_min=-0.41,
+                                            u_max=0.18, rate_limit=4.0,
+                                            schedule="measurement"))
+    log = tmp_path / "run.csv"
+    assert main(["run", "--plant", "virtual", "--design", str(tmp_path / "d.toml"),
+                 "--duration", "1.5", "--log", str(log), "--no-status", "--quiet"]) == 0
+    lines = log.read_text().splitlines()
+    model = json.loads(next(ln for ln in lines if ln.startswith("# model: "))
+                       .removeprefix("# model: "))
+    assert model["schedule"] == "measurement" and model["map"]["forces"] == list(MAP.forces)
+    assert model["source"] == f"design file {tmp_path / 'd.toml'}"
+    report = json.loads(lines[-1].removeprefix("# report: "))
+    assert report["stop_reason"] == "completed" and report["verdict"]["ok"]
+    # the design's rate limit holds: 4 MPa/s is 0.008 MPa per sample
+    import csv
+
+    rows = [r for r in csv.DictReader(ln for ln in lines if not ln.startswith("#"))]
+    u = np.array([float(r["u"]) for r in rows if r["u"] not in ("", "nan")])
+    assert np.max(np.abs(np.diff(u))) <= 0.008 + 1e-12
+
+
+def test_analyze_freezes_a_scheduled_design_at_each_force(tmp_path, capsys):
+    """``pfcdob analyze --design`` of a map: the margins of ``ctl.at(force)`` at each force."""
+    import json
+
+    from pfcdob.analysis import loop
+    from pfcdob.cli import main
+    from pfcdob.modelio import Design, save_design
+
+    save_design(tmp_path / "d.toml", Design(MAP, tclrt=0.1, cutoff_hz=2.0))
+    out = tmp_path / "a"
+    assert main(["analyze", "--design", str(tmp_path / "d.toml"), "--force", "1,2.5",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "analysis.json").read_text())
+    assert summary["design"]["model"]["forces"] == list(MAP.forces)
+    assert "frozen" in summary["design"]["scheduled"]
+    finger = pfcdob.BalloonFinger(seed=0)
+    for f in (1.0, 2.5):
+        want = loop(pfcdob.PFCDOB(MAP, TS, 0.1, cutoff_hz=2.0).at(f), finger.linearize(f))
+        got = summary["designs"]["pfc_dob"][f"{f:g}"]
+        assert got["phase_margin_deg"] == pytest.approx(want.phase_margin_deg, rel=1e-9)
+    assert "Model map of 3 levels" in (out / "analysis.html").read_text()
+
+
+def test_the_studio_refuses_a_scheduled_design_in_one_line(tmp_path, capsys):
+    from pfcdob.cli import main
+    from pfcdob.modelio import Design, save_design
+
+    save_design(tmp_path / "d.toml", Design(MAP, cutoff_hz=2.0))
+    assert main(["studio", "--design", str(tmp_path / "d.toml"), "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "scheduled over a model map" in err and err.count("\n") == 1
