@@ -26,7 +26,7 @@ PUBLIC = {
     "step_test",
 }
 PUBLIC_ADDED = {"Controller", "Plant", "PAPER_CUTOFF_HZ", "TuneResult", "tune", "ModelMap",
-                "identify_staircase", "staircase_test"}
+                "identify_staircase", "staircase_test", "InputLinearized"}
 
 
 def _modules() -> list[str]:

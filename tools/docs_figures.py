@@ -282,10 +282,26 @@ def embedded_sizes() -> str:
             flash = f"{sz['text']} B" + ("" if single else
                                          " + about 2 KB of libgcc's software double")
             rows.append(f"| {label} | {flash} | {sz['state']} B | {sz['stack']} B |")
+        mm, levels = _finger_map()
+        for single in (True, False):
+            ctl = PFCDOB(mm, 0.002, 0.1, cutoff_hz=60.0 / (2.0 * math.pi), u_min=f.u_min,
+                         u_max=f.u_max)
+            out = Path(d) / f"sched{int(single)}"
+            ex = ce.render_c(ctl, single_precision=single, date="2026-01-01")
+            ce.write_export(ex, out)
+            sz = ce.target_size(out, out / "size")
+            table = ex.table_reals * (4 if single else 8)
+            flash = f"{sz['text']} B (the table {table} B)" + (
+                "" if single else " + libgcc's software double")
+            rows.append(f"| PFC+DOB scheduled over the {levels}-level map, "
+                        f"{'float' if single else 'double'} | {flash} | {sz['state']} B | "
+                        f"{sz['stack']} B |")
     return (f"Size on a Cortex-M4F (arm-none-eabi-gcc {version}, `-O2`, `arm-none-eabi-size`; "
             "the reproduction's design: "
             f"FOPDT with a {m.delay_samples(0.002)}-sample delay, DOB at 60 rad/s, input "
-            "limits; `python benchmarks/bench_c.py` prints the same):\n\n"
+            "limits; `python benchmarks/bench_c.py` prints the same; the scheduled rows: "
+            "the map of the nominal finger's staircase, `pfcdob identify --virtual "
+            "--staircase 0.02,0.04,0.06,0.08`, its table of designs 32 per interval):\n\n"
             "| export | flash (code + constants) | RAM (`struct pfcdob_state`) | stack of the "
             "step |\n|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
@@ -344,6 +360,85 @@ def small_signal_gain() -> str:
             + "\n".join(rows) + "\n")
 
 
+@functools.cache
+def _finger_map():
+    """The nominal finger's staircase map (as identify --staircase, and reproduce, get it)."""
+    from pfcdob.paper.config import ExperimentConfig
+    from pfcdob.paper.experiments import STAIRCASE_HOLD, STAIRCASE_LEVELS
+    from pfcdob.staircase import identify_staircase, staircase_test
+
+    d = staircase_test(ExperimentConfig().make_plant(), STAIRCASE_LEVELS, hold=STAIRCASE_HOLD)
+    mm = identify_staircase(d.t, d.u, d.y).model_map()
+    return mm, len(mm.forces)
+
+
+def _finger_curve():
+    """The nominal finger's static characteristic from its ramp (aligned by T + L)."""
+    from pfcdob.models import FOPDT
+    from pfcdob.paper.config import ExperimentConfig
+    from pfcdob.staircase import static_map, static_map_test
+    from pfcdob.sweep import nominal_model
+
+    cfg = ExperimentConfig()
+    model = FOPDT(*nominal_model(cfg.ts))
+    nominal = cfg.make_plant()
+    d = static_map_test(nominal, 0.98 * nominal.u_max)
+    sm = static_map(d.t, d.u, d.y, lag=model.time_constant + model.delay)
+    return cfg, model, sm
+
+
+def input_linearization() -> str:
+    """docs/identification.md: PFC(+DOB) behind the inverse static curve, beside the plain,
+    on the experiment plant, the nominal finger and the finger made a Hammerstein plant."""
+    import dataclasses
+
+    from pfcdob import metrics
+    from pfcdob.finger import BalloonFinger
+    from pfcdob.linearization import InputLinearized
+    from pfcdob.loop import simulate
+    from pfcdob.paper.experiments import _plan
+    from pfcdob.pfc_dob import PFCDOB
+    from pfcdob.staircase import static_map, static_map_test
+
+    cfg, model, sm = _finger_curve()
+    plan = _plan(cfg)
+    T = model.time_constant
+    hammer = dataclasses.replace(cfg.nominal_params(), creep_fraction=0.0, tau_bal_lo=T,
+                                 tau_bal_hi=T)
+    rows = []
+    for where, plant, curve in (
+            ("experiment plant", cfg.make_experiment_plant(), sm),
+            ("nominal finger", cfg.make_plant(), sm),
+            (f"finger without creep, tau_bal = {T:.3g} s", BalloonFinger(hammer, seed=cfg.seed),
+             None)):
+        if curve is None:  # its own ramp
+            d = static_map_test(plant, 0.98 * plant.u_max)
+            curve = static_map(d.t, d.u, d.y, lag=model.time_constant + model.delay)
+        u, f = curve.characteristic()
+        lim = dict(u_min=plant.u_min, u_max=plant.u_max)
+        for dob in (False, True):
+            kw = dict(cutoff_hz=cfg.cutoff_hz) if dob else {}
+            name = "PFC+DOB" if dob else "PFC"
+            for label, ctl in (
+                    ("one FOPDT", PFCDOB(model, cfg.ts, cfg.tclrt, dob=dob, **lim, **kw)),
+                    ("inverse curve", InputLinearized.design(
+                        u, f, model, cfg.ts, cfg.tclrt, dob=dob, **lim, **kw))):
+                settle, over, sin = [], [], None
+                for exp, ref, duration in plan:
+                    r = simulate(ctl, plant, ref, duration, preview=cfg.preview_for(exp))
+                    if exp == "sinusoid":
+                        sin = metrics.tracking_metrics(r.t, r.r, r.y,
+                                                       skip=1.0 / cfg.sinusoid_frequency)
+                        continue
+                    m = metrics.step_metrics(r.t, r.r, r.y)
+                    settle.append(f"{m['settling_time']:.2f}")
+                    over.append(f"{m['overshoot_pct']:.1f}")
+                rows.append(f"| {where} | {name} | {label} | {' / '.join(settle)} s | "
+                            f"{' / '.join(over)} % | {sin['max_error']:.3f} N |")
+    return ("| plant | controller | model | settling 1 / 2 / 3 N | overshoot 1 / 2 / 3 N | "
+            "sinusoid max error |\n|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+
+
 def margins_worked() -> str:
     """docs/algorithms.md §4.4: the loop margins at 2 N on the finger's small-signal model."""
     from pfcdob.analysis import loop
@@ -373,6 +468,7 @@ def margins_worked() -> str:
 GENERATORS: dict[str, Callable[[], str]] = {
     "margins_worked": margins_worked,
     "small_signal_gain": small_signal_gain,
+    "input_linearization": input_linearization,
     "analysis_margins": analysis_margins,
     "embedded_sizes": embedded_sizes,
     "finger_o3": finger_o3,

@@ -55,6 +55,7 @@ _SOURCES = {
     "dob_robustness": "pfcdob.dob",
     "q_filter": "pfcdob.dob",
     "BalloonFinger": "pfcdob.finger",
+    "InputLinearized": "pfcdob.linearization",
     "FingerParams": "pfcdob.finger",
     "Pacer": "pfcdob.hw.runner",
     "RunConfig": "pfcdob.hw.runner",
@@ -98,6 +99,7 @@ __all__ = [
     "DisturbanceObserver",
     "FingerParams",
     "FitResult",
+    "InputLinearized",
     "LTIPlant",
     "ModelMap",
     "PFCGains",
@@ -151,6 +153,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the eager imports
     from pfcdob.finger import BalloonFinger, FingerParams
     from pfcdob.hw.runner import Pacer, RunConfig, RunResult, run_realtime
     from pfcdob.identify import FitResult, StepTestData, fit_fopdt, identify_fopdt, step_test
+    from pfcdob.linearization import InputLinearized
     from pfcdob.loop import ClosedLoopResult, Sinusoid, Step, simulate
     from pfcdob.models import FOPDT, DiscreteModel, ModelMap, discretize
     from pfcdob.pfc import PFC, PFCGains, default_coincidence_points

@@ -370,6 +370,19 @@ class StaticMap:
         """``force_down - force_up`` per bin."""
         return self.force_down - self.force_up
 
+    def characteristic(self) -> tuple[np.ndarray, np.ndarray]:
+        """The curve between the branches: ``(u, force)`` per bin, for input linearisation.
+
+        The mean of the force going up and coming down (the one branch where
+        the other has no sample; bins with neither are left out). See
+        :class:`pfcdob.InputLinearized`.
+        """
+        f = np.where(np.isnan(self.force_up), self.force_down,
+                     np.where(np.isnan(self.force_down), self.force_up,
+                              0.5 * (self.force_up + self.force_down)))
+        keep = np.isfinite(f)
+        return self.u[keep].copy(), f[keep]
+
     def to_dict(self) -> dict[str, Any]:
         """``{"u", "force_up", "force_down", "hysteresis", "max_hysteresis", "lag"}``."""
         def js(a: np.ndarray) -> list[float | None]:
