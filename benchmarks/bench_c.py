@@ -10,6 +10,8 @@ alternated batch by batch so that both see the same machine load. Prints ns
 per step (medians), the ratio, the flop count of the step and, when arm-none-eabi-gcc is
 installed, the controller's flash/RAM/stack on a Cortex-M4F.
 
+The controller scheduled over the finger's staircase map is timed the same way.
+
     python benchmarks/bench_c.py [--repeats 15] [--steps 1000000] [--calls 20000]
 """
 
@@ -37,9 +39,19 @@ def model() -> pfcdob.FOPDT:
     return pfcdob.FOPDT(*nominal_model(TS)).rounded(TS)
 
 
-def design(dob: bool = True) -> pfcdob.PFCDOB:
+def finger_map() -> pfcdob.ModelMap:
+    """The map of the nominal finger's staircase (as ``identify --staircase`` gets it)."""
+    from pfcdob.paper.config import ExperimentConfig
+    from pfcdob.paper.experiments import STAIRCASE_HOLD, STAIRCASE_LEVELS
+
+    d = pfcdob.staircase_test(ExperimentConfig().make_plant(), STAIRCASE_LEVELS,
+                              hold=STAIRCASE_HOLD)
+    return pfcdob.identify_staircase(d.t, d.u, d.y).model_map()
+
+
+def design(dob: bool = True, scheduled: bool = False) -> pfcdob.PFCDOB:
     f = pfcdob.BalloonFinger()
-    return pfcdob.PFCDOB(model(), TS, 0.1,
+    return pfcdob.PFCDOB(finger_map() if scheduled else model(), TS, 0.1,
                          cutoff_hz=60.0 / (2.0 * math.pi), dob=dob, u_min=f.u_min,
                          u_max=f.u_max)
 
@@ -78,8 +90,9 @@ def main() -> None:
     ys_list = [0.5 + 0.001 * (i % 97) for i in range(args.calls)]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for label, dob in (("PFC+DOB", True), ("PFC", False)):
-            ctl = design(dob)
+        for label, dob, sched in (("PFC+DOB", True, False), ("PFC", False, False),
+                                  ("PFC+DOB scheduled", True, True)):
+            ctl = design(dob, sched)
             for single in (False, True):
                 real = "float" if single else "double"
                 out = Path(tmp) / f"{label}-{real}"
@@ -91,19 +104,20 @@ def main() -> None:
         m = model()
         print(f"design: FOPDT K={m.gain:.4g}, T={m.time_constant:.4g} s, L={m.delay:.4g} s "
               f"({m.delay_samples(TS)} samples); T_CLRT 0.1 s; DOB 60 rad/s; finger input "
-              "limits")
-        print(f"{'controller':22s} {'C ns/step':>10s} {'PFCDOB.step ns':>15s} {'x cheaper':>10s} "
+              "limits; scheduled: over the nominal finger's staircase map, on the setpoint "
+              "(1 N: inside the table, a search and an interpolation every step)")
+        print(f"{'controller':28s} {'C ns/step':>10s} {'PFCDOB.step ns':>15s} {'x cheaper':>10s} "
               f"{'flops':>6s} {'Gflop/s':>8s}")
         for name, c, py, flops, _ in rows:
-            print(f"{name:22s} {c * 1e9:10.2f} {py * 1e9:15.1f} {py / c:10.0f} {flops:6d} "
+            print(f"{name:28s} {c * 1e9:10.2f} {py * 1e9:15.1f} {py / c:10.0f} {flops:6d} "
                   f"{flops / c * 1e-9:8.2f}")
         try:
             print("\nCortex-M4F (arm-none-eabi-gcc -O2, -mfpu=fpv4-sp-d16 -mfloat-abi=hard), "
                   "bytes:")
-            print(f"{'controller':22s} {'flash':>6s} {'state':>6s} {'stack':>6s}")
+            print(f"{'controller':28s} {'flash':>6s} {'state':>6s} {'stack':>6s}")
             for name, *_, out in rows:
                 s = ce.target_size(out, Path(tmp) / "size" / out.name)
-                print(f"{name:22s} {s['text'] + s['data']:6d} {s['state']:6d} {s['stack']:6d}")
+                print(f"{name:28s} {s['text'] + s['data']:6d} {s['state']:6d} {s['stack']:6d}")
             print("(double on the M4F is software floating point: add libgcc's double "
                   "routines, about 2 KB, to its flash)")
         except FileNotFoundError as exc:

@@ -61,7 +61,7 @@ class InputLinearized:
     >>> lin = InputLinearized.design([0.0, 0.1, 0.2], [0.0, 5.0, 6.0],
     ...                              pfcdob.FOPDT(50.0, 0.4, 0.06), ts=0.002, tclrt=0.1,
     ...                              u_min=0.0, u_max=0.2)
-    >>> lin.input_for(5.5)
+    >>> round(lin.input_for(5.5), 12)
     0.15
     """
 

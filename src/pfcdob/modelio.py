@@ -634,7 +634,7 @@ def load_model_map(path: str | Path) -> Any:
         head = None
     if head == FORMAT:
         return ModelMap.flat(load_model(p))
-    doc = _read_toml(p, "model map", MAP_FORMAT, MAP_VERSION)
+    doc = _read_toml(p, "model or model map", MAP_FORMAT, MAP_VERSION)
     unknown = sorted(set(doc) - {"format", "version", "level", "source"})
     if unknown:
         raise ModelFileError(f"{unknown[0]}: unknown field (a map file has format, version, "
