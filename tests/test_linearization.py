@@ -96,7 +96,7 @@ def test_a_bumpless_start_through_the_curve():
     assert lin.d_hat == pytest.approx(4.3 - lin.v, abs=1e-9)
     assert lin.step(4.3, 4.3) == pytest.approx(0.08, abs=1e-12)
     lin.reset()
-    assert lin.u == 0.0 and lin.d_hat == 0.0
+    assert lin.u == 0.0 and lin.d_hat == pytest.approx(-lin.force_at(0.0), abs=1e-12)
     with pytest.raises(ValueError, match="beyond the limits"):
         lin.reset(u0=0.5)
 
@@ -140,7 +140,7 @@ def _docs_table() -> dict[tuple[str, str, str], dict[str, list[float]]]:
     text = (Path(__file__).resolve().parents[1] / "docs" / "identification.md").read_text()
     block = text.split("<!-- figures:input_linearization -->")[1].split("<!-- /figures")[0]
     rows = {}
-    for line in block.strip().splitlines()[2:]:
+    for line in [ln for ln in block.strip().splitlines() if ln.startswith("|")][2:]:
         cells = [c.strip() for c in line.strip("|").split("|")]
         nums = [[float(v) for v in c.rstrip(" s%N").split(" / ")] for c in cells[3:]]
         rows[tuple(cells[:3])] = {"settle": nums[0], "over": nums[1], "sin": nums[2]}
@@ -164,3 +164,13 @@ def test_what_the_docs_say_of_the_measured_table():
         assert max(inv["settle"]) <= 0.4
         assert all(a <= b for a, b in zip(inv["over"], one["over"], strict=True))
         assert max(inv["over"]) < max(one["over"])
+
+
+def test_reset_is_the_rest_at_zero_even_off_the_origin():
+    """A curve that does not pass through (0, 0): after reset(), step(0, 0) returns 0."""
+    u = np.array([-0.1, 0.0, 0.1, 0.2])
+    f = np.array([-3.0, 0.4, 4.0, 6.0])
+    lin = InputLinearized.design(u, f, DYN, TS, 0.1, u_min=-0.1, u_max=0.2, cutoff_hz=3.0)
+    lin.reset()
+    assert lin.u == 0.0 and lin.v == pytest.approx(0.4)
+    assert lin.step(0.0, 0.0) == pytest.approx(0.0, abs=1e-12)

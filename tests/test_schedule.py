@@ -251,3 +251,19 @@ def test_the_studio_refuses_a_scheduled_design_in_one_line(tmp_path, capsys):
     assert main(["studio", "--design", str(tmp_path / "d.toml"), "--port", "0"]) == 2
     err = capsys.readouterr().err
     assert "scheduled over a model map" in err and err.count("\n") == 1
+
+
+def test_run_refuses_schedule_with_design_and_a_single_model_design_reads_back_equal(
+        tmp_path, capsys):
+    from pfcdob.cli import main
+    from pfcdob.modelio import Design, load_design, save_design
+
+    save_design(tmp_path / "d.toml", Design(MAP, cutoff_hz=2.0))
+    assert main(["run", "--design", str(tmp_path / "d.toml"), "--schedule", "measurement",
+                 "--duration", "0.2", "--log", str(tmp_path / "r.csv"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--schedule: not with --design" in err and err.count("\n") == 1
+    assert not (tmp_path / "r.csv").exists()
+    one = Design(A, cutoff_hz=2.0, schedule="measurement")  # nothing to schedule
+    save_design(tmp_path / "one.toml", one)
+    assert load_design(tmp_path / "one.toml") == one and one.schedule == "setpoint"

@@ -435,8 +435,17 @@ def input_linearization() -> str:
                     over.append(f"{m['overshoot_pct']:.1f}")
                 rows.append(f"| {where} | {name} | {label} | {' / '.join(settle)} s | "
                             f"{' / '.join(over)} % | {sin['max_error']:.3f} N |")
+    fp = cfg.nominal_params()
+    p0 = fp.p0  # u = p0 - p: u = 0 is zero force, u_max the largest pressure drop
+    nominal = cfg.make_plant()
+    tau0, tau1 = fp.tau_balloon(p0), fp.tau_balloon(p0 - nominal.u_max)
     return ("| plant | controller | model | settling 1 / 2 / 3 N | overshoot 1 / 2 / 3 N | "
-            "sinusoid max error |\n|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+            "sinusoid max error |\n|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
+            f"The nominal finger's balloon time constant (`FingerParams.tau_balloon`) is "
+            f"{tau0:.3f} s at zero force (u = 0) and {tau1:.3f} s at u_max; "
+            f"{100 * fp.creep_fraction:.1f} % of its force creeps with a {fp.tau_creep:g} s "
+            "time constant. The last rows' finger has no creep and the model's time constant "
+            "at every pressure; its rows use the curve of its own ramp.\n")
 
 
 def margins_worked() -> str:

@@ -95,7 +95,10 @@ class InputLinearized:
             Sample time and T_CLRT (s).
         u_min, u_max : float
             The plant-input limits (MPa), mapped through the curve to the
-            controller's limits.
+            controller's limits. Beyond the curve's points the limit is
+            carried along the end slope: below the contact (the finger's
+            vacuum side) that is a force the plant cannot produce, which lets
+            the controller release as hard as the plain design does.
         **kwargs
             Passed to :class:`pfcdob.PFCDOB` (``cutoff_hz``, ``dob``, ...);
             not ``u_min``/``u_max``/``rate_limit`` (the rate of a pressure is not a
@@ -170,11 +173,17 @@ class InputLinearized:
             The input the plant has been held at; the controller starts at the
             static force ``force_at(u0)``.
         y0 : float, optional
-            The measurement there (default that static force).
+            The measurement there (default that static force). ``reset()`` is
+            the rest at ``u = 0`` with ``y = 0``: ``step(0, 0)`` then returns
+            0 even where the curve does not pass through the origin.
         """
-        if u0 == 0.0 and y0 is None:
-            self.controller.reset()
-            self.u, self.v = 0.0, 0.0
+        if u0 == 0.0 and y0 is None:  # at rest: u = 0, y = 0, whatever the curve gives at 0
+            v0 = self.force_at(0.0)
+            if self.u_min <= 0.0 <= self.u_max:
+                self.controller.reset(u0=v0, y0=0.0)
+            else:
+                self.controller.reset()
+            self.u, self.v = 0.0, v0
             return
         u0 = check_finite("u0", u0)
         if not self.u_min <= u0 <= self.u_max:

@@ -365,6 +365,8 @@ class Design:
         if self.schedule not in ("setpoint", "measurement"):
             raise ValueError("schedule must be 'setpoint' or 'measurement', got "
                              f"{self.schedule!r}")
+        if not isinstance(self.model, ModelMap):  # nothing to schedule: the default, so that
+            object.__setattr__(self, "schedule", "setpoint")  # a saved design reads back equal
         for name in ("ts", "tclrt", "cutoff_hz"):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
         if not isinstance(self.dob, bool):

@@ -47,9 +47,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=None,
                    help="FOPDT model file (TOML, pfcdob.modelio), or a model map file "
                    "(identify --staircase --save): the controller is then scheduled over it")
-    p.add_argument("--schedule", choices=("setpoint", "measurement"), default="setpoint",
-                   help="with a model map: the operating force is the setpoint (default) or "
-                   "the measurement")
+    p.add_argument("--schedule", choices=("setpoint", "measurement"), default=None,
+                   help="with a model map (--model): the operating force is the setpoint "
+                   "(default) or the measurement")
     p.add_argument("--design", default=None, metavar="FILE.toml",
                    help="design file (pfcdob tune, export-c --save-design): model, T_CLRT, "
                    "cutoff and limits instead of identifying")
@@ -289,7 +289,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say: Any) -> int:
+    if args.design is not None and args.schedule is not None:
+        raise CLIError("--schedule: not with --design (the design file holds its schedule)")
     _apply_design(args)
+    if args.schedule is None:
+        args.schedule = "setpoint"
     control = _control_channel(args)
     try:
         return _run_with(args, reference, log, faults, say, control)

@@ -589,6 +589,14 @@ def _sched_macro(g: _Gen) -> str:
             f"({on}) */\n")
 
 
+def _hold_note(g: _Gen) -> str:
+    """What the bumpless start promises of a scheduled controller between its designs."""
+    if g.sched is None:
+        return ""
+    return ("\n * (between two designs of the table to about 1e-5 of u0: the interpolated "
+            "coefficients\n * keep the rest only to second order in the table's step)")
+
+
 def _render_header(g: _Gen, prov_block: str, state_lines: Sequence[str]) -> str:
     """``pfcdob_ctl.h``: the usage comment, the macros, the state and the prototypes."""
     R, law = g.real, g.law
@@ -639,8 +647,8 @@ void pfcdob_init(struct pfcdob_state *s);
 void pfcdob_reset(struct pfcdob_state *s);
 
 /* Start at a steady operating point (bumpless): the plant held at input u0 with
- * measurement y0. pfcdob_step(&s, y0, y0) then returns u0. A non-finite u0 or y0,
- * or u0 beyond the limits, resets to rest and sets s.fault = 1. */
+ * measurement y0. pfcdob_step(&s, y0, y0) then returns u0{_hold_note(g)}. A non-finite u0
+ * or y0, or u0 beyond the limits, resets to rest and sets s.fault = 1. */
 void pfcdob_reset_at(struct pfcdob_state *s, {R} u0, {R} y0);
 
 #ifdef __cplusplus
