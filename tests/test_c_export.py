@@ -106,10 +106,11 @@ def replay(ctl, sp, ys, preview=None) -> dict[str, np.ndarray]:
     return {"u": u, "d_hat": dh, "prediction": pred}
 
 
-def finger_loop(h: ce.HostController) -> dict[str, np.ndarray]:
-    """10 s closed loop: the C controller (through ctypes) drives the virtual finger."""
+def finger_loop(h: ce.HostController, r: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """10 s closed loop: the C controller (through ctypes) drives the virtual finger
+    (setpoints ``r``, default :func:`setpoints`), with the bad samples."""
     finger = pfcdob.BalloonFinger(seed=0)
-    r = setpoints()
+    r = setpoints() if r is None else r
     sp, ys, u, dh, pred, fault = (np.empty(N) for _ in range(6))
     h.reset()
     y = finger.output
@@ -703,22 +704,6 @@ def sweep_setpoints(n: int = N) -> np.ndarray:
                      0.5)
 
 
-def finger_loop_scheduled(h: ce.HostController) -> dict[str, np.ndarray]:
-    finger = pfcdob.BalloonFinger(seed=0)
-    r = sweep_setpoints()
-    sp, ys, u, dh, pred, fault = (np.empty(N) for _ in range(6))
-    h.reset()
-    y = finger.output
-    for k in range(N):
-        spk = BAD_SP.get(k, r[k])
-        yk = BAD_Y.get(k, y)
-        u[k] = h.step(spk, yk)
-        sp[k], ys[k], dh[k], pred[k], fault[k] = spk, yk, h.d_hat, h.prediction, h.fault
-        h.clear_fault()
-        y = finger.step(u[k])
-    return {"sp": sp, "y": ys, "u": u, "d_hat": dh, "prediction": pred, "fault": fault}
-
-
 @pytest.fixture(scope="module")
 def sched_loops(tmp_path_factory):
     """Both schedules and precisions in closed loop on the finger, and PFCDOB on the data."""
@@ -731,7 +716,7 @@ def sched_loops(tmp_path_factory):
             ctl = scheduled_design(schedule)
             name = f"{schedule}-{'float' if single else 'double'}"
             h = build(ctl, tmp, name, single)
-            c = finger_loop_scheduled(h)
+            c = finger_loop(h, sweep_setpoints())
             out[(schedule, single)] = {"c": c, "py": replay(ctl, c["sp"], c["y"]),
                                        "dir": tmp / name, "ctl": ctl}
     return out
