@@ -23,6 +23,7 @@ import pfcdob
 from pfcdob.cli import main
 from pfcdob.hw import c_export as ce
 from pfcdob.modelio import Design, save_design, save_model
+from _rounding import controller_bounds, integrator_bound
 
 TS = 0.002
 TCLRT = 0.1
@@ -72,10 +73,15 @@ def setpoints(n: int = N) -> np.ndarray:
     return np.select([t < 0.2, t < 3.0, t < 6.0], [0.0, 1.0, 5.0], 0.5)
 
 
-def build(ctl, tmp: Path, name: str, single: bool = False) -> ce.HostController:
+#: the host builds the C tests run: the default, unoptimised, and this CPU's instructions
+OPT_FLAGS = {"-O2": (), "-O0": ("-O0",), "-O2-native": ("-march=native",)}
+
+
+def build(ctl, tmp: Path, name: str, single: bool = False,
+          flags: tuple[str, ...] = ()) -> ce.HostController:
     out = tmp / name
     ce.export_c(ctl, out, single_precision=single, date="2026-01-01")
-    lib = ce.build_host_library(out)
+    lib = ce.build_host_library(out, extra_flags=flags)
     return ce.HostController(lib, ts=ctl.ts, delay_samples=ctl.delay_samples,
                              preview_horizon=ctl.preview_horizon)
 
@@ -137,8 +143,28 @@ def loops(tmp_path_factory):
         c = finger_loop(h)
         py = replay(ctl, c["sp"], c["y"])
         out[single] = {"c": c, "py": py, "dir": tmp / ("float" if single else "double"),
-                       "ctl": ctl}
+                       "ctl": ctl, "bounds": None if single else bounds_of(ctl, c, py)}
     return out
+
+
+def assert_within_rounding(c: dict, py: dict, bounds: dict, keys=("u", "d_hat", "prediction")):
+    """``|C - Python| <= bound`` sample by sample, the bound from tests/_rounding.py.
+
+    The bound is the worst case (every rounding the same way, kept by the integrator);
+    it is also checked to be small: below what any design error does (a wrong gain, tap
+    or ring index moves u by 1e-3 MPa or more on these runs, the float export's rounded
+    constants by 1e-5), so the comparison still means "the same computation"."""
+    for key in keys:
+        err = np.abs(np.asarray(c[key], dtype=float) - np.asarray(py[key], dtype=float))
+        b = bounds[key]
+        assert b.max() <= 1e-4 * max(1.0, float(np.max(np.abs(py[key])))), (key, b.max())
+        worst = int(np.argmax(err - b))
+        assert np.all(err <= b), (f"{key}: |C - Python| = {err[worst]:.3g} > its rounding "
+                                  f"bound {b[worst]:.3g} at sample {worst}")
+
+
+def bounds_of(ctl, c: dict, py: dict) -> dict:
+    return controller_bounds(ctl, c["sp"], c["y"], py["u"], py["d_hat"])
 
 
 # -- the generated text -------------------------------------------------------------------
@@ -290,13 +316,25 @@ def test_loop_premises(loops):
 
 def test_double_matches_pfcdob_step_sample_by_sample(loops):
     c, py = loops[False]["c"], loops[False]["py"]
-    for key in ("u", "d_hat", "prediction"):
-        scale = np.max(np.abs(py[key]))
-        np.testing.assert_allclose(c[key], py[key], rtol=1e-12, atol=1e-12 * scale,
-                                   err_msg=key)
+    assert_within_rounding(c, py, loops[False]["bounds"])
+
+
+@needs_cc
+@pytest.mark.parametrize("opt", list(OPT_FLAGS))
+@pytest.mark.parametrize("dob", [True, False], ids=["pfc_dob", "pfc"])
+def test_double_matches_at_every_optimisation(tmp_path, opt, dob):
+    """-O0, -O2 and -O2 -march=native (FMA where the CPU has it: contraction is off)."""
+    ctl = finger_design(dob=dob)
+    c = finger_loop(build(ctl, tmp_path, "o", flags=OPT_FLAGS[opt]))
+    py = replay(ctl, c["sp"], c["y"])
+    assert_within_rounding(c, py, bounds_of(ctl, c, py))
 
 
 def test_float_matches_pfcdob_step_to_1e_4(loops):
+    # not a rounding claim but the export's specification: single precision rounds the
+    # design's constants themselves (6e-8 relative), so the float controller is a slightly
+    # other controller; 1e-4 MPa is 0.02 % of the finger's 0.6 MPa input range, below a
+    # regulator's resolution
     c, py = loops[True]["c"], loops[True]["py"]
     err = np.max(np.abs(c["u"] - py["u"]))
     assert err <= 1e-4, err
@@ -332,7 +370,8 @@ def test_general_model_with_preview_matches(tmp_path):
             pv.append(window)
             y = plant.step(uk)
         py = replay(ctl, ref[:n], ys, pv)
-        np.testing.assert_allclose(us, py["u"], rtol=1e-12, atol=1e-12 * 0.2)
+        b = integrator_bound(ctl, max(np.max(np.abs(ys)), 3.0), n)
+        assert_within_rounding({"u": us}, py, {"u": b}, keys=("u",))
         assert np.sum(np.asarray(us) == 0.15) > 10  # saturated
 
 
@@ -360,8 +399,11 @@ def test_reset_at_matches_the_python_bumpless_start(tmp_path):
             ctl.reset(u0=0.05, y0=2.0)
             got = [h.step(2.0, y) for y in ys]
             want = [ctl.step(2.0, y) for y in ys]
-            # float: 1e-3 of the input range after 400 samples of a 2nd-order model
-            np.testing.assert_allclose(got, want, atol=3e-4 if single else 1e-12)
+            if single:  # the float export's specification (see the float loop test)
+                np.testing.assert_allclose(got, want, atol=3e-4)
+            else:
+                b = integrator_bound(ctl, max(np.max(np.abs(ys)), 2.0), len(ys))
+                assert_within_rounding({"u": got}, {"u": want}, {"u": b}, keys=("u",))
             for bad in ((math.nan, 2.0), (0.05, math.inf), (0.5, 2.0)):  # 0.5 > u_max
                 h.clear_fault()
                 h.reset(*bad)
@@ -375,8 +417,12 @@ def test_unlimited_design_matches(tmp_path):
     plant = pfcdob.LTIPlant(pfcdob.FOPDT(45.0, 0.5, 0.044), TS, disturbance=0.01)
     res = pfcdob.simulate(h, plant, pfcdob.Step(2.0, t0=0.1), duration=4.0)
     ref = pfcdob.simulate(ctl, plant, pfcdob.Step(2.0, t0=0.1), duration=4.0)
-    np.testing.assert_allclose(res.u, ref.u, rtol=1e-12, atol=1e-12 * np.max(np.abs(ref.u)))
-    np.testing.assert_allclose(res.d_hat, ref.d_hat, rtol=1e-12, atol=1e-14)
+    # the same plant: the C run's y equals the Python run's up to the u differences, which
+    # the plant's own gain carries; the bound is taken open loop on the recorded (r, y)
+    assert np.max(np.abs(res.y - ref.y)) <= 45.0 * np.max(np.abs(res.u - ref.u)) + 1e-15
+    b = controller_bounds(ctl, res.r, res.y, ref.u, ref.d_hat)
+    py = replay(ctl, res.r, res.y)
+    assert_within_rounding({"u": res.u, "d_hat": res.d_hat}, py, b, keys=("u", "d_hat"))
     assert abs(res.y[-1] - 2.0) < 1e-3
 
 
@@ -390,8 +436,9 @@ def test_short_delays_match(tmp_path, delay):
     plant = pfcdob.LTIPlant(pfcdob.FOPDT(12.0, 0.12, delay), TS, noise_std=0.01, seed=2,
                             disturbance=0.02)
     res = pfcdob.simulate(h, plant, pfcdob.Step(1.0), duration=2.0)
-    ref = pfcdob.simulate(ctl, plant, pfcdob.Step(1.0), duration=2.0)
-    np.testing.assert_allclose(res.u, ref.u, rtol=1e-12, atol=1e-12 * 0.5)
+    py = replay(ctl, res.r, res.y)  # the C run's own measurements
+    b = controller_bounds(ctl, res.r, res.y, py["u"], py["d_hat"])
+    assert_within_rounding({"u": res.u}, py, b, keys=("u",))
 
 
 @needs_cc
@@ -437,8 +484,14 @@ def test_host_demo_matches_simulate(tmp_path):
                             disturbance=lambda t: 0.01 if t >= 5.0 else 0.0)
     res = pfcdob.simulate(ctl, plant, pfcdob.Step(2.0, t0=0.5), duration=10.0)
     np.testing.assert_array_equal(data["r"], res.r)
-    np.testing.assert_allclose(data["y"], res.y, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(data["u"], res.u, rtol=1e-9, atol=1e-12)
+    # the C controller against Python on the C run's own measurements, to its rounding
+    # bound; the two closed loops then differ by what the plant (gain 45.6) makes of it
+    py = replay(ctl, data["r"], data["y"])
+    b = controller_bounds(ctl, data["r"], data["y"], py["u"], py["d_hat"])
+    assert_within_rounding({"u": data["u"]}, py, b, keys=("u",))
+    du = np.max(np.abs(data["u"] - res.u))
+    assert np.max(np.abs(data["y"] - res.y)) <= 46.0 * du + 1e-12 * np.max(np.abs(res.y))
+    assert du <= 10 * b["u"].max()  # the feedback through the plant adds little
     assert abs(data["y"][-1] - 2.0) < 1e-3  # the DOB removed the disturbance
 
 
@@ -532,8 +585,8 @@ def test_cortex_m4_under_qemu_matches(loops, tmp_path, single):
     if single:
         assert np.max(np.abs(u - py)) <= 1e-4
     else:  # soft-float double on the M4: IEEE, so the same as the host to rounding
-        np.testing.assert_allclose(u, py, rtol=1e-12, atol=1e-12 * np.max(np.abs(py)))
-    # the same C on two IEEE machines, no FMA contraction in C99 mode: identical
+        assert_within_rounding({"u": u}, loop["py"], loop["bounds"], keys=("u",))
+    # the same C on two IEEE machines, contraction off (-ffp-contract=off): identical
     np.testing.assert_array_equal(u, loop["c"]["u"])
 
 
@@ -717,8 +770,9 @@ def sched_loops(tmp_path_factory):
             name = f"{schedule}-{'float' if single else 'double'}"
             h = build(ctl, tmp, name, single)
             c = finger_loop(h, sweep_setpoints())
-            out[(schedule, single)] = {"c": c, "py": replay(ctl, c["sp"], c["y"]),
-                                       "dir": tmp / name, "ctl": ctl}
+            py = replay(ctl, c["sp"], c["y"])
+            out[(schedule, single)] = {"c": c, "py": py, "dir": tmp / name, "ctl": ctl,
+                                       "bounds": None if single else bounds_of(ctl, c, py)}
     return out
 
 
@@ -765,10 +819,7 @@ def test_scheduled_loop_premises(sched_loops, schedule):
 def test_scheduled_double_matches_pfcdob_step_sample_by_sample(sched_loops, schedule):
     loop = sched_loops[(schedule, False)]
     c, py = loop["c"], loop["py"]
-    for key in ("u", "d_hat", "prediction"):
-        scale = np.max(np.abs(py[key]))
-        np.testing.assert_allclose(c[key], py[key], rtol=1e-12, atol=1e-12 * scale,
-                                   err_msg=key)
+    assert_within_rounding(c, py, loop["bounds"])
     # and it is not the plain controller at the nominal model
     plain = replay(scheduled_design(schedule).at(2.0), c["sp"], c["y"])
     assert np.max(np.abs(plain["u"] - py["u"])) > 1e-3
@@ -802,12 +853,23 @@ def test_scheduled_reset_at_and_preview_match(tmp_path, schedule):
         ref = 2.3 + 0.8 * np.sin(2.0 * np.pi * 0.7 * t)
         plant = pfcdob.LTIPlant(pfcdob.FOPDT(50.0, 0.4, 0.068), TS, noise_std=0.005, seed=4)
         y, got, want = y0, [], []
+        seen = []
         for k in range(1500):
             window = ref[k:k + ctl.preview_horizon]
+            seen.append(y)
             got.append(h.step(ref[k], y, window))
             want.append(ctl.step(ref[k], y, window))
             y = plant.step(want[-1]) + y0
-        np.testing.assert_allclose(got, want, atol=1e-4 if single else 1e-12)
+        if single:  # the float export's specification (see the float loop test)
+            np.testing.assert_allclose(got, want, atol=1e-4)
+        else:  # reset(u0, y0) is the state after a long rest there: 3000 samples of it
+            n0 = 3000
+            ys_rec = np.concatenate([np.full(n0, y0), np.asarray(seen)])
+            H = ctl.preview_horizon
+            rs = np.concatenate([np.full(n0, y0), ref[H - 1:H - 1 + 1500]])
+            b = controller_bounds(ctl, rs, ys_rec, np.zeros(rs.size), np.zeros(rs.size),
+                                  preview=True)
+            assert_within_rounding({"u": got}, {"u": want}, {"u": b["u"][n0:]}, keys=("u",))
         for bad in ((math.nan, 2.0), (0.05, math.inf), (0.5, 2.0)):  # 0.5 > u_max
             h.clear_fault()
             h.reset(*bad)
@@ -841,7 +903,7 @@ def test_scheduled_cortex_m4_under_qemu_matches(sched_loops, tmp_path, single):
     if single:
         assert np.max(np.abs(u - py)) <= 1e-4
     else:
-        np.testing.assert_allclose(u, py, rtol=1e-12, atol=1e-12 * np.max(np.abs(py)))
+        assert_within_rounding({"u": u}, loop["py"], loop["bounds"], keys=("u",))
     np.testing.assert_array_equal(u, loop["c"]["u"])  # the same C on two IEEE machines
 
 

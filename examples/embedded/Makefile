@@ -3,7 +3,7 @@
 #   make CTL=ctl cortex-m  the bare Cortex-M4F skeleton for QEMU's mps2-an386: fw.elf
 CTL     ?= ctl
 CC      ?= cc
-CFLAGS  ?= -std=c99 -Wall -Wextra -Werror -pedantic -O2
+CFLAGS  ?= -std=c99 -Wall -Wextra -Werror -pedantic -O2 -ffp-contract=off
 ARM_CC  ?= arm-none-eabi-gcc
 M4FLAGS ?= -mcpu=cortex-m4 -mfpu=fpv4-sp-d16 -mfloat-abi=hard -mthumb
 OUT     ?= build

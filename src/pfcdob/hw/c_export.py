@@ -97,7 +97,10 @@ __all__ = [
 FILES = ("pfcdob_ctl.h", "pfcdob_ctl.c")
 
 #: the host compiler flags the export is checked with (tests, HostController)
-CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")
+#: host and target flags. ``-ffp-contract=off``: no fused multiply-adds, so the same source
+#: rounds the same on every IEEE machine (the Cortex-M4F under QEMU equals the host bit for
+#: bit); ISO C mode (``-std=c99``) implies it in GCC, the flag says it for every compiler
+CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-ffp-contract=off")
 
 #: arm-none-eabi-gcc flags for a Cortex-M4F (single-precision FPU, hard-float ABI)
 M4_FLAGS = ("-mcpu=cortex-m4", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-mthumb")
@@ -1190,7 +1193,7 @@ def _which_cc(cc: str | None) -> str:
 
 
 def build_host_library(ctl_dir: str | Path, build_dir: str | Path | None = None, *,
-                       cc: str | None = None) -> Path:
+                       cc: str | None = None, extra_flags: Sequence[str] = ()) -> Path:
     """Compile an export and a small ctypes harness into a shared library.
 
     Compiled with :data:`CFLAGS` (warnings are errors) plus ``-fPIC -shared``.
@@ -1203,6 +1206,8 @@ def build_host_library(ctl_dir: str | Path, build_dir: str | Path | None = None,
         Where to put the harness and the library (default ``ctl_dir``).
     cc : str, optional
         Compiler (default ``$CC`` or ``cc``).
+    extra_flags : sequence of str
+        Appended after :data:`CFLAGS` (e.g. ``("-O0",)`` or ``("-march=native",)``).
 
     Raises
     ------
@@ -1222,7 +1227,7 @@ def build_host_library(ctl_dir: str | Path, build_dir: str | Path | None = None,
     lib = build / "libpfcdob_ctl.so"
     # -Bsymbolic: the harness calls pfcdob_step directly, not through the PLT, as firmware does
     bind = ["-Wl,-Bsymbolic"] if sys.platform.startswith("linux") else []
-    cmd = [_which_cc(cc), *CFLAGS, "-fPIC", "-shared", *bind, f"-I{ctl_dir}", str(harness),
+    cmd = [_which_cc(cc), *CFLAGS, *extra_flags, "-fPIC", "-shared", *bind, f"-I{ctl_dir}", str(harness),
            str(ctl_dir / "pfcdob_ctl.c"), "-o", str(lib)]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
