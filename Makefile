@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= pfcdob-report
 
-.PHONY: demo test lint bench clean venv studio screenshots
+.PHONY: demo test test-quick lint bench clean venv studio screenshots
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -22,9 +22,14 @@ venv: $(VENV)/.installed
 demo: $(VENV)/.installed
 	MPLBACKEND=Agg $(BIN)/pfcdob reproduce --out $(OUT) --overwrite
 
+# the whole suite, in parallel on every core (pytest-xdist)
 test: $(VENV)/.installed
-	MPLBACKEND=Agg $(BIN)/python -m pytest -q
+	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n auto
 	$(BIN)/ruff check src tests benchmarks examples tools
+
+# for development: the suite less the tests marked slow
+test-quick: $(VENV)/.installed
+	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n auto -m "not slow"
 
 studio: $(VENV)/.installed
 	$(BIN)/pfcdob studio --open

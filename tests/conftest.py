@@ -1,3 +1,50 @@
 import matplotlib
 
 matplotlib.use("Agg")
+
+
+import subprocess
+import sys
+
+import pytest
+
+#: CPU-bound processes the load fixture starts: as many as the machine's cores, the
+#: "two CPU-bound processes beside it" of a busy 2-core lab PC
+LOAD_PROCESSES = 2
+
+
+def _start_load(n: int) -> list[subprocess.Popen]:
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"],
+                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+            for _ in range(n)]
+
+
+def _stop_load(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        p.kill()
+    for p in procs:
+        p.wait()
+
+
+@pytest.fixture
+def cpu_load():
+    """``LOAD_PROCESSES`` CPU-bound processes beside the test, stopped after it."""
+    procs = _start_load(LOAD_PROCESSES)
+    try:
+        yield procs
+    finally:
+        _stop_load(procs)
+
+
+@pytest.fixture(params=["idle", "loaded"])
+def machine_load(request):
+    """The test twice: as the machine is, and with :func:`cpu_load` beside it (real-time,
+    signal and timing-adjacent tests assert what holds on a busy PC too)."""
+    if request.param == "idle":
+        yield []
+        return
+    procs = _start_load(LOAD_PROCESSES)
+    try:
+        yield procs
+    finally:
+        _stop_load(procs)

@@ -371,7 +371,7 @@ def pty_board():
             pass
 
 
-def test_serial_backend_on_a_pty_matches_the_simulation(pty_board):
+def test_serial_backend_on_a_pty_matches_the_simulation(pty_board, machine_load):
     board, path = pty_board
     backend = SerialBackend(path)
     res = rt.run_realtime(controller(), backend, 2.0,
@@ -383,12 +383,19 @@ def test_serial_backend_on_a_pty_matches_the_simulation(pty_board):
     n_garbage = len(res.result) // 50
     assert ev["malformed"] >= n_garbage and ev["checksum"] >= n_garbage
     assert ev.get("oversized", 0) >= n_garbage and ev.get("reordered", 0) >= n_garbage
-    if not rep["faults"]:  # lock-step and no missed line: identical to the simulation
-        np.testing.assert_array_equal(res.result.y, sim.y)
-        np.testing.assert_array_equal(res.result.u, sim.u)
-    else:  # a loaded machine: a few held samples, still the same loop within the noise
-        assert sum(rep["faults"].values()) < 10
-        assert np.sqrt(np.nanmean((res.result.y - sim.y) ** 2)) < 0.05
+    # what the runner promises whatever the machine's load: every sample logged, every
+    # fault counted and flagged on its sample, a held sample holds the last command, and
+    # until the first fault the loop is the simulation itself (lock-step: one M per C)
+    fault = res.extra["fault"]
+    assert len(res.result.t) == len(fault) == 300
+    assert int(np.count_nonzero(fault != "")) == sum(rep["faults"].values())
+    held = np.flatnonzero(res.extra["action"] == "hold")
+    assert set(held) <= set(np.flatnonzero(fault != ""))
+    assert np.all(res.result.u[held] == res.result.u[np.maximum(held - 1, 0)])
+    assert np.all(np.isfinite(res.result.u))
+    first = int(np.flatnonzero(fault != "")[0]) if rep["faults"] else 300
+    np.testing.assert_array_equal(res.result.y[:first], sim.y[:first])
+    np.testing.assert_array_equal(res.result.u[:first], sim.u[:first])
     assert rep["safe_command_written"]  # the board echoed the S line
     time.sleep(0.05)
     last = board.received[-1].decode()
@@ -396,7 +403,7 @@ def test_serial_backend_on_a_pty_matches_the_simulation(pty_board):
     assert serial_checksum(last.split("*")[0]) == last.split("*")[1]
 
 
-def test_serial_disconnect_goes_safe_and_reports_it(pty_board):
+def test_serial_disconnect_goes_safe_and_reports_it(pty_board, machine_load):
     board, path = pty_board
     backend = SerialBackend(path)
 

@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 
 import pfcdob
+from _rounding import controller_bounds, integrator_bound
 from pfcdob.cli import main
 from pfcdob.hw import c_export as ce
 from pfcdob.modelio import Design, save_design, save_model
-from _rounding import controller_bounds, integrator_bound
 
 TS = 0.002
 TCLRT = 0.1

@@ -7,14 +7,41 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_generated_figure_blocks_are_up_to_date():
+#: the generators, in groups that share one computation (one tune, one reproduction), so
+#: that the checks run in parallel without computing anything twice
+GROUPS = [("tune_readme", "tune_doc"), ("finger_o3", "finger_dob"), ("margins_worked",),
+          ("small_signal_gain",), ("input_linearization",), ("analysis_margins",),
+          ("embedded_sizes",), ("dob_amplifies",), ("identification_transient",),
+          ("identification_residuals",), ("strict_amplitude",), ("finger_table",)]
+
+
+def _generators() -> dict:
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import docs_figures
+    finally:
+        sys.path.pop(0)
+    return docs_figures.GENERATORS
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("names", GROUPS, ids=[g[0] for g in GROUPS])
+def test_generated_figure_blocks_are_up_to_date(names):
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "MPLBACKEND": "Agg"}
-    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "docs_figures.py"), "--check"],
-                          capture_output=True, text=True, env=env, timeout=600)
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "docs_figures.py"), "--check",
+                           "--only", ",".join(names)],
+                          capture_output=True, text=True, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr + proc.stdout
+
+
+def test_the_groups_cover_every_generator_once():
+    flat = [n for g in GROUPS for n in g]
+    assert sorted(flat) == sorted(_generators()) and len(flat) == len(set(flat))
 
 
 def test_every_block_is_filled_and_known():

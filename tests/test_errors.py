@@ -21,6 +21,7 @@ import pytest
 
 import pfcdob
 import pfcdob._jsonio
+from _proc import not_import_time, start_when_imported
 from pfcdob.cli import main
 from pfcdob.hw import runner as rt
 from pfcdob.hw.backends import VirtualBackend
@@ -398,28 +399,29 @@ def _cli(*args: str, **kw) -> subprocess.Popen:
 SCRIPT = Path(sys.executable).with_name("pfcdob")
 
 
-@pytest.mark.parametrize("delay", [0.05, 0.07, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0])
-@pytest.mark.parametrize("repeat", range(2))
-def test_sigint_at_any_point_of_reproduce_is_one_line_and_130(tmp_path, delay, repeat):
-    """Through the console script, from its first imports on: 20 moments, none a traceback.
+@pytest.mark.parametrize("delay", [0.0, 0.01, 0.03, 0.06, 0.1, 0.15, 0.25, 0.4, 0.6, 0.9])
+def test_sigint_at_any_point_of_reproduce_is_one_line_and_130(tmp_path, delay, machine_load):
+    """Through the console script, from the end of ``import pfcdob`` on: 20 moments, none a
+    traceback.
 
-    The first ~15 ms of a process are the interpreter's own start-up (site, .pth files),
-    before any pfcdob code runs: a SIGINT there ends the process by the signal (no output,
-    status 130 in a shell) or, within site's imports, with Python's own traceback; pfcdob
-    installs its handler with its first statements (pfcdob/__init__.py).
+    Before that, the first ~15 ms of a process are the interpreter's own start-up (site,
+    .pth files), before any pfcdob code runs: a SIGINT there ends the process by the signal
+    or with Python's own traceback; pfcdob installs its handler with its first statements
+    (pfcdob/__init__.py). The moments count from the child's own report that pfcdob is
+    imported (:func:`_proc.start_when_imported`), so a busy machine does not move them; each
+    moment is tried idle and beside two CPU-bound processes (``machine_load``).
     """
     if not SCRIPT.exists():  # pragma: no cover - an install without the console script
         pytest.skip("no pfcdob console script next to the interpreter")
     env = {**os.environ, "MPLBACKEND": "Agg"}
-    p = subprocess.Popen([sys.executable, str(SCRIPT), "reproduce", "--quick", "--out",
-                          str(tmp_path / "out")], env=env, stderr=subprocess.PIPE, text=True,
-                         stdout=subprocess.DEVNULL)
+    p = start_when_imported(["reproduce", "--quick", "--out", str(tmp_path / "out")], env,
+                            stdout=subprocess.DEVNULL)
     time.sleep(delay)
     p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=60)
+    _, err = p.communicate(timeout=120)
     if p.returncode == 0:  # pragma: no cover - the machine finished first
         pytest.skip("reproduce finished before the signal")
-    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    lines = not_import_time(err)
     assert p.returncode == 130, err
     assert "Traceback" not in err
     assert lines[-1] == "pfcdob reproduce: interrupted" or lines[-1] == "pfcdob: interrupted"

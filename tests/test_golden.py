@@ -34,6 +34,7 @@ def _compare(a, b, path=""):
         assert math.isclose(a, b, rel_tol=1e-3, abs_tol=1e-4), (path, a, b)
 
 
+@pytest.mark.slow
 def test_reproduce_quick_matches_golden_metrics():
     expected = json.loads((HERE / "reproduce_quick.json").read_text())
     _compare(_load_maker().golden(), expected)

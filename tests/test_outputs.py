@@ -167,6 +167,7 @@ def test_concurrent_staged_commits_leave_one_whole_result(tmp_path):
     assert len(values) == 1  # every file from the same (the last) commit
 
 
+@pytest.mark.slow
 def test_reproduce_refuses_a_reused_out_without_overwrite(tmp_path, capsys):
     out = tmp_path / "rep"
     args = ["reproduce", "--quick", "--references", "1", "--no-pid", "--population", "0",

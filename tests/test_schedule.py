@@ -220,6 +220,7 @@ def test_run_design_with_a_map_runs_the_scheduled_controller(tmp_path):
     assert np.max(np.abs(np.diff(u))) <= 0.008 + 1e-12
 
 
+@pytest.mark.slow
 def test_analyze_freezes_a_scheduled_design_at_each_force(tmp_path, capsys):
     """``pfcdob analyze --design`` of a map: the margins of ``ctl.at(force)`` at each force."""
     import json

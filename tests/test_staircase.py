@@ -152,7 +152,8 @@ def test_cli_staircase_over_udp_against_the_served_finger(tmp_path, capsys):
     from pfcdob.cli import main
 
     cli = [sys.executable, "-c", "import sys; from pfcdob.cli import main; sys.exit(main())"]
-    srv = subprocess.Popen([*cli, "serve-plant", "--port", "0"], stdout=subprocess.PIPE,
+    srv = subprocess.Popen([*cli, "serve-plant", "--port", "0", "--free-run-after", "60"],
+                           stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True)
     try:
         import re

@@ -139,6 +139,7 @@ sys.exit(rc)
 """
 
 
+@pytest.mark.slow
 def test_the_install_time_warm_up_leaves_nothing_to_compile_in_the_first_run(tmp_path):
     """make venv's ``python -m pfcdob._warmup`` into an empty NUMBA_CACHE_DIR: the first
     reproduce compiles no pfcdob kernel (without the warm-up it compiles a dozen)."""
@@ -160,3 +161,38 @@ def test_the_install_time_warm_up_leaves_nothing_to_compile_in_the_first_run(tmp
 
     assert first_run("cold", warm=False)  # the premise: a fresh cache compiles kernels
     assert first_run("warm", warm=True) == []
+
+
+def _blas_threads(code: str, env: dict | None = None) -> str:
+    import os
+    import subprocess
+    import sys
+
+    pre = ("from threadpoolctl import threadpool_info\n"
+           "b = lambda: [i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas']\n")
+    full = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    proc = subprocess.run([sys.executable, "-c", pre + code], capture_output=True, text=True,
+                          env={**full, **(env or {})}, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.split()
+
+
+def test_a_command_runs_on_one_blas_thread_unless_the_user_chose():
+    """The CLI limits BLAS to one thread for a command (set before numpy loads, or by
+    threadpoolctl once it is loaded, and restored after); a user's own count stands; the
+    library on import changes nothing."""
+    import os
+
+    n = os.cpu_count() or 1
+    if n < 2:  # pragma: no cover - a one-core machine: BLAS has one thread anyway
+        pytest.skip("one core")
+    before_numpy = ("import pfcdob.cli as c\nwith c._one_blas_thread():\n"
+                    "    import numpy\n    print(b())\n")
+    assert _blas_threads(before_numpy) == ["[1]"]
+    loaded = ("import numpy, pfcdob.cli as c\nprint(b())\nwith c._one_blas_thread():\n"
+              "    print(b())\nprint(b())\n")
+    first, inside, after = _blas_threads(loaded)
+    assert inside == "[1]" and first == after != "[1]"
+    assert _blas_threads(before_numpy, {"OPENBLAS_NUM_THREADS": "2"}) == ["[2]"]
+    lib = "import numpy\nx = b()\nimport pfcdob\npfcdob.FOPDT(1.0, 1.0, 0.0)\nprint(x == b())\n"
+    assert _blas_threads(lib) == ["True"]

@@ -24,6 +24,7 @@ def _run(*args: str) -> str:
     (("slow_plant.py",), "| gain k | time constant c |"),
     (("o4_sinusoids.py",), "O4 met on"),
 ])
+@pytest.mark.slow
 def test_study_runs_and_prints_its_table(args, expect):
     out = _run(str(STUDIES / args[0]), *args[1:])
     assert expect in out, out[:2000]

@@ -165,8 +165,8 @@ def test_failed_chunk_is_reported_not_dropped(dask_client, monkeypatch):
     assert np.all(np.isfinite(res.metrics[:2, :, batch.M_IAE]))
 
 
-@pytest.mark.parametrize("delay", [2.0, 3.5])
-def test_ctrl_c_on_a_local_dask_sweep_is_one_line_and_130(tmp_path, delay):
+@pytest.mark.parametrize("delay", [1.5, 3.0])
+def test_ctrl_c_on_a_local_dask_sweep_is_one_line_and_130(tmp_path, delay, machine_load):
     import os
     import signal
     import subprocess
@@ -178,16 +178,18 @@ def test_ctrl_c_on_a_local_dask_sweep_is_one_line_and_130(tmp_path, delay):
     script = Path(sys.executable).with_name("pfcdob")
     if not script.exists():  # pragma: no cover
         pytest.skip("no pfcdob console script next to the interpreter")
-    # its own process group, signalled as a terminal's Ctrl-C is: every process in it
-    p = subprocess.Popen([sys.executable, str(script), "sweep", "--scenarios", "200000",
-                          "--workers", "2", "--no-progress"], stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE, text=True, cwd=tmp_path,
-                         start_new_session=True)
+    from _proc import not_import_time, start_when_imported
+
+    # its own process group, signalled as a terminal's Ctrl-C is: every process in it; the
+    # delay counts from the child's report that pfcdob is imported, not from the spawn
+    p = start_when_imported(["sweep", "--scenarios", "200000", "--workers", "2",
+                             "--no-progress"], stdout=subprocess.DEVNULL, cwd=tmp_path,
+                            start_new_session=True)
     time.sleep(delay)
     os.killpg(p.pid, signal.SIGINT)
-    _, err = p.communicate(timeout=60)
+    _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
-    assert err.strip() == "pfcdob sweep: interrupted", err
+    assert not_import_time(err) == ["pfcdob sweep: interrupted"], err
 
 
 # -- honest summaries -----------------------------------------------------------------

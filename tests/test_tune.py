@@ -149,6 +149,7 @@ def test_cli_bad_inputs_exit_2_with_one_line(tmp_path, capsys, args, message):
 
 
 # -- end to end -----------------------------------------------------------------------
+@pytest.mark.slow
 def test_tune_virtual_end_to_end_and_run_uses_the_design(tmp_path, capsys):
     out = tmp_path / "tuned"
     assert main(["tune", "--plant", "virtual", "--force", "1,2", "--out", str(out),
@@ -211,8 +212,13 @@ def _cli(*args: str) -> list[str]:
 
 @pytest.fixture
 def serve_plant():
-    """``pfcdob serve-plant --port 0`` in a subprocess; yields its port."""
-    proc = subprocess.Popen(_cli("serve-plant", "--port", "0"), stdout=subprocess.PIPE,
+    """``pfcdob serve-plant --port 0`` in a subprocess; yields its port.
+
+    Lock-step (``--free-run-after 60``): the served finger steps once per command, so the
+    identified model is the finger's whatever the machine's load (a late client on a busy
+    machine would otherwise let it step on its own and shift the dead time it shows)."""
+    proc = subprocess.Popen(_cli("serve-plant", "--port", "0", "--free-run-after", "60"),
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     try:
         line = proc.stdout.readline()
@@ -229,6 +235,7 @@ def serve_plant():
         proc.stdout.close()
 
 
+@pytest.mark.slow
 def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path):
     out = tmp_path / "udp"
     rc = main(["tune", "--plant", f"udp://127.0.0.1:{serve_plant}", "--reset-plant",

@@ -495,13 +495,16 @@ GENERATORS: dict[str, Callable[[], str]] = {
 SKIPPED: list[str] = []
 
 
-def render(text: str, check: bool = False) -> str:
+def render(text: str, check: bool = False, only: set[str] | None = None) -> str:
     """``text`` with every figures block regenerated (blocks whose tool is missing kept;
-    with ``check``, also versioned blocks written with another version of their tool)."""
+    with ``check``, also versioned blocks written with another version of their tool;
+    with ``only``, the blocks of those names alone)."""
     def fill(m: re.Match[str]) -> str:
         name = m.group(2)
         if name not in GENERATORS:
             raise SystemExit(f"unknown figures block {name!r}")
+        if only is not None and name not in only:
+            return m.group(0)
         try:
             if check and name in VERSIONED:
                 if not shutil.which("arm-none-eabi-gcc"):
@@ -519,14 +522,19 @@ def render(text: str, check: bool = False) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="exit 1 if a block is stale")
+    ap.add_argument("--only", default=None,
+                    help="comma-separated block names: regenerate (or check) those alone")
     args = ap.parse_args()
+    only = None if args.only is None else set(args.only.split(","))
+    if only is not None and not only <= set(GENERATORS):
+        raise SystemExit(f"unknown figures block(s): {', '.join(sorted(only - set(GENERATORS)))}")
     stale = []
     for rel in FILES:
         path = ROOT / rel
         text = path.read_text(encoding="utf-8")
         if not BLOCK.search(text):
             continue
-        new = render(text, check=args.check)
+        new = render(text, check=args.check, only=only)
         if new != text:
             stale.append(rel)
             if not args.check:

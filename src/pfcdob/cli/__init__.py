@@ -9,6 +9,7 @@ command runs, so ``pfcdob --help`` stays light. User errors are raised as
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import importlib
 import os
@@ -16,7 +17,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -194,6 +195,38 @@ def _os_error(exc: OSError) -> str:
     return f"{exc.strerror or exc}{name}"
 
 
+#: the variables by which a user chooses BLAS / OpenMP thread counts themselves
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
+                         "BLIS_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """One BLAS thread for a command, unless the user chose a count (docs/performance.md).
+
+    pfcdob's matrices are small (tens of states): a BLAS thread pool only spins on them,
+    and on a busy PC its spinning threads wait for cores the other programs hold
+    (``reproduce`` took 5-18x the CPU time beside two busy processes). Before numpy loads
+    (the console script), the variables are set, so that the command's own worker
+    processes (Dask workers, a run the studio starts) inherit them; once BLAS is loaded
+    (``main()`` called in a Python process), threadpoolctl limits it for the command's
+    duration and restores it after. The library itself (``import pfcdob``) never changes
+    a host program's threads.
+    """
+    if any(os.environ.get(v) for v in BLAS_THREAD_VARIABLES):
+        yield
+        return
+    if "numpy" not in sys.modules:
+        for v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # not OMP: numba's threads
+            os.environ[v] = "1"
+        yield
+        return
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status.
 
@@ -215,7 +248,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.print_help()
             return 2
         command = f"pfcdob {args.command}"
-        status = int(args.func(args) or 0)
+        with _one_blas_thread():
+            status = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
         return status
     except CLIError as exc:

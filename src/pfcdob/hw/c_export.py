@@ -1227,8 +1227,8 @@ def build_host_library(ctl_dir: str | Path, build_dir: str | Path | None = None,
     lib = build / "libpfcdob_ctl.so"
     # -Bsymbolic: the harness calls pfcdob_step directly, not through the PLT, as firmware does
     bind = ["-Wl,-Bsymbolic"] if sys.platform.startswith("linux") else []
-    cmd = [_which_cc(cc), *CFLAGS, *extra_flags, "-fPIC", "-shared", *bind, f"-I{ctl_dir}", str(harness),
-           str(ctl_dir / "pfcdob_ctl.c"), "-o", str(lib)]
+    cmd = [_which_cc(cc), *CFLAGS, *extra_flags, "-fPIC", "-shared", *bind, f"-I{ctl_dir}",
+           str(harness), str(ctl_dir / "pfcdob_ctl.c"), "-o", str(lib)]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stdout}{proc.stderr}")
