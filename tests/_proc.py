@@ -5,25 +5,79 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
+#: the line ``Child(..., script=False)`` prints once main() is imported
+READY = "pfcdob-test: ready"
 
-def start_when_imported(argv: list[str], env: dict | None = None, **kw) -> subprocess.Popen:
-    """Start the console script and return once ``pfcdob`` is imported (its handler is in).
 
-    The readiness signal is the child's own: Python's import-time report
-    (``PYTHONPROFILEIMPORTTIME``, on stderr) prints a module's line when its import ends.
-    So the delay before a signal counts from that moment, not from the spawn: on a busy
+class Child:
+    """A ``pfcdob`` process whose stderr is drained from the start by a thread.
+
+    Python's import-time report (``PYTHONPROFILEIMPORTTIME``, on stderr, inherited by the
+    command's worker processes) prints a module's line when its import ends; the line
+    of ``pfcdob`` is the readiness signal: from then on pfcdob's SIGINT handler is in.
+    With ``script=False`` the child is ``main()`` behind a line of its own instead (for
+    commands with worker processes, which would inherit the report's variable).
+    Draining stderr at once keeps a full pipe from blocking the child (or its workers)
+    in a write while the test waits.
+    """
+
+    def __init__(self, argv: list[str], env: dict | None = None, script: bool = True,
+                 **kw) -> None:
+        env = {**os.environ, "MPLBACKEND": "Agg", **(env or {})}
+        if script:  # the installed console script, ready when its import report says so
+            cmd = [sys.executable, str(Path(sys.executable).with_name("pfcdob")), *argv]
+            env["PYTHONPROFILEIMPORTTIME"] = "1"
+        else:  # main() behind a line of our own (the report would reach worker processes)
+            cmd = [sys.executable, "-c", "import sys; from pfcdob.cli import main; "
+                   f"sys.stderr.write({READY!r} + '\\n'); sys.stderr.flush(); "
+                   "sys.exit(main(sys.argv[1:]))", *argv]
+        self.popen = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True, **kw)
+        self.pid = self.popen.pid
+        self._lines: list[str] = []
+        self._ready = threading.Event()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.popen.stderr:
+            self._lines.append(line)
+            # "import time: self | cumulative | <indent by depth>pfcdob"
+            if line.rstrip("\n") == READY or (
+                    line.startswith("import time:")
+                    and line.rsplit("|", 1)[-1].strip() == "pfcdob"):
+                self._ready.set()
+        self._ready.set()  # the child ended (a failure the caller sees in the status)
+
+    def wait_ready(self, timeout: float = 120.0) -> None:
+        assert self._ready.wait(timeout), "the child did not import pfcdob in time"
+        assert self.popen.poll() is None, f"the child ended early: {self.stderr()}"
+
+    def send_signal(self, sig: int) -> None:
+        self.popen.send_signal(sig)
+
+    def finish(self, timeout: float = 120.0) -> tuple[int, str]:
+        """Wait for the child and for the end of its stderr: ``(status, stderr)``."""
+        rc = self.popen.wait(timeout)
+        self._reader.join(timeout)
+        return rc, self.stderr()
+
+    def stderr(self) -> str:
+        return "".join(ln for ln in self._lines if ln.rstrip("\n") != READY)
+
+
+def start_when_imported(argv: list[str], env: dict | None = None, script: bool = True,
+                        **kw) -> Child:
+    """Start ``pfcdob ARGV`` and return once it has imported pfcdob (see :class:`Child`).
+
+    So a delay before a signal counts from that moment, not from the spawn: on a busy
     machine the interpreter's own start-up can take longer than any fixed sleep.
     """
-    script = Path(sys.executable).with_name("pfcdob")  # the installed console script
-    env = {**os.environ, "MPLBACKEND": "Agg", **(env or {}), "PYTHONPROFILEIMPORTTIME": "1"}
-    p = subprocess.Popen([sys.executable, str(script), *argv], env=env,
-                         stderr=subprocess.PIPE, text=True, **kw)
-    for line in p.stderr:  # "import time: self | cumulative | <indent by depth>pfcdob"
-        if line.startswith("import time:") and line.rsplit("|", 1)[-1].strip() == "pfcdob":
-            return p
-    raise AssertionError(f"the child ended before importing pfcdob (status {p.wait()})")
+    child = Child(argv, env, script, **kw)
+    child.wait_ready()
+    return child
 
 
 def not_import_time(err: str) -> list[str]:

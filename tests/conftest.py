@@ -1,12 +1,18 @@
-import matplotlib
+import os
+
+# one BLAS thread per test process: the suite runs one process per core (pytest-xdist), and
+# pfcdob's matrices are small; a BLAS pool per process would only spin (docs/performance.md)
+for _v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+
+import matplotlib  # noqa: E402
+import pytest  # noqa: E402
 
 matplotlib.use("Agg")
 
-
-import subprocess
-import sys
-
-import pytest
 
 #: CPU-bound processes the load fixture starts: as many as the machine's cores, the
 #: "two CPU-bound processes beside it" of a busy 2-core lab PC

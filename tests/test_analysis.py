@@ -247,3 +247,94 @@ def test_cli_analyze_a_measured_response(tmp_path, capsys):
     ref = loop_measured(pfcdob.PFCDOB(FINGER_MODEL.rounded(TS), TS, 0.1, cutoff_hz=2.0), f, g2)
     assert d["ms"] == pytest.approx(ref.ms, rel=1e-12)
     assert "n/a" in capsys.readouterr().out
+
+
+# -- the responses by factors (issue: analysis fast on a busy PC) ---------------------------
+CONTROLLERS = {
+    "pfc": lambda: pfcdob.PFC(FINGER_MODEL, TS, 0.1),
+    "pfcdob": lambda: pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1),
+    "error-degree-1": lambda: pfcdob.PFCDOB(FINGER_MODEL, TS, 0.05, cutoff_hz=9.549,
+                                            error_degree=1),
+    "second-order": lambda: pfcdob.PFCDOB(SYS2, TS, 0.1, delay=0.02, cutoff_hz=9.549),
+    "two-basis": lambda: pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1, n_basis=2, dob=False),
+}
+
+
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_the_factor_responses_equal_the_lti_objects(name):
+    """K_r, K_y by factors against the controller's own StateSpace (to_lti) evaluated by
+    python-control, 1e-9 relative: both evaluate the same rational function in double
+    precision; python-control's solve of a ~50-state (zI - A) per frequency loses up to
+    cond(zI - A) eps, about 1e-12 here, and near a zero of K the relative error of either
+    grows as the value shrinks, hence the floor of 1e-9 of the largest value. Near the
+    controller's pole at z = 1 (the PFC's integral action) evaluating either form loses
+    about eps / |z - 1| relative (a difference of nearly equal terms divided by it):
+    1e-12 / |z - 1| allows for it (8e-9 at 0.01 Hz)."""
+    from pfcdob.analysis import controller_response
+
+    ctl = CONTROLLERS[name]()
+    f = np.geomspace(0.01, 249.0, 60)
+    z = np.exp(2j * np.pi * f * TS)
+    Kr, Ky = controller_response(ctl, z)
+    K = to_lti(ctl)
+    rtol = 1e-9 + 1e-12 / np.abs(z - 1.0)
+    for got, sub in ((Kr, K[0, 0]), (Ky, K[0, 1])):
+        want = np.squeeze(sub(z))
+        assert np.all(np.abs(got - want) <= rtol * np.abs(want) + 1e-9 * np.max(np.abs(want)))
+
+
+@pytest.mark.parametrize("plant", [FINGER_MODEL, pfcdob.FOPDT(40.0, 0.3, 0.05),
+                                   SYS2 * control.tf([1.0], [0.02, 1.0]),
+                                   control.c2d(control.ss(SYS2), TS)],
+                         ids=["fopdt", "fopdt-2", "tf-3rd", "ss-discrete"])
+def test_the_loop_response_equals_the_lti_objects(plant):
+    """L and the inner loop by factors against the LTI objects, 1e-9 relative (as above).
+    The inner loop ``F_u z^-1 + F_y P`` is a sum of terms of size up to ``|F_u|`` (about 1)
+    that cancel on the nominal plant: compared to 1e-9 of that size, not of itself."""
+    from pfcdob.analysis import _dob_response
+
+    ctl = pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1, cutoff_hz=3.0)
+    res = loop(ctl, plant)
+    f = np.geomspace(0.1, 249.0, 50)
+    fr = res.response(f)
+    z = np.exp(2j * np.pi * f * TS)
+    size = np.max(np.abs(_dob_response(ctl.dob, z)[0]))
+    for key, obj, scale in (("L", res.L, None), ("inner", res.inner, size)):
+        want = np.squeeze(obj(z))
+        floor = 1e-9 * (np.max(np.abs(want)) if scale is None else scale)
+        np.testing.assert_allclose(fr[key], want, rtol=1e-9, atol=floor, err_msg=key)
+
+
+def _stable_with(ctl, plant_model, gain: float = 1.0, extra_delay: int = 0) -> bool:
+    """Brute force: the closed loop's poles with the plant's gain scaled / delayed."""
+    from pfcdob.analysis import _closed_loop, _plant_lti
+
+    P = _plant_lti(plant_model, TS) * gain
+    if extra_delay:
+        P = P * control.tf([1.0], [1.0] + [0.0] * extra_delay, TS)
+    A, _, _ = _closed_loop(to_lti(ctl), control.ss(P))
+    return bool(np.max(np.abs(np.linalg.eigvals(A))) < 1.0)
+
+
+@pytest.mark.parametrize("name", ["pfc", "pfcdob", "second-order"])
+def test_margins_agree_with_brute_force_pole_scans(name):
+    """The gain margin is where scaling the loop gain moves a closed-loop pole onto the
+    unit circle (bisection to 1e-4 in gain, 0.001 dB), within 0.1 dB; the delay margin
+    lies between the last stable and the first unstable whole-sample extra dead time."""
+    ctl = CONTROLLERS[name]()
+    plant = SYS2 if name == "second-order" else FINGER_MODEL  # the nominal plant
+    res = loop(ctl, plant)
+    assert res.stable and _stable_with(ctl, plant)
+    lo, hi = 1.0, 1.0
+    while _stable_with(ctl, plant, hi):
+        lo, hi = hi, hi * 1.5
+        assert hi < 1e3
+    while hi - lo > 1e-4 * lo:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _stable_with(ctl, plant, mid) else (lo, mid)
+    assert res.gain_margin_db == pytest.approx(20 * math.log10(lo), abs=0.1)
+    n = 0
+    while _stable_with(ctl, plant, 1.0, n + 1):
+        n += 1
+        assert n < 500
+    assert n * TS * 1e3 <= res.delay_margin_ms <= (n + 1) * TS * 1e3 + 1e-9

@@ -418,11 +418,11 @@ def test_sigint_at_any_point_of_reproduce_is_one_line_and_130(tmp_path, delay, m
                             stdout=subprocess.DEVNULL)
     time.sleep(delay)
     p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=120)
-    if p.returncode == 0:  # pragma: no cover - the machine finished first
+    rc, err = p.finish(timeout=120)
+    if rc == 0:  # pragma: no cover - the machine finished first
         pytest.skip("reproduce finished before the signal")
     lines = not_import_time(err)
-    assert p.returncode == 130, err
+    assert rc == 130, err
     assert "Traceback" not in err
     assert lines[-1] == "pfcdob reproduce: interrupted" or lines[-1] == "pfcdob: interrupted"
 

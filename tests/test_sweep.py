@@ -183,12 +183,12 @@ def test_ctrl_c_on_a_local_dask_sweep_is_one_line_and_130(tmp_path, delay, machi
     # its own process group, signalled as a terminal's Ctrl-C is: every process in it; the
     # delay counts from the child's report that pfcdob is imported, not from the spawn
     p = start_when_imported(["sweep", "--scenarios", "200000", "--workers", "2",
-                             "--no-progress"], stdout=subprocess.DEVNULL, cwd=tmp_path,
-                            start_new_session=True)
+                             "--no-progress"], script=False, stdout=subprocess.DEVNULL,
+                            cwd=tmp_path, start_new_session=True)
     time.sleep(delay)
     os.killpg(p.pid, signal.SIGINT)
-    _, err = p.communicate(timeout=120)
-    assert p.returncode == 130, err
+    rc, err = p.finish(timeout=120)
+    assert rc == 130, err
     assert not_import_time(err) == ["pfcdob sweep: interrupted"], err
 
 

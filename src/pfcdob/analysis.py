@@ -21,8 +21,9 @@ docs/analysis.md.
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -221,6 +222,101 @@ def to_lti(controller: Any, preview: bool = False) -> Any:
     return method(preview=True)
 
 
+# -- frequency responses by factors ---------------------------------------------------------
+#
+# The loop is a product of small known pieces; each is evaluated on the whole grid at once
+# (vectorised polynomials, a batched solve of the model's few states), never a solve of the
+# controller's tens of states per frequency. ``to_lti`` stays the reference: the tests
+# compare these responses with it to 1e-9.
+
+
+def _zinv_poly(coeffs: Any, zinv: np.ndarray) -> np.ndarray:
+    """``sum_i c_i z^-i`` on the grid (Horner in ``z^-1``)."""
+    c = np.asarray(coeffs, dtype=float).reshape(-1)
+    return np.polyval(c[::-1], zinv) if c.size else np.zeros_like(zinv)
+
+
+def _ss_response(A: Any, B: Any, C: Any, D: Any, z: np.ndarray) -> np.ndarray:
+    """``C (zI - A)^-1 B + D`` of a one-input, one-output system on the grid (one batched
+    solve over the frequencies; the model's states are few)."""
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    n = A.shape[0] if A.size else 0
+    D = float(np.asarray(D, dtype=float).reshape(-1)[0]) if np.size(D) else 0.0
+    if n == 0:
+        return np.full(z.shape, D, dtype=complex)
+    B = np.asarray(B, dtype=float).reshape(n)
+    C = np.asarray(C, dtype=float).reshape(n)
+    if n == 1:
+        return C[0] * B[0] / (z - A[0, 0]) + D
+    M = z[:, None, None] * np.eye(n) - A[None, :, :]
+    X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (z.size, n))[:, :, None])
+    return X[:, :, 0] @ C + D
+
+
+def _pfc_response(pfc: Any, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(P_r, P_y)`` of the PFC law: ``u = P_r r + P_y y`` with its model fed ``u``.
+
+    ``u = vx . x + E(z) e + k0 r``, ``x = (zI - A)^-1 B u``, ``e = y - z^-d C x``,
+    ``E(z) = sum_w eg_w z^-w``: ``u (1 - vx.G + E z^-d C.G) = E y + k0 r``.
+    """
+    dm, g = pfc.model, pfc.gains
+    A = np.atleast_2d(np.asarray(dm.A, dtype=float))
+    B = np.asarray(dm.B, dtype=float).reshape(-1)
+    C = np.asarray(dm.C, dtype=float).reshape(-1)
+    vx = np.asarray(g.vx, dtype=float).reshape(-1)
+    zinv = 1.0 / z
+    vg = _ss_response(A, B, vx, 0.0, z)  # vx . (zI - A)^-1 B
+    m = _ss_response(A, B, C, 0.0, z)  # the model C (zI - A)^-1 B
+    E = _zinv_poly(g.error_gains, zinv)
+    den = 1.0 - vg + E * zinv ** int(dm.delay) * m
+    return float(g.k0) / den, E / den
+
+
+def _dob_response(dob: Any, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(F_u, F_y)`` of the observer, ``d^ = F_u u_prev + F_y y`` (see :func:`_dob_tf`)."""
+    zinv = 1.0 / z
+    fnum = np.asarray(dob._fnum, dtype=float)
+    fden = _zinv_poly(np.concatenate([[1.0], np.asarray(dob._fden, dtype=float)]), zinv)
+    nu = np.concatenate([np.zeros(int(dob._u_lag)), np.asarray(dob._N, dtype=float)])
+    F_y = _zinv_poly(np.convolve(fnum, np.asarray(dob._D, dtype=float)), zinv) / fden
+    F_u = -_zinv_poly(np.convolve(fnum, nu), zinv) / fden
+    return F_u, F_y
+
+
+def controller_response(controller: Any, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(K_r, K_y)`` of a PFC or PFC+DOB on the points ``z`` (limits ignored, setpoint held):
+    ``u = K_r r + K_y y``; equal to ``to_lti(controller)`` there."""
+    pfc = getattr(controller, "pfc", controller)
+    P_r, P_y = _pfc_response(pfc, z)
+    dob = getattr(controller, "dob", None)
+    if dob is None:
+        return P_r, P_y
+    F_u, F_y = _dob_response(dob, z)
+    inner = 1.0 + F_u / z  # u(k-1) into d^
+    return P_r / inner, (P_y - F_y) / inner
+
+
+def _lti_response(sys: Any, z: np.ndarray) -> np.ndarray:
+    """A one-input, one-output python-control object's response on ``z``, vectorised."""
+    import control
+
+    if isinstance(sys, control.TransferFunction):
+        num, den = np.asarray(sys.num[0][0], float), np.asarray(sys.den[0][0], float)
+        return np.polyval(num, z) / np.polyval(den, z)
+    s = control.ss(sys)
+    return _ss_response(s.A, s.B, s.C, s.D, z)
+
+
+def _plant_response(plant_model: Any, P: Any, ts: float, z: np.ndarray) -> np.ndarray:
+    """The discrete plant's response: an FOPDT's few states times ``z^-d``, or ``P``'s."""
+    from pfcdob.models import FOPDT, discretize
+
+    if isinstance(plant_model, FOPDT):
+        dm = discretize(plant_model.rounded(ts), ts)
+        return _ss_response(dm.A, dm.B, dm.C, 0.0, z) * z ** (-int(dm.delay))
+    return _lti_response(P, z)
+
+
 @dataclass(frozen=True)
 class LoopAnalysis:
     """The closed loop of a controller and an LTI plant model (see :func:`loop`).
@@ -236,7 +332,8 @@ class LoopAnalysis:
     crossover_hz : float or None
         The gain crossover frequency.
     delay_margin_ms : float or None
-        Extra dead time the loop tolerates: phase margin / crossover (ms).
+        Extra dead time the loop tolerates: the smallest over the gain crossovers of
+        the phase lag that brings L there to -180 deg, over their frequency (ms).
     disk_margin : float
         The balanced disk margin ``alpha = 2 / max |S - T|``: simultaneous gain
         and phase variations within that disk keep the loop stable.
@@ -269,17 +366,63 @@ class LoopAnalysis:
     ms: float
     mt: float
     bandwidth_hz: float | None
-    L: Any
-    S: Any
-    T: Any
-    closed: Any
-    inner: Any = None
     q_delta_peak: float | None = None
+    _K: Any = field(default=None, repr=False, compare=False)
+    _P: Any = field(default=None, repr=False, compare=False)
+    _controller: Any = field(default=None, repr=False, compare=False)
+    _plant_model: Any = field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
         """The numbers (JSON-ready; None where a margin does not exist)."""
         return {k: (None if v is None else (bool(v) if k == "stable" else float(v)))
-                for k, v in asdict(self).items() if k not in ("L", "S", "T", "closed", "inner")}
+                for k, v in asdict(self).items() if not k.startswith("_")}
+
+    @property
+    def ts(self) -> float:
+        """The loop's sample time in s."""
+        return float(self._K.dt)
+
+    def response(self, freqs_hz: Any) -> dict[str, np.ndarray]:
+        """``L`` and the inner loop (None without an observer) at ``freqs_hz``, evaluated
+        by factors (fast; equal to the LTI objects' responses)."""
+        f = np.asarray(freqs_hz, dtype=float).reshape(-1)
+        z = np.exp(2j * np.pi * f * float(self._K.dt))
+        return _responses(self._controller, self._K, self._plant_model, self._P, z)
+
+    # the python-control objects, built when asked for (the numbers above need none)
+    @functools.cached_property
+    def L(self) -> Any:
+        """The loop transfer at the plant input, ``-K_y P`` (a StateSpace)."""
+        import control
+
+        return control.ss(-self._K[0, 1]) * control.ss(self._P)
+
+    @functools.cached_property
+    def S(self) -> Any:
+        """The sensitivity ``1 / (1 + L)``."""
+        import control
+
+        return control.feedback(control.tf([1.0], [1.0], self._K.dt), self.L)
+
+    @functools.cached_property
+    def T(self) -> Any:
+        """The complementary sensitivity ``L / (1 + L)``."""
+        import control
+
+        return control.feedback(self.L, control.tf([1.0], [1.0], self._K.dt))
+
+    @functools.cached_property
+    def closed(self) -> Any:
+        """The closed loop from the setpoint r to the plant output y (a StateSpace)."""
+        import control
+
+        Acl, Bcl, Ccl = _closed_loop(self._K, control.ss(self._P))
+        return control.ss(Acl, Bcl, Ccl, 0.0, self._K.dt)
+
+    @functools.cached_property
+    def inner(self) -> Any:
+        """The observer's inner loop ``F_u z^-1 + F_y P`` (None without an observer)."""
+        return _inner(self._controller, self._P)
 
 
 def _plant_lti(plant_model: Any, ts: float) -> Any:
@@ -341,31 +484,51 @@ def loop(controller: Any, plant_model: Any, *, n_freq: int = 4000) -> LoopAnalys
             raise ValueError("a controller given as an LTI object must be discrete, with "
                              "inputs (r, y) and output u")
         ts = float(K.dt)
+        controller = None
     else:
+        if not callable(getattr(controller, "to_lti", None)) or not hasattr(controller, "ts"):
+            raise TypeError(f"controller must be a pfcdob PFC or PFCDOB or a python-control "
+                            f"StateSpace, got {type(controller).__name__}")
         ts = float(controller.ts)
         K = to_lti(controller)
+    n_freq = int(n_freq)
+    if n_freq < 10:
+        raise ValueError(f"n_freq must be an integer >= 10, got {n_freq}")
     P = _plant_lti(plant_model, ts)
-    K_y = K[0, 1]
-    one = control.tf([1.0], [1.0], ts)
-    L = control.ss(-K_y) * control.ss(P)
-    S = control.feedback(one, L)  # 1 / (1 + L)
-    T = control.feedback(L, one)  # L / (1 + L)
-    Acl, Bcl, Ccl = _closed_loop(K, control.ss(P))
+    Acl, _, _ = _closed_loop(K, control.ss(P))
     stable = bool(np.all(np.abs(np.linalg.eigvals(Acl)) < 1.0 - 1e-9)) if Acl.size else True
     w = np.pi / ts * np.geomspace(1e-6, 1.0, n_freq)[:-1]
-    Lw = np.squeeze(L(np.exp(1j * w * ts)))
-    wr = w[:: max(1, n_freq // 400)]  # the setpoint response on a coarser grid
-    eye = np.eye(Acl.shape[0])
-    Ryw = np.array([complex((Ccl @ np.linalg.solve(np.exp(1j * wi * ts) * eye - Acl,
-                                                   Bcl))[0, 0]) for wi in wr])
+    fr = _responses(controller, K, plant_model, P, np.exp(1j * w * ts))
+    Lw = fr["L"]
+    step = max(1, n_freq // 400)  # the setpoint response on a coarser grid
+    wr = w[::step]
+    Ryw = fr["ry"][::step]
     below = np.flatnonzero(np.abs(Ryw) < abs(Ryw[0]) / math.sqrt(2.0))
-    inner = _inner(controller, P)
     return LoopAnalysis(
         stable=stable, **_grid_numbers(w, Lw),
         bandwidth_hz=None if not below.size else float(wr[below[0]] / (2 * math.pi)),
-        L=L, S=S, T=T, closed=control.ss(Acl, Bcl, Ccl, 0.0, ts), inner=inner,
-        q_delta_peak=(None if inner is None else
-                      float(np.max(np.abs(np.squeeze(inner(np.exp(1j * w * ts))))))))
+        q_delta_peak=None if fr["inner"] is None else float(np.max(np.abs(fr["inner"]))),
+        _K=K, _P=P, _controller=controller, _plant_model=plant_model)
+
+
+def _responses(controller: Any, K: Any, plant_model: Any, P: Any,
+               z: np.ndarray) -> dict[str, Any]:
+    """``L``, the setpoint-to-output response ``ry`` and the inner loop on ``z``, by factors
+    (a controller given as an LTI object: its own few-state response)."""
+    ts = float(K.dt)
+    if controller is None:
+        Kr = _ss_response(K.A, K.B[:, 0], K.C, K.D[0, 0], z)
+        Ky = _ss_response(K.A, K.B[:, 1], K.C, K.D[0, 1], z)
+    else:
+        Kr, Ky = controller_response(controller, z)
+    Pz = _plant_response(plant_model, P, ts, z)
+    L = -Ky * Pz
+    inner = None
+    dob = getattr(controller, "dob", None)
+    if dob is not None:
+        F_u, F_y = _dob_response(dob, z)
+        inner = F_u / z + F_y * Pz
+    return {"L": L, "ry": Pz * Kr / (1.0 + L), "inner": inner}
 
 
 def _inner(controller: Any, P: Any) -> Any:
@@ -382,13 +545,12 @@ def _inner(controller: Any, P: Any) -> Any:
 
 def _grid_numbers(w: np.ndarray, Lw: np.ndarray) -> dict[str, float | None]:
     """Margins (``_margins``), the disk margin and the peaks of S and T from L on a grid."""
-    gm, pm, wp = _margins(w, Lw)
+    gm, pm, wp, dm = _margins(w, Lw)
     Sw, Tw = 1.0 / (1.0 + Lw), Lw / (1.0 + Lw)
     return {"gain_margin_db": None if gm is None else 20.0 * math.log10(gm),
             "phase_margin_deg": pm,
             "crossover_hz": None if wp is None else wp / (2 * math.pi),
-            "delay_margin_ms": (None if pm is None or wp is None else
-                                1e3 * math.radians(pm) / wp if pm > 0 else 0.0),
+            "delay_margin_ms": None if dm is None else 1e3 * dm,
             "disk_margin": float(2.0 / np.max(np.abs(Sw - Tw))),
             "ms": float(np.max(np.abs(Sw))), "mt": float(np.max(np.abs(Tw)))}
 
@@ -415,18 +577,22 @@ def _closed_loop(K: Any, P: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _margins(w: np.ndarray, Lw: np.ndarray) -> tuple[float | None, float | None,
-                                                    float | None]:
-    """``(gain margin, phase margin in deg, gain crossover in rad/s)`` from L on a grid.
+                                                    float | None, float | None]:
+    """``(gain margin, phase margin in deg, its crossover in rad/s, delay margin in s)``.
 
-    The smallest margins over all crossings (as ``control.stability_margins``),
-    found on the frequency response itself: robust for long dead times, whose
-    transfer-function polynomials root finding cannot handle, and for PFC's
-    loop, whose internal model forms an integrator at z = 1 that
-    ``stability_margins`` reads as a phase crossing at w = 0.
+    From L on a grid: the smallest margins over all crossings (as
+    ``control.stability_margins``), found on the frequency response itself: robust for
+    long dead times, whose transfer-function polynomials root finding cannot handle,
+    and for PFC's loop, whose internal model forms an integrator at z = 1 that
+    ``stability_margins`` reads as a phase crossing at w = 0. The delay margin is the
+    smallest over all gain crossovers of the phase lag that brings L there to -180 deg,
+    ``((phase_i + 180) mod 360) / w_i`` (an extra dead time turns the phase at every
+    crossover; a fast crossover with a fair phase margin can be the one that fails
+    first).
     """
     mag = np.abs(Lw)
     ph = np.unwrap(np.angle(Lw))
-    gm, pm, wp = None, None, None
+    gm, pm, wp, dm = None, None, None, None
     for i in np.flatnonzero(np.diff(np.sign(mag - 1.0)) != 0):  # gain crossovers
         f = (1.0 - mag[i]) / (mag[i + 1] - mag[i])
         wc = w[i] + f * (w[i + 1] - w[i])
@@ -435,6 +601,8 @@ def _margins(w: np.ndarray, Lw: np.ndarray) -> tuple[float | None, float | None,
         margin = margin - 360.0 if margin > 180.0 else margin
         if pm is None or abs(margin) < abs(pm):
             pm, wp = margin, wc
+        d = math.radians((phase + 180.0) % 360.0) / wc  # the lag that reaches -180 deg
+        dm = d if dm is None else min(dm, d)
     k = np.round((ph + np.pi) / (2 * np.pi))  # phase crossings of -180 deg (mod 360)
     shifted = ph + np.pi - 2 * np.pi * k
     for i in np.flatnonzero(np.diff(np.sign(shifted)) != 0):
@@ -444,7 +612,7 @@ def _margins(w: np.ndarray, Lw: np.ndarray) -> tuple[float | None, float | None,
         m = mag[i] + f * (mag[i + 1] - mag[i])
         if m > 0 and (gm is None or abs(math.log(1.0 / m)) < abs(math.log(gm))):
             gm = 1.0 / m
-    return gm, pm, wp
+    return gm, pm, wp, dm
 
 
 @dataclass(frozen=True)
@@ -531,15 +699,14 @@ def loop_measured(controller: Any, freqs_hz: Any, response: Any) -> MeasuredLoop
     if np.any(np.diff(f) <= 0) or f[0] <= 0 or f[-1] >= 0.5 / ts:
         raise ValueError(f"frequencies must be increasing, > 0 and below Nyquist "
                          f"({0.5 / ts:g} Hz)")
-    K = to_lti(controller)
     z = np.exp(2j * np.pi * f * ts)
-    Ky = np.squeeze(K[0, 1](z))
+    _, Ky = controller_response(controller, z)
     Lw = -Ky * P
     inner = None
     dob = getattr(controller, "dob", None)
     if dob is not None:
-        F_u, F_y = _dob_tf(dob)
-        inner = np.squeeze(F_u(z)) / z + np.squeeze(F_y(z)) * P
+        F_u, F_y = _dob_response(dob, z)
+        inner = F_u / z + F_y * P
     return MeasuredLoop(
         **_grid_numbers(2 * np.pi * f, Lw),
         q_delta_peak=None if inner is None else float(np.max(np.abs(inner))),

@@ -308,11 +308,10 @@ def _curves(res: Any) -> tuple[Any, Any, Any]:
 
     if isinstance(res.L, np.ndarray):  # measured: its own frequencies
         return res.freqs_hz, res.L, None if res.inner is None else np.abs(res.inner)
-    ts = res.L.dt
-    w = np.pi / ts * np.geomspace(1e-4, 1.0, 800)[:-1]
-    z = np.exp(1j * w * ts)
-    qd = None if res.inner is None else np.abs(np.squeeze(res.inner(z)))
-    return w / (2 * np.pi), np.squeeze(res.L(z)), qd
+    ts = res.ts
+    hz = 0.5 / ts * np.geomspace(1e-4, 1.0, 800)[:-1]
+    fr = res.response(hz)  # by factors: no solve of the loop's states per frequency
+    return hz, fr["L"], None if fr["inner"] is None else np.abs(fr["inner"])
 
 
 def _disk(ax: Any, disk_margin: float, color: str) -> None:
