@@ -18,14 +18,16 @@ class Child:
     Python's import-time report (``PYTHONPROFILEIMPORTTIME``, on stderr, inherited by the
     command's worker processes) prints a module's line when its import ends; the line
     of ``pfcdob`` is the readiness signal: from then on pfcdob's SIGINT handler is in.
-    With ``script=False`` the child is ``main()`` behind a line of its own instead (for
-    commands with worker processes, which would inherit the report's variable).
+    With ``script=False`` the child is ``main()`` behind a line of its own instead.
+    ``ready=(module, n)``: ready at the n-th import report of ``module`` instead (the
+    report reaches worker processes too: the second ``pfcdob.sweep`` is a worker's, as it
+    unpickles its first task).
     Draining stderr at once keeps a full pipe from blocking the child (or its workers)
     in a write while the test waits.
     """
 
     def __init__(self, argv: list[str], env: dict | None = None, script: bool = True,
-                 **kw) -> None:
+                 ready: tuple[str, int] = ("pfcdob", 1), **kw) -> None:
         env = {**os.environ, "MPLBACKEND": "Agg", **(env or {})}
         if script:  # the installed console script, ready when its import report says so
             cmd = [sys.executable, str(Path(sys.executable).with_name("pfcdob")), *argv]
@@ -37,6 +39,7 @@ class Child:
         self.popen = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True, **kw)
         self.pid = self.popen.pid
         self._lines: list[str] = []
+        self._want, self._count = ready
         self._ready = threading.Event()
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -45,9 +48,9 @@ class Child:
         for line in self.popen.stderr:
             self._lines.append(line)
             # "import time: self | cumulative | <indent by depth>pfcdob"
-            if line.rstrip("\n") == READY or (
-                    line.startswith("import time:")
-                    and line.rsplit("|", 1)[-1].strip() == "pfcdob"):
+            if line.startswith("import time:") and line.rsplit("|", 1)[-1].strip() == self._want:
+                self._count -= 1
+            if line.rstrip("\n") == READY or self._count == 0:
                 self._ready.set()
         self._ready.set()  # the child ended (a failure the caller sees in the status)
 
@@ -69,13 +72,13 @@ class Child:
 
 
 def start_when_imported(argv: list[str], env: dict | None = None, script: bool = True,
-                        **kw) -> Child:
+                        ready: tuple[str, int] = ("pfcdob", 1), **kw) -> Child:
     """Start ``pfcdob ARGV`` and return once it has imported pfcdob (see :class:`Child`).
 
     So a delay before a signal counts from that moment, not from the spawn: on a busy
     machine the interpreter's own start-up can take longer than any fixed sleep.
     """
-    child = Child(argv, env, script, **kw)
+    child = Child(argv, env, script, ready, **kw)
     child.wait_ready()
     return child
 

@@ -270,6 +270,7 @@ def test_cli_run_sigterm_sends_the_safe_command_over_udp(server, tmp_path):
     proc = subprocess.Popen(_cli("run", "--plant", f"udp://127.0.0.1:{port}", "--duration",
                                  "30", "--no-baseline", "--gain", "38.05", "--time-constant",
                                  "0.4233", "--delay", "0.044", "--safe-command", "-0.05",
+                                 "--u-min=-0.41", "--u-max", "0.18",
                                  "--log", str(tmp_path / "t.csv")),
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:

@@ -204,6 +204,10 @@ def test_each_fault_holds_then_goes_safe_and_stops(kind, expected, tmp_path):
     assert actions[first_bad:first_bad + hold] == ["hold"] * hold
     assert actions[first_bad + hold] == "safe" and len(actions) == first_bad + hold + 1
     assert rep["stop_reason"].startswith(f"fault: {expected}")
+    # a run the fault stopped fails its verdict, with that reason first (never "ok")
+    assert not rep["verdict"]["ok"] and rep["verdict"]["settled"] is None
+    assert rep["verdict"]["reasons"][0] == f"stopped early: {rep['stop_reason']}"
+    assert f"verdict: failed (stopped early: {rep['stop_reason']}" in res.summary()
     assert rep["faults"] == {expected: hold + 1}
     assert [e["action"] for e in rep["fault_events"]] == ["hold", "safe"]
     u_held = res.result.u[first_bad - 1]

@@ -165,7 +165,7 @@ def test_failed_chunk_is_reported_not_dropped(dask_client, monkeypatch):
     assert np.all(np.isfinite(res.metrics[:2, :, batch.M_IAE]))
 
 
-@pytest.mark.parametrize("delay", [1.5, 3.0])
+@pytest.mark.parametrize("delay", [0.2, 1.5])
 def test_ctrl_c_on_a_local_dask_sweep_is_one_line_and_130(tmp_path, delay, machine_load):
     import os
     import signal
@@ -181,10 +181,13 @@ def test_ctrl_c_on_a_local_dask_sweep_is_one_line_and_130(tmp_path, delay, machi
     from _proc import not_import_time, start_when_imported
 
     # its own process group, signalled as a terminal's Ctrl-C is: every process in it; the
-    # delay counts from the child's report that pfcdob is imported, not from the spawn
+    # delay counts from a worker's first task (its import of pfcdob.sweep, reported by
+    # Python's import-time report), not from the spawn: a Ctrl-C while the local cluster
+    # starts is ignored (its workers must inherit an ignored SIGINT) and so lost, a known
+    # limit (docs/performance.md), not what this test is about
     p = start_when_imported(["sweep", "--scenarios", "200000", "--workers", "2",
-                             "--no-progress"], script=False, stdout=subprocess.DEVNULL,
-                            cwd=tmp_path, start_new_session=True)
+                             "--no-progress"], ready=("pfcdob.sweep", 2),
+                            stdout=subprocess.DEVNULL, cwd=tmp_path, start_new_session=True)
     time.sleep(delay)
     os.killpg(p.pid, signal.SIGINT)
     rc, err = p.finish(timeout=120)

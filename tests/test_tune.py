@@ -189,8 +189,10 @@ def test_tune_virtual_end_to_end_and_run_uses_the_design(tmp_path, capsys):
     assert "Verification in closed loop" in page
     # the offline mode reads the measurements back to the same cutoff rule, and
     # verifies its candidates on the identified model
+    f = pfcdob.BalloonFinger()  # a record's plant range is not in the record: given
     assert main(["tune", "--step-csv", str(out / "step_test.csv"), "--freq-csv",
-                 str(out / "frequency_response.csv"), "--out", str(tmp_path / "off")]) == 0
+                 str(out / "frequency_response.csv"), f"--u-min={f.u_min!r}",
+                 f"--u-max={f.u_max!r}", "--out", str(tmp_path / "off")]) == 0
     off = json.loads((tmp_path / "off" / "tune.json").read_text())
     assert off["cutoff"]["chosen_hz"] == rule
     assert "identified model only" in off["verification"]["note"]
@@ -238,8 +240,9 @@ def serve_plant():
 @pytest.mark.slow
 def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path):
     out = tmp_path / "udp"
+    f = pfcdob.BalloonFinger()  # the served plant's range, given as a bench user would
     rc = main(["tune", "--plant", f"udp://127.0.0.1:{serve_plant}", "--reset-plant",
-               "--force", "2", "--freqs", "2,10", "--sine-settle", "0.2", "--sine-window",
+               f"--u-min={f.u_min!r}", f"--u-max={f.u_max!r}", "--force", "2", "--freqs", "2,10", "--sine-settle", "0.2", "--sine-window",
                "0.5", "--tclrts", "0.2,0.1", "--rest", "0.3", "--trial-duration", "2",
                "--out", str(out), "--no-progress"])
     assert rc == 0

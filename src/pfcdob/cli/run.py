@@ -21,8 +21,6 @@ from pfcdob.dob import PAPER_CUTOFF_HZ
 
 # Physical input range of the nominal virtual finger (MPa), the default limits
 # for remote plants: p0 - p_max and p0 of pfcdob.FingerParams().
-_FINGER_U_MIN = -0.3963605794764134
-_FINGER_U_MAX = 0.20363942052358658
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -138,6 +136,29 @@ def parse_reference(text: str) -> Any:
         raise CLIError(f"--reference {text!r}: {exc}") from None
     raise CLIError(f"--reference {text!r}: expected VALUE, step:VALUE[:T0] or "
                    "sin:OFFSET:AMP:FREQ")
+
+
+def plant_limits(args: argparse.Namespace, plant: Any, what: str = "--plant") -> tuple[float,
+                                                                                      float]:
+    """The plant input's limits ``(u_min, u_max)`` in MPa: ``--u-min/--u-max``, else the
+    in-process plant's own (the virtual finger), else a one-line CLIError naming the options.
+
+    A real bench's pressure range is the bench's: no default stands in for it (a wrong
+    default range is a safety defect on hardware).
+    """
+    lo, hi = getattr(args, "u_min", None), getattr(args, "u_max", None)
+    if plant is not None:
+        lo = plant.u_min if lo is None else lo
+        hi = plant.u_max if hi is None else hi
+    if lo is None or hi is None:
+        missing = " and ".join(n for n, v in (("--u-min", lo), ("--u-max", hi)) if v is None)
+        raise CLIError(f"{what} {getattr(args, 'plant', '') or ''}: give the plant's input "
+                       f"limits {missing} (MPa, the pressure range the bench may command); "
+                       "there is no default for a real plant".replace("  ", " "))
+    lo, hi = float(lo), float(hi)
+    if not (math.isfinite(lo) and math.isfinite(hi)) or lo >= hi:
+        raise CLIError(f"--u-min {lo:g} must be below --u-max {hi:g} (finite, MPa)")
+    return lo, hi
 
 
 def open_backend(spec: str, ts: float, seed: int = 0, baud: int = 115200,
@@ -322,13 +343,12 @@ def _run_with(args: argparse.Namespace, reference: Any, log: Path, faults: list,
     from pfcdob.hw.runner import calibrate, format_report, run_realtime
     from pfcdob.pfc_dob import PFCDOB
 
+    if args.plant != "virtual":  # before anything is opened or moved
+        plant_limits(args, None)
     backend, plant = open_backend(args.plant, args.ts, args.seed, args.baud, args.reset_plant)
     ran = False
     try:
-        u_min = args.u_min if args.u_min is not None else (
-            plant.u_min if plant is not None else _FINGER_U_MIN)
-        u_max = args.u_max if args.u_max is not None else (
-            plant.u_max if plant is not None else _FINGER_U_MAX)
+        u_min, u_max = plant_limits(args, plant)
         cfg = _config(args, u_min, u_max)
         model, model_info = _model(args, backend, plant, (u_min, u_max))
         if getattr(args, "start_input", None) is not None:

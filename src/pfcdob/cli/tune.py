@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any
 
 from pfcdob.cli import CLIError, check_output_dir, comma_floats
-from pfcdob.cli.run import _FINGER_U_MAX, _FINGER_U_MIN
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -120,12 +119,11 @@ def write_freq_csv(path: Path, res: Any) -> None:
                             repr(float(v.imag))])
 
 
-def _limits(args: argparse.Namespace, plant: Any) -> tuple[float, float]:
-    lo = args.u_min if args.u_min is not None else (
-        plant.u_min if plant is not None else _FINGER_U_MIN)
-    hi = args.u_max if args.u_max is not None else (
-        plant.u_max if plant is not None else _FINGER_U_MAX)
-    return lo, hi
+def _limits(args: argparse.Namespace, plant: Any, what: str = "--plant") -> tuple[float,
+                                                                                 float]:
+    from pfcdob.cli.run import plant_limits
+
+    return plant_limits(args, plant, what)
 
 
 def _offline(args: argparse.Namespace, forces: list[float]) -> Any:
@@ -142,7 +140,8 @@ def _offline(args: argparse.Namespace, forces: list[float]) -> Any:
         raise CLIError(f"--force {args.force}: {args.freq_csv} has operating points "
                        f"{', '.join(f'{f:g}' for f in fr_forces)} N")
     return tune_from_records(StepTestData(t, u, y, ts), (freqs, G), fr_forces,
-                             tclrt=args.tclrt, u_limits=_limits(args, None),
+                             tclrt=args.tclrt,
+                             u_limits=_limits(args, None, "offline tuning (--step-csv)"),
                              margin=args.margin, strict=not args.force_model)
 
 
@@ -177,6 +176,8 @@ def _online(args: argparse.Namespace, forces: list[float], progress: Any) -> Any
     if args.freqs:
         kw["freqs_hz"] = tuple(comma_floats(args.freqs, "--freqs"))
     tclrts = comma_floats(args.tclrts, "--tclrts") if args.tclrts else DEFAULT_TCLRTS
+    if args.plant != "virtual":  # before anything is opened or moved
+        _limits(args, None)
     backend, plant = open_backend(args.plant, args.ts, args.seed, args.baud, args.reset_plant)
     try:
         sine = SineTest(**kw)

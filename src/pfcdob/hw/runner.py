@@ -268,8 +268,13 @@ def format_report(rep: dict[str, Any]) -> str:
                          f"{rep.get('added_misses')}")
     if rep.get("faults"):
         lines.append("faults: " + ", ".join(f"{k} x{v}" for k, v in rep["faults"].items()))
-        for ev in rep.get("fault_events", [])[:20]:
+        events = rep.get("fault_events", [])
+        lines.append(f"fault episodes: {len(events)} (each its first sample; the counts above "
+                     "are samples)")
+        for ev in events[:20]:
             lines.append(f"  t={ev['t']:.3f} s: {ev['fault']} -> {ev['action']}")
+        if len(events) > 20:
+            lines.append(f"  ... and {len(events) - 20} more episodes (all in the log's report)")
     else:
         lines.append("faults: none")
     be = rep.get("backend_events") or {}
@@ -296,7 +301,7 @@ def _verdict_line(v: dict[str, Any]) -> str:
             ", oscillating" if v.get("oscillating") else ", not oscillating")
     if v.get("ok"):
         return f"verdict: ok ({step}, {held}, watchdog quiet)"
-    return "verdict: FAILED: " + "; ".join(v.get("reasons", []))
+    return "verdict: failed (" + "; ".join(v.get("reasons", [])) + ")"
 
 
 class _Signals:
@@ -696,7 +701,8 @@ class _Run:
         y = self.rec.result(self.r_all, ts, samples=m, label="run").y if m else np.empty(0)
         rep["verdict"] = verdict(t, self.r_all[:m], y, self.held_flags, self.watch.events,
                                  grace=self.config.watchdog.grace,
-                                 jump=self.config.watchdog.jump)
+                                 jump=self.config.watchdog.jump,
+                                 stop_reason=self.stop_reason)
         rep["start"] = self.start_note
         if timing and base_stats:
             rep["added_misses"] = timing["deadline_misses"] - base_stats["deadline_misses"]

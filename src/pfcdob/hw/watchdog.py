@@ -209,7 +209,8 @@ class Watchdog:
 
 
 def verdict(t: Any, r: Any, y: Any, held: Any, events: list[WatchdogEvent],
-            grace: float = 2.0, max_held: float = 0.1, jump: float = 0.05) -> dict[str, Any]:
+            grace: float = 2.0, max_held: float = 0.1, jump: float = 0.05,
+            stop_reason: str = "completed") -> dict[str, Any]:
     """The end-of-run verdict of a record (module docstring).
 
     Parameters
@@ -227,6 +228,10 @@ def verdict(t: Any, r: Any, y: Any, held: Any, events: list[WatchdogEvent],
         Largest fraction of held samples of a good run.
     jump : float
         A reference change larger than this in one sample is a step (N).
+    stop_reason : str
+        Why the run ended; anything but ``"completed"`` (a fault, the watchdog, a safe
+        stop, a signal) fails the verdict with that reason first, and its settling is
+        not judged (a run cut short says nothing of how it would have settled).
 
     Returns
     -------
@@ -245,7 +250,13 @@ def verdict(t: Any, r: Any, y: Any, held: Any, events: list[WatchdogEvent],
                            "oscillating": None,
                            "held_fraction": float(held.mean()) if n else 0.0,
                            "watchdog": [e.to_dict() for e in events]}
-    if n == 0:
+    stopped = stop_reason != "completed"
+    if stopped:
+        out["reasons"].append(f"stopped early: {stop_reason}")
+    if n == 0 or stopped:
+        if stopped:
+            _held_and_watchdog(out, events, max_held)
+        out["ok"] = not out["reasons"]
         return out
     jumps = np.flatnonzero(np.abs(np.diff(r)) > jump) + 1
     k0 = int(jumps[-1]) if len(jumps) else 0
@@ -269,11 +280,16 @@ def verdict(t: Any, r: Any, y: Any, held: Any, events: list[WatchdogEvent],
         if osc.oscillatory:
             out["reasons"].append(f"the last step oscillates ({osc.reversals} reversals, "
                                   f"{osc.overshoot_pct:.0f} % overshoot)")
+    _held_and_watchdog(out, events, max_held)
+    out["ok"] = not out["reasons"]
+    return out
+
+
+def _held_and_watchdog(out: dict[str, Any], events: list[WatchdogEvent],
+                       max_held: float) -> None:
     if out["held_fraction"] > max_held:
         out["reasons"].append(f"{100 * out['held_fraction']:.0f} % of the samples were held "
                               f"(> {100 * max_held:g} %)")
     for kind in sorted({e.kind for e in events}):
         first = next(e for e in events if e.kind == kind)
         out["reasons"].append(f"watchdog at t={first.t:.3f} s: {first.message}")
-    out["ok"] = not out["reasons"]
-    return out
