@@ -243,8 +243,8 @@ def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path):
     f = pfcdob.BalloonFinger()  # the served plant's range, given as a bench user would
     rc = main(["tune", "--plant", f"udp://127.0.0.1:{serve_plant}", "--reset-plant",
                f"--u-min={f.u_min!r}", f"--u-max={f.u_max!r}", "--force", "2", "--freqs",
-               "2,10", "--sine-settle", "0.2", "--sine-window", "0.5", "--tclrts", "0.2,0.1", "--rest", "0.3", "--trial-duration", "2",
-               "--out", str(out), "--no-progress"])
+               "2,10", "--sine-settle", "0.2", "--sine-window", "0.5", "--tclrts", "0.2,0.1",
+               "--rest", "0.3", "--trial-duration", "2", "--out", str(out), "--no-progress"])
     assert rc == 0
     summary = json.loads((out / "tune.json").read_text())
     m = summary["model"]
