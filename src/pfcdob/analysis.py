@@ -523,12 +523,16 @@ def _responses(controller: Any, K: Any, plant_model: Any, P: Any,
         Kr, Ky = controller_response(controller, z)
     Pz = _plant_response(plant_model, P, ts, z)
     L = -Ky * Pz
-    inner = None
+    return {"L": L, "ry": Pz * Kr / (1.0 + L), "inner": _inner_response(controller, z, Pz)}
+
+
+def _inner_response(controller: Any, z: np.ndarray, Pz: np.ndarray) -> np.ndarray | None:
+    """The observer's inner loop ``F_u z^-1 + F_y P`` on ``z`` (None without an observer)."""
     dob = getattr(controller, "dob", None)
-    if dob is not None:
-        F_u, F_y = _dob_response(dob, z)
-        inner = F_u / z + F_y * Pz
-    return {"L": L, "ry": Pz * Kr / (1.0 + L), "inner": inner}
+    if dob is None:
+        return None
+    F_u, F_y = _dob_response(dob, z)
+    return F_u / z + F_y * Pz
 
 
 def _inner(controller: Any, P: Any) -> Any:
@@ -702,11 +706,7 @@ def loop_measured(controller: Any, freqs_hz: Any, response: Any) -> MeasuredLoop
     z = np.exp(2j * np.pi * f * ts)
     _, Ky = controller_response(controller, z)
     Lw = -Ky * P
-    inner = None
-    dob = getattr(controller, "dob", None)
-    if dob is not None:
-        F_u, F_y = _dob_response(dob, z)
-        inner = F_u / z + F_y * P
+    inner = _inner_response(controller, z, P)
     return MeasuredLoop(
         **_grid_numbers(2 * np.pi * f, Lw),
         q_delta_peak=None if inner is None else float(np.max(np.abs(inner))),
