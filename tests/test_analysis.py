@@ -338,3 +338,13 @@ def test_margins_agree_with_brute_force_pole_scans(name):
         n += 1
         assert n < 500
     assert n * TS * 1e3 <= res.delay_margin_ms <= (n + 1) * TS * 1e3 + 1e-9
+
+
+def test_to_lti_names_its_signals():
+    ctl = pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1)
+    s = to_lti(ctl)
+    assert (s.input_labels, s.output_labels) == (["r", "y"], ["u"])
+    assert to_lti(ctl.pfc).input_labels == ["r", "y"]
+    assert to_lti(ctl, preview=True).input_labels == [f"r[k+{ctl.preview_horizon - 1}]", "y"]
+    d = to_lti(ctl.dob)
+    assert (d.input_labels, d.output_labels) == (["u_prev", "y"], ["d_hat"])

@@ -435,3 +435,23 @@ def test_hold_then_safe_state_machine_alone():
     assert p.counts == {"nonfinite": 2, "stuck": 3}
     # one event at the start of each episode, and the safe sample
     assert [(e["k"], e["action"]) for e in p.events] == [(1, "hold"), (4, "hold"), (6, "safe")]
+
+
+def test_plot_names_each_curve_and_marks_held_and_faulty_samples(tmp_path):
+    """``pfcdob plot``: the force and the prediction under their own names (not both "run"),
+    the held and faulty samples marked where the log's action and fault columns say."""
+    from pfcdob.cli.plot import _flags
+    from pfcdob.loop import ClosedLoopResult
+
+    ctl, f = make()
+    log = tmp_path / "run.csv"
+    rec = Recorder(FaultInjector(VirtualBackend(f), [InjectedFault("timeout", 100, 3)]))
+    res = rt.run_realtime(ctl, rec, 2.0, cfg(hold_samples=5), paced=False, log=log)
+    actions = np.asarray(res.extra["action"])
+    held, faulty = _flags(log, len(res.result))
+    assert held.sum() == (actions == "hold").sum() == 3
+    assert np.array_equal(faulty, np.asarray(res.extra["fault"]) != "")
+    ax = ClosedLoopResult.from_csv(log, label="run").plot(signals=("r", "y", "prediction"))
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["desired value", "measured force (run)", "model prediction (run)"]
+    assert main(["plot", str(log)]) == 0 and (tmp_path / "run.png").stat().st_size > 0

@@ -144,21 +144,31 @@ def _with_preview(P: Any, pfc: Any) -> Any:
     return control.ss(P * feed)
 
 
+def _named(sys: Any, inputs: list[str], output: str) -> Any:
+    """``sys`` with its signals named (python-control's default is ``u[0]``, ``y[0]``)."""
+    import control
+
+    return control.ss(sys.A, sys.B, sys.C, sys.D, sys.dt, inputs=inputs, outputs=[output])
+
+
+def _controller_names(ctl: Any, preview: bool) -> list[str]:
+    return [f"r[k+{int(ctl.preview_horizon) - 1}]" if preview else "r", "y"]
+
+
 def pfc_lti(pfc: Any, preview: bool = False) -> Any:
     """:meth:`pfcdob.PFC.to_lti`: the PFC's law, inputs ``(r, y)``, output ``u``.
 
     With ``preview`` the first input is the furthest previewed setpoint
     ``r(k + H - 1)`` (see :func:`to_lti`).
     """
-    if not preview:
-        return _pfc_ss(pfc)
-    return _with_preview(_pfc_ss(pfc, k0=1.0), pfc)
+    sys = _pfc_ss(pfc) if not preview else _with_preview(_pfc_ss(pfc, k0=1.0), pfc)
+    return _named(sys, _controller_names(pfc, preview), "u")
 
 
 def dob_lti(dob: Any) -> Any:
     """:meth:`pfcdob.DisturbanceObserver.to_lti`: inputs ``(u_prev, y)``, output ``d^``."""
     F_u, F_y = _dob_tf(dob)
-    return _row(F_u, F_y, dob.ts)
+    return _named(_row(F_u, F_y, dob.ts), ["u_prev", "y"], "d_hat")
 
 
 def pfcdob_lti(ctl: Any, preview: bool = False) -> Any:
@@ -178,7 +188,7 @@ def pfcdob_lti(ctl: Any, preview: bool = False) -> Any:
     one = control.tf([1.0], [1.0], ts)
     inner = control.feedback(one, F_u * zinv)  # 1 / (1 + F_u z^-1): u(k-1) into d^
     pre = P - _row(control.tf([0.0], [1.0], ts), F_y, ts)
-    return control.ss(inner) * pre
+    return _named(control.ss(inner) * pre, _controller_names(ctl, preview), "u")
 
 
 def to_lti(controller: Any, preview: bool = False) -> Any:

@@ -310,10 +310,12 @@ class ClosedLoopResult:
 
         if ax is None:
             _, ax = plt.subplots(figsize=(6, 3.5))
-        names = {"r": "desired value", "y": "force", "u": "input u", "d_hat": "d^",
-                 "prediction": "prediction", "model_output": "model output"}
+        names = {"r": "desired value", "y": "measured force", "u": "input u", "d_hat": "d^",
+                 "prediction": "model prediction", "model_output": "model output"}
         for s in signals:
-            lab = names.get(s, s) if not self.label or s == "r" else f"{self.label}"
+            lab = names.get(s, s)
+            if self.label and s != "r":  # whose signal it is, each still named
+                lab = f"{lab} ({self.label})"
             style = {"linestyle": "--", "color": "k"} if s == "r" else {}
             style.update(kwargs if s != "r" else {})
             ax.plot(self.t, getattr(self, s), label=lab, **style)

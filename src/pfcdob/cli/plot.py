@@ -22,6 +22,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.set_defaults(func=cmd_plot)
 
 
+def _flags(path: Path, n: int) -> tuple[Any, Any]:
+    """``(held, faulty)`` per sample from a run log's ``action`` and ``fault`` columns (all
+    False for a log without them, e.g. a simulation's CSV)."""
+    import csv
+
+    import numpy as np
+
+    held, faulty = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    with path.open(newline="", encoding="utf-8-sig") as fh:
+        rows = csv.DictReader(ln for ln in fh if not ln.startswith("#"))
+        if not {"action", "fault"} <= set(rows.fieldnames or ()):
+            return held, faulty
+        for i, row in enumerate(rows):
+            if i >= n:
+                break
+            held[i] = row.get("action") == "hold"
+            faulty[i] = bool(row.get("fault"))
+    return held, faulty
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -63,6 +83,14 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     res.plot(ax=axes[0], signals=("r", "y", "prediction"))
+    held, faulty = _flags(path, len(res))
+    for mask, style in ((faulty, {"marker": "x", "color": "tab:red", "label": "fault"}),
+                        (held, {"marker": "o", "color": "tab:orange", "mfc": "none",
+                                "label": "held (last command kept)"})):
+        if mask.any():
+            axes[0].plot(res.t[mask], res.y[mask], linestyle="none", ms=4, **style)
+    if held.any() or faulty.any():
+        axes[0].legend()
     axes[0].set_title(path.name)
     axes[1].plot(res.t, res.u, label="u")
     axes[1].set_ylabel("u [MPa]")
