@@ -419,8 +419,7 @@ def test_sigint_at_any_point_of_reproduce_is_one_line_and_130(tmp_path, delay, m
     time.sleep(delay)
     p.send_signal(signal.SIGINT)
     rc, err = p.finish(timeout=120)
-    if rc == 0:  # pragma: no cover - the machine finished first
-        pytest.skip("reproduce finished before the signal")
+    # reproduce --quick takes seconds: an exit 0 here would be a Ctrl-C lost
     lines = not_import_time(err)
     assert rc == 130, err
     assert "Traceback" not in err

@@ -228,7 +228,7 @@ def test_live_start_runs_the_design_in_its_own_process_and_safe_stops(studio):
     assert c.post("/api/live/start", json={}).status_code == 400  # one run at a time
     ack = c.post("/api/live/safe-stop", json={}).json()["ack"]
     assert ack["state"] == "safe" and ack["safe_command_written"] is True
-    assert live.process.wait(30) == 0
+    assert live.process.wait(30) == 1  # a safe-stopped run did not complete: verdict failed
     log = Path(started["log"])
     report = json.loads(log.read_text().splitlines()[-1].removeprefix("# report: "))
     assert report["stop_reason"] == "safe-stop requested on the control channel"

@@ -251,6 +251,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         with _one_blas_thread():
             status = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        if interrupts.received and status != 130:
+            # a Ctrl-C that some library code caught and dropped: still an interrupt
+            print(f"{command}: interrupted", file=sys.stderr)
+            return 130
         return status
     except CLIError as exc:
         print(f"{command}: error: {exc}", file=sys.stderr)

@@ -410,10 +410,8 @@ def _run_with(args: argparse.Namespace, reference: Any, log: Path, faults: list,
     reason = res.report["stop_reason"]
     if reason in ("SIGINT", "SIGTERM"):
         return 130
-    if reason.startswith("safe-stop requested"):
-        return 0  # the operator's stop, on the safe command
-    if reason != "completed":
-        return 1
+    # a fault, the watchdog or an operator's safe stop: the run did not complete, its
+    # verdict failed (stopped early) and says why
     return 0 if res.report["verdict"]["ok"] else 1
 
 

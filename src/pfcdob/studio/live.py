@@ -62,7 +62,7 @@ class Live:
 
     # -- attaching ------------------------------------------------------------------
 
-    def attach(self, path: str, timeout: float = 2.0) -> dict[str, Any]:
+    def attach(self, path: str, timeout: float = 10.0) -> dict[str, Any]:
         """Connect to the channel at ``path``; returns the runner's hello message.
 
         Parameters
@@ -70,7 +70,8 @@ class Live:
         path : str
             The run's ``--control`` path: a Unix socket owned by this user.
         timeout : float
-            Seconds to wait for the hello.
+            Seconds to wait for the hello (a run answers once its paced loop has begun;
+            a step test before it, on a busy PC, can take seconds).
         """
         if not isinstance(path, str) or not path or "\0" in path:
             raise LiveError("attach needs the run's --control path")
