@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -36,7 +37,20 @@ class Child:
             cmd = [sys.executable, "-c", "import sys; from pfcdob.cli import main; "
                    f"sys.stderr.write({READY!r} + '\\n'); sys.stderr.flush(); "
                    "sys.exit(main(sys.argv[1:]))", *argv]
-        self.popen = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True, **kw)
+        # a terminal's Ctrl-C meets a default SIGINT: a parent that ignores it (some earlier
+        # test in this process may leave it so) would hand the child an ignored SIGINT
+        # (kept across exec), and pfcdob rightly leaves an ignored SIGINT alone at start
+        self.parent_sigint = signal.getsignal(signal.SIGINT)
+        fix = (self.parent_sigint is signal.SIG_IGN
+               and threading.current_thread() is threading.main_thread())
+        if fix:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            self.popen = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True,
+                                          **kw)
+        finally:
+            if fix:
+                signal.signal(signal.SIGINT, self.parent_sigint)
         self.pid = self.popen.pid
         self._lines: list[str] = []
         self._want, self._count = ready

@@ -54,3 +54,25 @@ def machine_load(request):
         yield procs
     finally:
         _stop_load(procs)
+
+
+@pytest.fixture(autouse=True)
+def _sigint_restored(request):
+    """Each test leaves SIGINT as it found it. A test that leaves it ignored would hand an
+    ignored SIGINT to every process later tests start (kept across exec): their Ctrl-C
+    tests would then lose the signal. Restored here, and reported as a warning naming the
+    test, so that the leak is found and fixed where it is."""
+    import signal
+    import threading
+    import warnings
+
+    if threading.current_thread() is not threading.main_thread():  # pragma: no cover
+        yield
+        return
+    before = signal.getsignal(signal.SIGINT)
+    yield
+    after = signal.getsignal(signal.SIGINT)
+    if after is not before:
+        signal.signal(signal.SIGINT, before)
+        warnings.warn(f"{request.node.nodeid} left SIGINT as {after!r} (restored)",
+                      stacklevel=1)

@@ -425,7 +425,8 @@ def test_sigint_at_any_point_of_reproduce_is_one_line_and_130(tmp_path, delay, m
     # the same test alone, idle or loaded, passes. Shown as an expected failure of those
     # moments, never as a pass, until it is found (the closing note of the suite's issue).
     if rc == 0 and delay <= 0.01:
-        pytest.xfail("SIGINT right after `import pfcdob` lost in the full suite (known)")
+        pytest.xfail("SIGINT right after `import pfcdob` lost in the full suite (known; "
+                     f"the test process's SIGINT was {p.parent_sigint!r})")
     lines = not_import_time(err)
     assert rc == 130, err
     assert "Traceback" not in err
