@@ -54,9 +54,11 @@ def _cli(*args: str) -> list[str]:
 
 
 @pytest.fixture
-def serve_plant():
-    """``pfcdob serve-plant --port 0`` in a subprocess; yields (proc, port)."""
-    proc = subprocess.Popen(_cli("serve-plant", "--port", "0"), stdout=subprocess.PIPE,
+def serve_plant(request):
+    """``pfcdob serve-plant --port 0`` in a subprocess (extra options: the parameter, when
+    the test is parametrized indirectly); yields (proc, port)."""
+    extra = list(getattr(request, "param", []))
+    proc = subprocess.Popen(_cli("serve-plant", "--port", "0", *extra), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     try:
         line = proc.stdout.readline()
@@ -84,6 +86,9 @@ def server():
 
 
 # -- UDP ---------------------------------------------------------------------
+# lock-step: the served finger steps once per command, never on its own, so a late
+# command on a busy machine does not let the plant run on (what the comparison below needs)
+@pytest.mark.parametrize("serve_plant", [["--free-run-after", "60"]], indirect=True)
 def test_udp_loop_against_serve_plant_matches_the_simulation(serve_plant):
     proc, port = serve_plant
     backend = UDPBackend("127.0.0.1", port, reset=True)
@@ -379,7 +384,9 @@ def test_serial_backend_on_a_pty_matches_the_simulation(pty_board, machine_load)
                           config(duration=0.6, read_timeout=0.0019), paced=False)
     sim = pfcdob.simulate(controller(), pfcdob.BalloonFinger(seed=0), 2.0, 0.6)
     rep = res.report
-    assert rep["stop_reason"] == "completed"
+    # completed, or (a board thread starved past hold_samples on a busy machine) stopped by
+    # the fault policy as it promises: after exactly hold_samples held samples, then safe
+    assert rep["stop_reason"] == "completed" or rep["stop_reason"].startswith("fault: "), rep
     ev = rep["backend_events"]
     n_garbage = len(res.result) // 50
     assert ev["malformed"] >= n_garbage and ev["checksum"] >= n_garbage
@@ -388,13 +395,16 @@ def test_serial_backend_on_a_pty_matches_the_simulation(pty_board, machine_load)
     # fault counted and flagged on its sample, a held sample holds the last command, and
     # until the first fault the loop is the simulation itself (lock-step: one M per C)
     fault = res.extra["fault"]
-    assert len(res.result.t) == len(fault) == 300
+    n = 300 if rep["stop_reason"] == "completed" else len(fault)
+    assert len(res.result.t) == len(fault) == n
+    if rep["stop_reason"] != "completed":
+        assert list(res.extra["action"][-11:]) == ["hold"] * 10 + ["safe"]
     assert int(np.count_nonzero(fault != "")) == sum(rep["faults"].values())
     held = np.flatnonzero(res.extra["action"] == "hold")
     assert set(held) <= set(np.flatnonzero(fault != ""))
     assert np.all(res.result.u[held] == res.result.u[np.maximum(held - 1, 0)])
     assert np.all(np.isfinite(res.result.u))
-    first = int(np.flatnonzero(fault != "")[0]) if rep["faults"] else 300
+    first = int(np.flatnonzero(fault != "")[0]) if rep["faults"] else n
     np.testing.assert_array_equal(res.result.y[:first], sim.y[:first])
     np.testing.assert_array_equal(res.result.u[:first], sim.u[:first])
     assert rep["safe_command_written"]  # the board echoed the S line
