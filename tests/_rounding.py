@@ -24,9 +24,10 @@ follows from the computation, not from the machine that ran it first:
    samples, as a rounding error kept by an integrator does.
 3. **Limits.** Clipping is 1-Lipschitz and breaks the loop through the model, so a
    saturated sample propagates no more than the linear recursion does; the bound
-   is taken on the linear realization driven by the recorded inputs (its states are
-   at least as large as the clipped controller's on these runs: the premise is
-   checked by the caller's test of its own signals).
+   is taken on the linear realization driven by the recorded inputs. Past the limits
+   that realization winds up (its u reached 8 MPa on the finger run where the clipped
+   controller stayed within 0.43 MPa), so its states, and the bound, are larger than
+   the clipped controller's: an assumption measured on these runs, not a theorem.
 
 A scheduled controller is linear at each frozen design (``ctl.at(force)``); the bound
 is the largest over the designs of its table.
