@@ -89,49 +89,42 @@ def server():
 # lock-step: the served finger steps once per command, never on its own, so a late
 # command on a busy machine does not let the plant run on (what the comparison below needs)
 @pytest.mark.parametrize("serve_plant", [["--free-run-after", "60"]], indirect=True)
-def test_udp_loop_against_serve_plant_matches_the_simulation(serve_plant):
+def test_udp_loop_against_serve_plant_matches_the_simulation(serve_plant, machine_load):
     proc, port = serve_plant
     backend = UDPBackend("127.0.0.1", port, reset=True)
-    # PFC alone: a well-damped loop on the calibrated finger, so that sample-by-sample
-    # agreement measures the transport, not the loop's sensitivity to timing
-    res = rt.run_realtime(controller(dob=False), backend, pfcdob.Step(2.0),
-                          config(duration=3.0))
-    sim = pfcdob.simulate(controller(dob=False), pfcdob.BalloonFinger(seed=0), pfcdob.Step(2.0),
-                          3.0)
+    res = rt.run_realtime(controller(), backend, pfcdob.Step(2.0), config(duration=3.0))
+    sim = pfcdob.simulate(controller(), pfcdob.BalloonFinger(seed=0), pfcdob.Step(2.0), 3.0)
     rep = res.report
-    assert rep["stop_reason"] == "completed" and rep["safe_command_written"]
+    # completed, or (the server starved past hold_samples on a busy machine) stopped by
+    # the fault policy as it promises: after exactly hold_samples held samples, then safe
+    assert rep["stop_reason"] == "completed" or rep["stop_reason"].startswith("fault: "), rep
+    assert rep["safe_command_written"]
     tm = rep["timing"]
     for key in ("period_mean", "period_jitter_std", "period_jitter_max", "lateness_p50",
                 "lateness_p99", "lateness_max", "compute_p50", "compute_p99", "compute_max",
                 "deadline_misses", "skipped"):
         assert key in tm and tm[key] is not None
-    assert tm["n"] == len(res.result) > 1000
-    # the same closed loop within the noise: the server steps the finger once per
-    # command (lockstep), so until the first machine hiccup (a skipped period, or a
-    # command so late that the server ran on by itself) sample i of the run is sample i
-    # of the simulation; the noise realisations differ (the server also steps while it
-    # waits for the first command), and the DOB passes noise to the force, hence the
-    # tolerance. After a hiccup the physics legitimately differs (the plant ran on while
-    # the controller was frozen), so only the closed-loop outcome is compared.
-    t = res.result.t
-    lateness = res.extra.get("lateness")
-    gaps = np.flatnonzero(np.diff(t) > 1.5 * TS)
-    first = int(gaps[0]) + 1 if gaps.size else len(t)
-    if lateness is not None:
-        late = np.flatnonzero(np.asarray(lateness) > 2 * TS)
-        if late.size:
-            first = min(first, int(late[0]))
-    y = res.result.y
-    if first >= 100:
-        seg = slice(0, first)
-        good = np.isfinite(y[seg])
-        err = y[seg][good] - sim.y[:first][good]
-        assert np.sqrt(np.mean(err**2)) < 0.06, (first, rep["timing"])
-    late = t > 1.5
-    # the closed-loop outcome: the same late mean force as the simulation (the 60 Hz
-    # DOB's input chatter biases both a little below the 2 N setpoint)
-    assert abs(np.nanmean(y[late]) - np.mean(sim.y[sim.t > 1.5])) < 0.05
-    assert abs(np.nanmax(y) - sim.y.max()) < 0.25, (np.nanmax(y), sim.y.max(), rep["timing"])
+    # what the runner promises whatever the machine's load: every period run or counted
+    # as skipped, every sample it ran logged at its own time, every fault counted and
+    # flagged on its sample, a held sample holds the last command
+    fault, action = res.extra["fault"], res.extra["action"]
+    assert tm["n"] == len(res.result) == len(fault) == rep["samples"] > 0
+    if rep["stop_reason"] == "completed":
+        assert tm["n"] + tm["skipped"] == 1500
+    else:
+        assert list(action[-11:]) == ["hold"] * 10 + ["safe"]
+    assert int(np.count_nonzero(fault != "")) == sum(rep["faults"].values())
+    held = np.flatnonzero(action == "hold")
+    assert set(held) <= set(np.flatnonzero(fault != ""))
+    assert np.all(res.result.u[held] == res.result.u[np.maximum(held - 1, 0)])
+    assert np.all(np.isfinite(res.result.u))
+    # lock-step (the served finger steps once per command, and RESET restarts it as built):
+    # until the first fault the samples run are the simulation itself, bit for bit; a
+    # skipped period sends no command, so it does not break this (the Step setpoint is
+    # the same at every k > 0)
+    first = int(np.flatnonzero(fault != "")[0]) if rep["faults"] else len(fault)
+    np.testing.assert_array_equal(res.result.y[:first], sim.y[:first])
+    np.testing.assert_array_equal(res.result.u[:first], sim.u[:first])
     # the server applied the safe command last
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=5)

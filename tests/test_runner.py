@@ -455,3 +455,52 @@ def test_plot_names_each_curve_and_marks_held_and_faulty_samples(tmp_path):
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert labels == ["desired value", "measured force (run)", "model prediction (run)"]
     assert main(["plot", str(log)]) == 0 and (tmp_path / "run.png").stat().st_size > 0
+
+
+class Freezing(Recorder):
+    """A backend whose reads freeze the (fake) clock for ``freeze`` s at given reads."""
+
+    def __init__(self, backend, clock, freezes):
+        super().__init__(backend)
+        self.clock, self.freezes, self.reads = clock, dict(freezes), 0
+
+    def read(self, timeout):
+        self.clock.now += self.freezes.get(self.reads, 0.0)
+        self.reads += 1
+        return super().read(timeout)
+
+
+def test_a_run_that_skips_periods_keeps_every_sample_it_ran_at_its_own_time(tmp_path):
+    """A machine freeze makes the pacer skip missed periods; the result, the log, the
+    report and the verdict all hold exactly the samples that ran, each at t = k ts (the
+    result used to be cut to the first ``samples`` indices of the full grid: a skipped
+    period showed as a NaN row and the run's last samples were lost)."""
+    clk = FakeClock()
+    ctl, finger = make()
+    # 7.1 ms at sample 50: deadlines 51-53 pass, 53 runs late, 51 and 52 are skipped; 4.5 ms
+    # at read 200 (sample 202, two having been skipped): 204 runs late, 203 is skipped (the
+    # pacer's rule, tested above)
+    be = Freezing(VirtualBackend(finger), clk, {50: 0.0071, 200: 0.0045})
+    log = tmp_path / "run.csv"
+    res = rt.run_realtime(ctl, be, pfcdob.Step(1.5), cfg(duration=1.0, spin=0.0), log=log,
+                          clock=clk, sleep=clk.sleep)
+    rep = res.report
+    skipped = rep["timing"]["skipped"]
+    assert skipped == 3 and rep["samples"] == 500 - skipped == len(res.result)
+    k = np.round(res.result.t / 0.002).astype(int)
+    assert k[0] == 0 and k[-1] == 499  # the run's last sample is kept
+    assert sorted(set(range(500)) - set(k)) == [51, 52, 203]
+    assert np.isfinite(res.result.y).all() and np.isfinite(res.result.u).all()
+    assert len(res.extra["action"]) == len(res.result)
+    assert rep["duration_s"] == pytest.approx(1.0)
+    # the same samples as the log on disk, row for row
+    logged = pfcdob.ClosedLoopResult.from_csv(log)
+    np.testing.assert_array_equal(logged.t, res.result.t)
+    np.testing.assert_array_equal(logged.y, res.result.y)
+    np.testing.assert_array_equal(logged.u, res.result.u)
+    # the virtual plant is stepped once per command written, so the samples run are a
+    # simulation of the same controller (the step setpoint is the same at every k > 0)
+    ctl2, finger2 = make()
+    sim = pfcdob.simulate(ctl2, finger2, pfcdob.Step(1.5), len(res.result) * 0.002)
+    np.testing.assert_array_equal(res.result.y, sim.y)
+    assert rep["verdict"]["ok"], rep["verdict"]

@@ -414,26 +414,35 @@ class LoopRecorder:
         return (float(self.y[k]), float(self.u[k]), float(self.d_hat[k]),
                 float(self.prediction[k]), float(self.model_output[k]))
 
-    def result(self, r: np.ndarray, ts: float, samples: int | None = None, label: str = ""
-               ) -> ClosedLoopResult:
-        """The recorded run (its first ``samples`` samples, default all).
+    def result(self, r: np.ndarray, ts: float, samples: int | None = None, label: str = "",
+               index: np.ndarray | None = None) -> ClosedLoopResult:
+        """The recorded run: its first ``samples`` samples (default all), or the samples ``index``.
 
         Parameters
         ----------
         r : array_like
-            The setpoint samples (at least ``samples`` of them).
+            The setpoint samples (at least ``samples`` of them, or up to ``max(index)``).
         ts : float
             Sample time in s.
         samples : int, optional
             How many samples were run.
         label : str
             Name of the run.
+        index : array_like of int, optional
+            The sample indices that were run, increasing (a real-time run that skipped
+            periods): the result has one row per index, at ``t = index * ts``.
         """
-        m = self.n if samples is None else int(samples)
+        if index is None:
+            m = self.n if samples is None else int(samples)
+            sel: slice | np.ndarray = slice(0, m)
+            t = np.arange(m) * ts
+        else:
+            sel = np.asarray(index, dtype=np.intp)
+            t = sel * ts
         return ClosedLoopResult(
-            t=np.arange(m) * ts, r=np.asarray(r[:m], dtype=float), y=self.y[:m].copy(),
-            u=self.u[:m].copy(), d_hat=self.d_hat[:m].copy(),
-            prediction=self.prediction[:m].copy(), model_output=self.model_output[:m].copy(),
+            t=t, r=np.asarray(r, dtype=float)[sel], y=self.y[sel].copy(),
+            u=self.u[sel].copy(), d_hat=self.d_hat[sel].copy(),
+            prediction=self.prediction[sel].copy(), model_output=self.model_output[sel].copy(),
             ts=ts, label=label, info={"delay_samples": self.d},
         )
 

@@ -470,6 +470,8 @@ class _Run:
         self.detector = FaultDetector(config.y_min, config.y_max, int(config.stuck_samples))
         self.extra: dict[str, list[Any]] = {c: [] for c in
                                             ("t_wall", "lateness", "compute", "fault", "action")}
+        #: the sample index k of each sample run (a skipped period has none)
+        self.ks: list[int] = []
         self.deadlines: list[float] = []
         self.wakes: list[float] = []
         self.dones: list[float] = []
@@ -635,6 +637,7 @@ class _Run:
                 self.log_error = str(exc)
                 self.stop_reason = f"log write failed: {exc}"
                 action = "safe"
+        self.ks.append(k)
         self.wakes.append(wake)
         self.dones.append(done)
         self.deadlines.append(deadline)
@@ -682,7 +685,7 @@ class _Run:
         rep: dict[str, Any] = {
             "stop_reason": self.stop_reason,
             "samples": len(self.deadlines),
-            "duration_s": len(self.deadlines) * ts,
+            "duration_s": (self.ks[-1] + 1) * ts if self.ks else 0.0,
             "faults": dict(self.policy.counts),
             "fault_events": self.policy.events,
             "backend_events": {k: v - ev0.get(k, 0) for k, v in events.items()
@@ -696,10 +699,8 @@ class _Run:
             "first_sample_unix": self.first_sample_unix,
             "warnings": self.warnings,
         }
-        m = len(self.deadlines)
-        t = np.arange(m) * ts
-        y = self.rec.result(self.r_all, ts, samples=m, label="run").y if m else np.empty(0)
-        rep["verdict"] = verdict(t, self.r_all[:m], y, self.held_flags, self.watch.events,
+        run = self.rec.result(self.r_all, ts, index=self.ks, label="run")
+        rep["verdict"] = verdict(run.t, run.r, run.y, self.held_flags, self.watch.events,
                                  grace=self.config.watchdog.grace,
                                  jump=self.config.watchdog.jump,
                                  stop_reason=self.stop_reason)
@@ -711,8 +712,7 @@ class _Run:
         return rep
 
     def result(self, report: dict[str, Any] | None) -> RunResult:
-        m = len(self.deadlines)
-        res = self.rec.result(self.r_all, self.config.ts, samples=m, label="run")
+        res = self.rec.result(self.r_all, self.config.ts, index=self.ks, label="run")
         extra: dict[str, np.ndarray] = {
             c: np.asarray(self.extra[c], dtype=float) for c in ("t_wall", "lateness", "compute")}
         extra["fault"] = np.asarray(self.extra["fault"], dtype=object)
