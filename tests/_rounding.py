@@ -36,6 +36,7 @@ is the largest over the designs of its table.
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
 
 EPS64 = float(np.finfo(np.float64).eps)
 
@@ -69,24 +70,36 @@ def linear_bound(systems, inputs: np.ndarray, eps: float = EPS64) -> np.ndarray:
     n_state = int(np.count_nonzero(np.concatenate([A, B], axis=2), axis=2).max(initial=1))
     n_out = int(np.count_nonzero(np.concatenate([C, D], axis=2), axis=2).max(initial=1))
     g_state, g_out = 2 * _gamma(n_state, eps), 2 * _gamma(n_out, eps)
-    absA, absB, absC, absD = np.abs(A), np.abs(B), np.abs(C), np.abs(D)
-    N, S = len(v), A.shape[0]
+    N, S, n = len(v), A.shape[0], A.shape[1]
+    # all designs as one block-diagonal system: the realizations are sparse (a delay line
+    # per setpoint and input), so a sparse product per sample is cheap where a dense one
+    # costs (S n)^2
+    A_all = sparse.block_diag([sparse.csr_matrix(a) for a in A], format="csr")  # (S n, S n)
+    absA_all = abs(A_all)
+    B_all = B.reshape(S * n, -1)  # every design sees the same inputs
     # ||C A^i||_1 for every design: the propagation of a unit local difference
     l1 = np.empty((N, S))
-    row = C[:, 0, :]
+    row = C[:, 0, :].reshape(S * n)
+    AT = A_all.T.tocsr()
     for i in range(N):
-        l1[i] = np.abs(row).sum(axis=1)
-        row = np.einsum("sn,snm->sm", row, A)
-    x = np.zeros(A.shape[:2])
+        l1[i] = np.abs(row).reshape(S, n).sum(axis=1)
+        row = AT @ row
+    # the states of every design driven by the recorded inputs, and each sample's local
+    # differences (per sample: the arrays of all samples at once would be N S n large)
+    absB_all = np.abs(B_all)
+    av = np.abs(v)
+    absC = np.abs(C[:, 0, :])
+    absD_av = av @ np.abs(D[:, 0, :]).T  # (N, S)
     local = np.empty((N, S))
     out = np.empty((N, S))
+    x = np.zeros(S * n)
     for k in range(N):
-        av = np.abs(v[k])
         ax = np.abs(x)
-        local[k] = g_state * np.max(np.einsum("snm,sm->sn", absA, ax) + absB @ av, axis=1,
-                                    initial=0.0)
-        out[k] = g_out * (np.einsum("sm,sm->s", absC[:, 0, :], ax) + absD[:, 0, :] @ av)
-        x = np.einsum("snm,sm->sn", A, x) + B @ v[k]
+        local[k] = (absA_all @ ax + absB_all @ av[k]).reshape(S, n).max(axis=1, initial=0.0)
+        out[k] = (absC * ax.reshape(S, n)).sum(axis=1)
+        x = A_all @ x + B_all @ v[k]
+    local *= g_state
+    out = g_out * (out + absD_av)
     # bound(k) = sum_{j<k} l1[k-1-j] local[j] + out[k]: a causal convolution per design
     prop = _through(l1, local)
     bound = np.vstack([np.zeros((1, S)), prop[:-1]]) + out
@@ -98,12 +111,15 @@ def _impulse_l1(systems, n: int) -> np.ndarray:
     mats = [[np.atleast_2d(np.asarray(m, dtype=float)) for m in (s.A, s.B, s.C, s.D)]
             for s in systems]
     A, B, C, D = (np.stack([m[i] for m in mats]) for i in range(4))
-    h = np.empty((n, A.shape[0]))
+    S, m = A.shape[:2]
+    A_all = sparse.block_diag([sparse.csr_matrix(a) for a in A], format="csr")
+    c = C[:, 0, :]
+    h = np.empty((n, S))
     h[0] = np.abs(D[:, 0, 0])
-    x = B[:, :, 0]
+    x = B[:, :, 0].reshape(S * m)
     for i in range(1, n):
-        h[i] = np.abs(np.einsum("sn,sn->s", C[:, 0, :], x))
-        x = np.einsum("snm,sm->sn", A, x)
+        h[i] = np.abs((c * x.reshape(S, m)).sum(axis=1))
+        x = A_all @ x
     return h.max(axis=1)
 
 

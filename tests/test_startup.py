@@ -142,25 +142,28 @@ sys.exit(rc)
 @pytest.mark.slow
 def test_the_install_time_warm_up_leaves_nothing_to_compile_in_the_first_run(tmp_path):
     """make venv's ``python -m pfcdob._warmup`` into an empty NUMBA_CACHE_DIR: the first
-    reproduce compiles no pfcdob kernel (without the warm-up it compiles a dozen)."""
+    reproduce compiles no pfcdob kernel (without the warm-up every command compiles the
+    kernels it calls)."""
     import os
     import subprocess
     import sys
 
-    def first_run(cache: str, warm: bool) -> list[str]:
+    def first_run(cache: str, warm: bool, *argv: str) -> list[str]:
         env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / cache), "MPLBACKEND": "Agg"}
         if warm:
             subprocess.run([sys.executable, "-m", "pfcdob._warmup"], env=env, check=True,
                            capture_output=True)
-        proc = subprocess.run([sys.executable, "-c", _COUNT_COMPILES, "reproduce", "--quick",
-                               "--population", "10", "--out", str(tmp_path / cache / "out")],
+        proc = subprocess.run([sys.executable, "-c", _COUNT_COMPILES, *argv],
                               env=env, capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr
         line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("COMPILED"))
         return [n for n in line.split(" ", 1)[1].split(",") if n]
 
-    assert first_run("cold", warm=False)  # the premise: a fresh cache compiles kernels
-    assert first_run("warm", warm=True) == []
+    # the premise, that the listener sees compiles: a cold `simulate` compiles the
+    # controller's kernels (seconds, where a cold reproduce takes half a minute)
+    assert "pfcdob1_step" in first_run("cold", False, "simulate", "--duration", "0.2")
+    assert first_run("warm", True, "reproduce", "--quick", "--population", "10", "--out",
+                     str(tmp_path / "out")) == []
 
 
 def _blas_threads(code: str, env: dict | None = None) -> str:
