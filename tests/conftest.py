@@ -76,3 +76,9 @@ def _sigint_restored(request):
         signal.signal(signal.SIGINT, before)
         warnings.warn(f"{request.node.nodeid} left SIGINT as {after!r} (restored)",
                       stacklevel=1)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The tests marked slow first (stable order otherwise): run in parallel, the longest
+    start at once instead of leaving one worker busy at the end while the others idle."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

@@ -419,16 +419,10 @@ def test_sigint_at_any_point_of_reproduce_is_one_line_and_130(tmp_path, delay, m
     time.sleep(delay)
     p.send_signal(signal.SIGINT)
     rc, err = p.finish(timeout=120)
-    # reproduce --quick takes seconds: an exit 0 here is a Ctrl-C lost. Known, not yet
-    # understood: in a fresh clone's full parallel suite a SIGINT within ~10 ms of the
-    # end of `import pfcdob` is lost (the run completes, status 0), every time, while
-    # the same test alone, idle or loaded, passes. Shown as an expected failure of those
-    # moments, never as a pass, until it is found (the closing note of the suite's issue).
-    if rc == 0 and delay <= 0.01:
-        pytest.xfail("SIGINT right after `import pfcdob` lost in the full suite (known; "
-                     f"the test process's SIGINT was {p.parent_sigint!r})")
+    # reproduce --quick takes seconds: an exit 0 here is a Ctrl-C lost (it was, in the
+    # full suite, while a test process could hand the child an ignored SIGINT: see _proc)
     lines = not_import_time(err)
-    assert rc == 130, err
+    assert rc == 130, (rc, p.parent_sigint, err)
     assert "Traceback" not in err
     assert lines[-1] == "pfcdob reproduce: interrupted" or lines[-1] == "pfcdob: interrupted"
 

@@ -143,6 +143,7 @@ def test_cli_identify_staircase_json_and_map_file(tmp_path, capsys):
     assert "too short to settle" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_staircase_over_udp_against_the_served_finger(tmp_path, capsys):
     """``identify --staircase LEVELS --plant udp://...``: paced through the backend, the same
     fits as the in-process finger within the noise (the served finger is the same)."""

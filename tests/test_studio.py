@@ -282,6 +282,7 @@ def test_attach_refuses_what_is_not_a_control_socket(client, tmp_path):
     assert r.status_code == 400 and "not a control socket" in r.json()["error"]
 
 
+@pytest.mark.slow
 def test_stopping_the_studio_stops_a_run_it_started(tmp_path, machine_load):
     """SIGINT to ``pfcdob studio`` (Ctrl-C) with an open event stream and a run it
     started: the server ends and the run ends on its safe command."""

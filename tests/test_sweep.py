@@ -165,6 +165,7 @@ def test_failed_chunk_is_reported_not_dropped(dask_client, monkeypatch):
     assert np.all(np.isfinite(res.metrics[:2, :, batch.M_IAE]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delay", [0.2, 1.5])
 def test_ctrl_c_on_a_local_dask_sweep_is_one_line_and_130(tmp_path, delay, machine_load):
     import os

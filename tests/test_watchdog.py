@@ -141,6 +141,7 @@ def test_the_runner_trips_on_an_inverted_model_and_an_oscillating_design():
     assert safe.report["safe_command_written"]
 
 
+@pytest.mark.slow
 def test_cli_verdict_sets_the_exit_status(tmp_path, capsys):
     base = ["run", "--plant", "virtual", "--duration", "5", "--no-baseline", "--quiet",
             "--no-status"]
