@@ -160,7 +160,14 @@ def bad_cases(tmp_path: Path) -> list[tuple[list[str], str]]:
             f"{k * TS},{0.1 if k > 5 else 0},0.5" for k in range(40)))], "no response"),
         ([mk("dupcol.csv", "t,u,y,y\n1,2,3,4\n")], "more than once"),
         ([], "no data"),
-        ([mk("both.csv", "t,u,y\n"), "--virtual"], "not both"),
+        ([mk("both.csv", "t,u,y\n"), "--virtual"], "not DATA.csv and --virtual"),
+        (["--virtual", "--plant", "virtual"], "not --virtual and --plant"),
+        (["--plant", "udp://127.0.0.1:9"], "give the plant's input limits --u-min and --u-max"),
+        (["--plant", "udp://127.0.0.1:9", "--u-min", "0"], "limits --u-max"),
+        (["--plant", "virtual", "--amplitude", "0.5"], "outside the plant's limits"),
+        (["--plant", "virtual", "--u-min", "0", "--u-max", "0.1", "--u0", "-0.01"],
+         "--u0 = -0.01 MPa is outside"),
+        (["--plant", "virtual", "--rest-timeout", "0"], "--rest-timeout must be > 0"),
         (["--virtual", "--amplitude", "0"], "amplitude"),
         (["--virtual", "--duration", "-1"], "duration"),
     ]
@@ -342,3 +349,76 @@ def test_run_designs_from_a_clean_step_test_and_force_model_overrides(tmp_path, 
     _, err = capsys.readouterr()
     assert rc == 0 and "warning: identification: input beyond" in err
     assert read_log_header(log)["model"]["fit"]["warnings"]
+
+
+# -- a step test on a plant (paced) ---------------------------------------------------------
+def test_step_test_on_a_plant_waits_for_rest_and_fits_as_the_virtual_one(tmp_path, capsys):
+    """--plant runs the paced step test (rest first) and prints what --virtual prints; the
+    virtual finger behind the paced path gives the virtual step test's model within the
+    fit's own uncertainty (another noise realisation: the rest wait comes first)."""
+    data = tmp_path / "p.csv"
+    rc, out, err = run_cli(capsys, "--plant", "virtual", "--json", "--save-data", str(data),
+                           "--no-progress")
+    assert rc == 0, err
+    d = json.loads(out)
+    ref = pfcdob.fit_fopdt(*pfcdob.step_test(pfcdob.BalloonFinger(seed=0)))
+    for k in ("gain", "time_constant", "delay"):
+        # 5 standard errors of the two fits together: two noise realisations of one finger
+        tol = 5 * np.hypot(d["stderr"][k], ref.stderr[k])
+        assert d["model"][k] == pytest.approx(ref.model.to_dict()[k], abs=tol), k
+    assert set(d) == set(json.loads(run_cli(capsys, "--virtual", "--json")[1]))
+    assert d["source"].startswith("step test on virtual") and d["warnings"] == []
+    t, u = (np.genfromtxt(data, delimiter=",", names=True)[c] for c in ("t", "u"))
+    assert t.size == 1501 and u.max() == pytest.approx(0.05)
+
+
+class _Drifting:
+    """A plant whose force relaxes as ``a exp(-t / tau)`` plus seeded noise (``tau`` inf:
+    a steady ramp that never rests)."""
+
+    def __init__(self, a=1.0, tau=0.5, noise=0.01, ramp=0.0, ts=TS):
+        self.ts, self.a, self.tau, self.noise, self.ramp = ts, a, tau, noise, ramp
+        self.k, self.rng = 0, np.random.default_rng(1)
+
+    def step(self, u):
+        self.k += 1
+        t = self.k * self.ts
+        return (self.a * np.exp(-t / self.tau) + self.ramp * t
+                + self.noise * self.rng.standard_normal())
+
+
+def test_wait_for_rest_judges_the_drift_against_the_noise():
+    from pfcdob.hw.steptest import REST_SIGMAS, wait_for_rest
+
+    # noise alone: at rest at the first judged window (0.5 s)
+    r = wait_for_rest(_Drifting(a=0.0), 0.0)
+    assert r.at_rest and r.waited == pytest.approx(0.5)
+    assert r.noise_std == pytest.approx(0.01, rel=0.2)
+    # a relaxation: the halves' means (h = 0.25 s each) of a e^(-s/tau) over [t - 2h, t]
+    # differ by d(t) = a (tau/h) (1 - e^(-h/tau))^2 e^(-(t - 2h)/tau); at rest once d is
+    # within REST_SIGMAS standard errors, sigma sqrt(2/125) = 1.26e-3 N for 125 samples a
+    # half at noise 0.01. The noise moves d by about that se, which at d's slope there
+    # (d/tau = 0.017 N/s) is +-0.075 s a standard error: within 0.2 s
+    h, tau, se = 0.25, 0.3, 0.01 * np.sqrt(2 / 125)
+    expect = 2 * h + tau * np.log((tau / h) * (1 - np.exp(-h / tau)) ** 2 / (REST_SIGMAS * se))
+    r = wait_for_rest(_Drifting(a=1.0, tau=tau), 0.0)
+    assert r.at_rest and r.waited == pytest.approx(expect, abs=0.2)
+    # a steady drift never rests: the timeout, and the drift measured
+    r = wait_for_rest(_Drifting(a=0.0, ramp=0.2), 0.0, timeout=2.0)
+    assert not r.at_rest and r.waited == pytest.approx(2.0)
+    assert r.drift == pytest.approx(0.2, rel=0.1)
+
+
+def test_step_test_on_a_plant_that_does_not_rest_is_one_line(capsys, monkeypatch):
+    """A plant still moving when the test would start (e.g. left loaded): exit 2, the drift
+    measured and the option to wait longer named, the safe command written."""
+    import pfcdob.hw.steptest as st
+
+    real = st.wait_for_rest
+    monkeypatch.setattr(st, "wait_for_rest", lambda plant, u, **kw: real(
+        _Drifting(a=0.0, ramp=0.5), u, **kw))
+    rc, out, err = run_cli(capsys, "--plant", "virtual", "--rest-timeout", "1", "--no-progress")
+    assert rc == 2 and out == ""
+    line = err.strip()
+    assert "not at rest after 1 s at u = 0 MPa" in line and "--rest-timeout" in line
+    assert "drifts +0.5" in line

@@ -145,8 +145,9 @@ def test_cli_identify_staircase_json_and_map_file(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_cli_staircase_over_udp_against_the_served_finger(tmp_path, capsys):
-    """``identify --staircase LEVELS --plant udp://...``: paced through the backend, the same
-    fits as the in-process finger within the noise (the served finger is the same)."""
+    """``identify --staircase LEVELS --plant udp://...`` and ``identify --plant udp://...``:
+    paced through the backend, the same fits as the in-process finger within the noise
+    (the served finger is the same)."""
     import subprocess
     import sys
 
@@ -174,7 +175,15 @@ def test_cli_staircase_over_udp_against_the_served_finger(tmp_path, capsys):
             assert 35.0 < lv["gain"] < 70.0 and 0.3 < lv["time_constant"] < 0.5
         assert main(["identify", "--staircase", "0.02", "--plant",
                      f"udp://127.0.0.1:{port}"]) == 2
-        assert "needs its limits" in capsys.readouterr().err
+        assert "give the plant's input limits --u-min and --u-max" in capsys.readouterr().err
+        # the plain step test on the same served finger, from where the staircase left it
+        # (at rest at 0): the model of the in-process finger's step test within the noise
+        assert main(["identify", "--plant", f"udp://127.0.0.1:{port}", "--u-min", "-0.41",
+                     "--u-max", "0.18", "--json", "--no-progress"]) == 0
+        m = json.loads(capsys.readouterr().out)["model"]
+        ref = pfcdob.fit_fopdt(*pfcdob.step_test(pfcdob.BalloonFinger(seed=0))).model
+        assert m["gain"] == pytest.approx(ref.gain, rel=0.05)
+        assert m["delay"] == pytest.approx(ref.delay, abs=0.01)
     finally:
         srv.terminate()
         srv.wait(10)
@@ -203,3 +212,26 @@ def test_the_static_map_of_a_ramp_with_and_without_friction(capsys):
     assert "outside the actuator's limits" in capsys.readouterr().err
     with pytest.raises(ValueError, match="lag"):
         static_map(d.t, d.u, d.y, lag=-1.0)
+
+
+def test_plot_with_the_staircase_draws_the_record_the_fits_and_the_map(tmp_path, capsys):
+    """``--plot`` with ``--staircase``: the figure is written (it was silently ignored),
+    each step's fit drawn at its place in the record (within the record's noise there)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from pfcdob.cli import main
+    from pfcdob.staircase import identify_staircase, staircase_test
+
+    png = tmp_path / "sc.png"
+    assert main(["identify", "--virtual", "--staircase", "0.02,0.04", "--hold", "2",
+                 "--plot", str(png)]) == 0
+    assert f"figure written to {png}" in capsys.readouterr().out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    d = staircase_test(pfcdob.BalloonFinger(seed=0), [0.02, 0.04], hold=2.0)
+    res = identify_staircase(d.t, d.u, d.y)
+    fig = res.plot(d.t, d.u, d.y)
+    assert len(fig.axes) == 5
+    for lv in res.levels:  # the fit at its own times in the record: residual ~ the noise
+        k = np.searchsorted(d.t, lv.t0 + lv.fit.t - 1e-9)
+        assert np.sqrt(np.mean((d.y[k] - lv.fit.predict()) ** 2)) < 3 * lv.fit.residual_rms

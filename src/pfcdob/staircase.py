@@ -152,6 +152,9 @@ class StaircaseLevel:
         The settled output before and after (the mean of the last 20 % of each hold).
     fit : FitResult
         The step's FOPDT fit (its model, standard errors, checks).
+    t0 : float
+        The record's time at the start of the fitted window (the fit's own ``t``
+        starts at 0 there).
     """
 
     u_from: float
@@ -159,6 +162,7 @@ class StaircaseLevel:
     force_from: float
     force_to: float
     fit: FitResult = field(repr=False)
+    t0: float = 0.0
 
     @property
     def direction(self) -> str:
@@ -237,6 +241,57 @@ class StaircaseResult:
         pts.sort(key=lambda p: p[0])
         return ModelMap([p[0] for p in pts], [p[1] for p in pts])
 
+    def plot(self, t: Any, u: Any, y: Any) -> Any:
+        """The record with every step's fit, the input, and the map; a matplotlib Figure.
+
+        Parameters
+        ----------
+        t, u, y : array_like
+            The record the result was identified from.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+            Top: the force and each step's fitted response (up steps solid, down
+            dashed); middle: the input; bottom: K, T and L of every step over its
+            operating force (up and down marked), the map's points joined.
+        """
+        import matplotlib.pyplot as plt
+
+        t, u, y = (np.asarray(a, dtype=float) for a in (t, u, y))
+        fig = plt.figure(figsize=(9, 7.5))
+        gs = fig.add_gridspec(3, 3, height_ratios=[2.2, 1.0, 1.6])
+        ax = fig.add_subplot(gs[0, :])
+        axu = fig.add_subplot(gs[1, :], sharex=ax)
+        ax.plot(t, y, ".", ms=1.5, color="0.55", label="measured force")
+        for i, lv in enumerate(self.levels):
+            style = "-" if lv.direction == "up" else "--"
+            ax.plot(lv.t0 + lv.fit.t, lv.fit.predict(), style, lw=1.3, color=f"C{i % 10}",
+                    label=f"step {i + 1} fit" if i < 10 else None)
+        ax.set_ylabel("force [N]")
+        ax.set_title(f"staircase: {len(self.levels)} steps, each fitted by an FOPDT")
+        ax.legend(fontsize=7, ncol=4, loc="best")
+        axu.step(t, u, where="post", color="k", lw=1)
+        axu.set_ylabel("input u [MPa]")
+        axu.set_xlabel("t [s]")
+        mm = self.model_map()
+        for j, (key, label) in enumerate((("gain", "K [N/MPa]"), ("time_constant", "T [s]"),
+                                          ("delay", "L [s]"))):
+            a = fig.add_subplot(gs[2, j])
+            for d, mark in (("up", "^"), ("down", "v")):
+                pts = [(lv.force, getattr(lv.model, key)) for lv in self.levels
+                       if lv.direction == d]
+                if pts:
+                    a.plot(*zip(*pts, strict=True), mark, label=d)
+            a.plot(mm.forces, [getattr(m, key) for m in mm.models], "k-", lw=0.8, label="map")
+            a.set_xlabel("operating force [N]")
+            a.set_ylabel(label)
+            a.grid(True, alpha=0.3)
+            if j == 0:
+                a.legend(fontsize=7)
+        fig.tight_layout()
+        return fig
+
     def to_dict(self) -> dict[str, Any]:
         """``{"levels": [...], "hysteresis": [...], "map": {...}}``."""
         return {"levels": [lv.to_dict() for lv in self.levels],
@@ -299,7 +354,8 @@ def identify_staircase(t: Any, u: Any, y: Any, *, pre: float = PRE_STEP,
             raise IdentificationError(
                 f"step {j + 1} ({u[k - 1]:g} -> {u[k]:g}): the hold of {t[end - 1] - t[k]:.3g} "
                 f"s is too short to settle (4 T + L = {need:.3g} s): hold each level longer")
-        levels.append(StaircaseLevel(float(u[k - 1]), float(u[k]), f_from, f_to, fit))
+        levels.append(StaircaseLevel(float(u[k - 1]), float(u[k]), f_from, f_to, fit,
+                                     float(t[k0])))
     res = StaircaseResult(tuple(levels))
     if strict and res.warnings:
         raise IdentificationError(f"staircase not trustworthy: {'; '.join(res.warnings)}")

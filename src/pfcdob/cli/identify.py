@@ -5,6 +5,7 @@ Examples::
     pfcdob identify step.csv                      # columns t,u,y
     pfcdob identify log.csv --t-col time --u-col p1 --y-col force --json
     pfcdob identify --virtual --plot fit.png --save finger.toml
+    pfcdob identify --plant udp://127.0.0.1:5005 --u-min -0.4 --u-max 0.18 --save bench.toml
     pfcdob identify step.csv --strict --u-min 0 --u-max 0.2   # findings are errors (exit 2)
     pfcdob identify --show finger.toml            # validate and print a saved model
 
@@ -48,7 +49,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--y-col", default="y", help="output column name (default: y)")
     p.add_argument("--virtual", action="store_true",
                    help="run the step test on the built-in virtual balloon finger")
-    g = p.add_argument_group("virtual step test (with --virtual)")
+    g = p.add_argument_group("step test (with --virtual, or on --plant)")
     g.add_argument("--amplitude", type=float, default=0.05,
                    help="input step, MPa (default 0.05: about 2 N)")
     g.add_argument("--u0", type=float, default=0.0, help="input before the step, MPa")
@@ -57,6 +58,11 @@ def register(subparsers: Any) -> None:
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     g.add_argument("--ts", type=float, default=0.002, help="sample time, s")
     g.add_argument("--save-data", metavar="FILE.csv", help="write the recorded step test")
+    g.add_argument("--rest-timeout", type=float, default=10.0,
+                   help="--plant: hold --u0 until the force is at rest, at most this long "
+                   "(s, default 10), before the step")
+    g.add_argument("--no-progress", action="store_true",
+                   help="--plant: no progress line")
     sc = p.add_argument_group(
         "staircase (operating-point models; docs/identification.md)",
         "hold the input at each level in turn, up and then down, fit an FOPDT to every "
@@ -75,9 +81,10 @@ def register(subparsers: Any) -> None:
     sc.add_argument("--lag", type=float, default=0.0,
                     help="--static-map: align the force with the input this many s "
                     "earlier (about T + L of the model: a ramp's force is late by it)")
-    sc.add_argument("--plant", default=None, metavar="udp://HOST:PORT|serial:DEVICE",
-                    help="run the staircase on a real plant, paced at --ts (from rest at "
-                    "input 0; the safe command 0 is written at the end)")
+    p.add_argument("--plant", default=None, metavar="udp://HOST:PORT|serial:DEVICE",
+                   help="run the test (the step test, --staircase or --static-map) on a "
+                   "plant, paced at --ts, within --u-min/--u-max (required); the safe "
+                   "command 0 is written at the end")
     p.add_argument("--loss", choices=("linear", "soft_l1", "huber", "cauchy"), default="linear",
                    help="least-squares loss (soft_l1 resists outliers)")
     c = p.add_argument_group(
@@ -207,13 +214,19 @@ def run(args: argparse.Namespace) -> int:
         return _static_map(args)
     if args.staircase is not None:
         return _staircase(args)
-    if args.virtual and args.data:
-        raise CLIError("give either DATA.csv or --virtual, not both")
-    if not args.virtual and not args.data:
-        raise CLIError("no data: give DATA.csv (columns t,u,y) or --virtual")
+    sources = [n for n, v in (("DATA.csv", args.data), ("--virtual", args.virtual),
+                              ("--plant", args.plant)) if v]
+    if len(sources) > 1:
+        raise CLIError(f"give one of DATA.csv, --virtual or --plant, not {' and '.join(sources)}")
+    if not sources:
+        raise CLIError("no data: give DATA.csv (columns t,u,y), --virtual, or --plant URL "
+                       "(a step test on the plant)")
     check_outputs({"--save": args.save, "--save-data": args.save_data, "--plot": args.plot},
                   inputs={"DATA.csv": args.data}, overwrite=args.overwrite)
-    t, u, y, u_limits, source = _virtual_data(args) if args.virtual else _csv_data(args)
+    if args.plant:
+        t, u, y, u_limits, source = _plant_data(args)
+    else:
+        t, u, y, u_limits, source = _virtual_data(args) if args.virtual else _csv_data(args)
     fit = _fit(args, t, u, y, u_limits)
     if args.plot:
         _save_plot(fit, args.plot)
@@ -244,7 +257,7 @@ def _staircase(args: argparse.Namespace) -> int:
     if (bool(args.virtual) + bool(args.data) + bool(args.plant)) != 1:
         raise CLIError("--staircase needs one of --virtual or --plant (with LEVELS), or "
                        "DATA.csv")
-    check_outputs({"--save": args.save, "--save-data": args.save_data},
+    check_outputs({"--save": args.save, "--save-data": args.save_data, "--plot": args.plot},
                   inputs={"DATA.csv": args.data}, overwrite=args.overwrite)
     t, u, y, source = _staircase_data(args)
     try:
@@ -252,6 +265,9 @@ def _staircase(args: argparse.Namespace) -> int:
         mm = res.model_map()
     except (IdentificationError, ValueError) as exc:
         raise CLIError(str(exc)) from None
+    if args.plot:
+        _agg()
+        _save_figure(res.plot(t, u, y), args.plot)
     if args.save:
         try:
             save_model_map(args.save, mm, source={"data": source})
@@ -273,6 +289,8 @@ def _staircase(args: argparse.Namespace) -> int:
               f"{h['force_down']:.3f} N coming down")
     for w in res.warnings:
         print(f"warning: {w}")
+    if args.plot:
+        print(f"figure written to {args.plot}")
     if args.save:
         print(f"map written to {args.save}")
     return 0
@@ -319,18 +337,20 @@ def _static_map(args: argparse.Namespace) -> int:
         raise CLIError("--static-map needs one of --virtual or --plant")
     try:
         if args.plant:
-            from pfcdob.cli.run import open_backend
+            from pfcdob.cli.run import open_backend, plant_limits
             from pfcdob.hw.backends import BackendError, release
             from pfcdob.hw.steptest import PacedPlant
 
-            if args.u_min is None or args.u_max is None:
-                raise CLIError("--static-map on a real plant needs its limits: give --u-min "
-                               "and --u-max")
-            check_levels([args.static_map], (args.u_min, args.u_max))
+            check_levels([args.static_map], plant_limits(args, None, "--static-map on --plant"))
+            from pfcdob.cli._plant_progress import plant_progress
+
             backend, _ = open_backend(args.plant, args.ts)
+            planned = 0.5 + 2 * args.ramp_time  # static_map_test's rest, then both ramps
             try:
-                data = static_map_test(PacedPlant(backend, args.ts), args.static_map,
-                                       ramp_time=args.ramp_time)
+                with plant_progress("identify", planned, enabled=not args.no_progress) as tick:
+                    plant = PacedPlant(backend, args.ts, tick=lambda done: tick(
+                        done, f"ramp to {args.static_map:g} MPa and back"))
+                    data = static_map_test(plant, args.static_map, ramp_time=args.ramp_time)
             except BackendError as exc:
                 raise CLIError(f"--plant {args.plant}: {exc}") from None
             finally:
@@ -368,18 +388,27 @@ def _staircase_hw(args: argparse.Namespace, levels: list[float]
     if args.plant == "virtual" or not args.plant.startswith(("udp://", "serial:")):
         raise CLIError(f"--plant {args.plant!r}: expected udp://HOST:PORT or serial:DEVICE "
                        "(or --virtual)")
-    if args.u_min is None or args.u_max is None:
-        raise CLIError("--staircase on a real plant needs its limits: give --u-min and --u-max")
+    from pfcdob.cli.run import plant_limits
+
+    lo, hi = plant_limits(args, None, "--staircase on --plant")
     try:
-        check_levels(levels, (args.u_min, args.u_max))
+        check_levels(levels, (lo, hi))
         hold = float(args.hold)
         if not (math.isfinite(hold) and hold > 0):
             raise ValueError(f"--hold must be > 0 s, got {args.hold!r}")
     except ValueError as exc:
         raise CLIError(f"--staircase: {exc}") from None
+    from pfcdob.cli._plant_progress import plant_progress
+    from pfcdob.staircase import staircase_inputs
+
+    steps = len(staircase_inputs(levels))
+    planned = 0.5 + hold * steps  # staircase_test_realtime's t_first, then each hold
     backend, _ = open_backend(args.plant, args.ts)
     try:
-        data = staircase_test_realtime(backend, args.ts, levels, hold=hold)
+        with plant_progress("identify", planned, enabled=not args.no_progress) as tick:
+            data = staircase_test_realtime(
+                backend, args.ts, levels, hold=hold,
+                tick=lambda done: tick(done, f"staircase, {steps} steps of {hold:g} s"))
     except (BackendError, ValueError) as exc:
         raise CLIError(f"--plant {args.plant}: {exc}") from None
     finally:
@@ -425,6 +454,56 @@ def _virtual_data(args: argparse.Namespace) -> _Data:
     return t, u, y, u_limits, source
 
 
+def _plant_data(args: argparse.Namespace) -> _Data:
+    """The paced step test on ``--plant``: from rest at ``--u0`` (waited for), within the
+    plant's limits, the safe command 0 written at the end."""
+    from pfcdob.cli._plant_progress import plant_progress
+    from pfcdob.cli.run import open_backend, plant_limits
+    from pfcdob.hw.backends import BackendError, release
+    from pfcdob.hw.steptest import step_test_realtime
+
+    backend_plant = None
+    if args.plant == "virtual":
+        from pfcdob.finger import BalloonFinger
+
+        backend_plant = BalloonFinger(seed=args.seed, ts=args.ts)
+    lo, hi = plant_limits(args, backend_plant)
+    for name, v in (("--u0", args.u0), ("--u0 + --amplitude", args.u0 + args.amplitude)):
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise CLIError(f"{name} = {v:g} MPa is outside the plant's limits [{lo:g}, {hi:g}]")
+    timeout = float(args.rest_timeout)
+    if not (math.isfinite(timeout) and timeout > 0):
+        raise CLIError(f"--rest-timeout must be > 0 s, got {args.rest_timeout!r}")
+    backend, _ = open_backend(args.plant, args.ts, seed=args.seed)
+    window = 0.5  # wait_for_rest's judged window: the least the wait takes
+    planned = window + args.duration
+    try:
+        with plant_progress("identify", planned, enabled=not args.no_progress) as tick:
+            rest_end = [math.nan]
+
+            def on_tick(done: float, phase: str) -> None:
+                if phase == "rest":  # of unknown length: the step test is still ahead
+                    tick(done, f"waiting for rest at u = {args.u0:g} MPa (at most "
+                         f"{timeout:g} s)", total=max(planned, done + args.duration))
+                else:
+                    if math.isnan(rest_end[0]):
+                        rest_end[0] = done
+                    tick(done, f"step test, {args.amplitude:+g} MPa at {args.t_step:g} s",
+                         total=rest_end[0] + args.duration)
+
+            data = step_test_realtime(backend, args.ts, args.amplitude, args.duration,
+                                      args.t_step, u0=args.u0, rest_timeout=timeout,
+                                      tick=on_tick)
+    except (BackendError, ValueError) as exc:
+        raise CLIError(f"--plant {args.plant}: {exc}") from None
+    finally:
+        release(backend, 0.0)
+    _save_data(args, data)
+    source = (f"step test on {args.plant} (amplitude {args.amplitude:g} MPa from "
+              f"{args.u0:g} at {args.t_step:g} s, {args.duration:g} s, paced at {args.ts:g} s)")
+    return data.t, data.u, data.y, (lo, hi), source
+
+
 def _save_data(args: argparse.Namespace, data: Any) -> None:
     """``--save-data``: the recorded test as CSV (one line on failure)."""
     if args.save_data:
@@ -467,14 +546,23 @@ def _fit(args: argparse.Namespace, t: np.ndarray, u: np.ndarray, y: np.ndarray,
 
 def _save_plot(fit: FitResult, path: str) -> None:
     """``--plot``: the figure of data, fit and residuals."""
+    _agg()
+    _save_figure(fit.plot(), path)
+
+
+def _agg() -> None:
+    """Draw off-screen (a command writes its figures to files)."""
     import matplotlib
 
     matplotlib.use("Agg")
+
+
+def _save_figure(fig: Any, path: str) -> None:
+    """Write ``fig`` to ``path`` (atomic; one line on failure) and close it."""
     import matplotlib.pyplot as plt
 
     from pfcdob._jsonio import atomic_open
 
-    fig = fit.plot()
     try:
         with atomic_open(path, "wb") as fh:
             fig.savefig(fh, dpi=120, format=Path(path).suffix.lstrip(".") or "png")
