@@ -5,6 +5,7 @@ import os
 for _v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
+import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 
@@ -82,3 +83,35 @@ def pytest_collection_modifyitems(config, items):
     """The tests marked slow first (stable order otherwise): run in parallel, the longest
     start at once instead of leaving one worker busy at the end while the others idle."""
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
+def _cli_argv(*args: str) -> list[str]:
+    """``pfcdob ARGS`` as a subprocess command line (this interpreter)."""
+    return [sys.executable, "-c", "import sys; from pfcdob.cli import main; "
+            "sys.exit(main(sys.argv[1:]))", *args]
+
+
+@pytest.fixture
+def serve_plant(request):
+    """``pfcdob serve-plant --port 0`` in a subprocess; yields ``(proc, port)``.
+
+    Lock-step by default (``--free-run-after 60``): the served finger steps once per
+    command, so what a client measures is the finger's whatever the machine's load (a
+    late client on a busy machine would otherwise let it step on its own). Other options:
+    the parameter, when the test is parametrized indirectly."""
+    extra = list(getattr(request, "param", ["--free-run-after", "60"]))
+    proc = subprocess.Popen(_cli_argv("serve-plant", "--port", "0", *extra),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert "listening on udp://127.0.0.1:" in line, line
+        yield proc, int(line.split("udp://127.0.0.1:")[1].split()[0])
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        proc.stdout.close()

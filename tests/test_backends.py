@@ -54,28 +54,6 @@ def _cli(*args: str) -> list[str]:
 
 
 @pytest.fixture
-def serve_plant(request):
-    """``pfcdob serve-plant --port 0`` in a subprocess (extra options: the parameter, when
-    the test is parametrized indirectly); yields (proc, port)."""
-    extra = list(getattr(request, "param", []))
-    proc = subprocess.Popen(_cli("serve-plant", "--port", "0", *extra), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
-    try:
-        line = proc.stdout.readline()
-        assert "listening on udp://127.0.0.1:" in line, line
-        yield proc, int(line.split("udp://127.0.0.1:")[1].split()[0])
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        proc.stdout.close()
-
-
-@pytest.fixture
 def server():
     srv = PlantServer(pfcdob.BalloonFinger(seed=0))
     srv.start_thread()

@@ -9,9 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import signal
-import subprocess
-import sys
 
 import control
 import numpy as np
@@ -207,41 +204,11 @@ def test_tune_virtual_end_to_end_and_run_uses_the_design(tmp_path, capsys):
     assert any(f"design file {out / 'design.toml'}" in h for h in head)  # the model's source
 
 
-def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-c", "import sys; from pfcdob.cli import main; "
-            "sys.exit(main(sys.argv[1:]))", *args]
-
-
-@pytest.fixture
-def serve_plant():
-    """``pfcdob serve-plant --port 0`` in a subprocess; yields its port.
-
-    Lock-step (``--free-run-after 60``): the served finger steps once per command, so the
-    identified model is the finger's whatever the machine's load (a late client on a busy
-    machine would otherwise let it step on its own and shift the dead time it shows)."""
-    proc = subprocess.Popen(_cli("serve-plant", "--port", "0", "--free-run-after", "60"),
-                            stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
-    try:
-        line = proc.stdout.readline()
-        assert "listening on udp://127.0.0.1:" in line, line
-        yield int(line.split("udp://127.0.0.1:")[1].split()[0])
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        proc.stdout.close()
-
-
 @pytest.mark.slow
 def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path):
     out = tmp_path / "udp"
     f = pfcdob.BalloonFinger()  # the served plant's range, given as a bench user would
-    rc = main(["tune", "--plant", f"udp://127.0.0.1:{serve_plant}", "--reset-plant",
+    rc = main(["tune", "--plant", f"udp://127.0.0.1:{serve_plant[1]}", "--reset-plant",
                f"--u-min={f.u_min!r}", f"--u-max={f.u_max!r}", "--force", "2", "--freqs",
                "2,10", "--sine-settle", "0.2", "--sine-window", "0.5", "--tclrts", "0.2,0.1",
                "--rest", "0.3", "--trial-duration", "2", "--out", str(out), "--no-progress"])

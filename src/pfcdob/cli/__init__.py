@@ -30,6 +30,7 @@ COMMANDS = (
     "identify",
     "simulate",
     "run",
+    "check",
     "serve_plant",
     "plot",
     "sweep",

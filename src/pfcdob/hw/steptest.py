@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -35,6 +36,10 @@ class PacedPlant:
         Sample time in s.
     spin : float
         Busy-wait before each deadline in s.
+    tick : callable, optional
+        ``tick(seconds)`` after every 25th sample (progress).
+    clock, sleep : callable
+        The pacing clock and sleep (:class:`pfcdob.hw.pacing.Pacer`; injected by tests).
 
     Notes
     -----
@@ -43,10 +48,12 @@ class PacedPlant:
     """
 
     def __init__(self, backend: Backend, ts: float, spin: float = 0.0003,
-                 tick: Callable[[float], None] | None = None) -> None:
+                 tick: Callable[[float], None] | None = None, *,
+                 clock: Callable[[], float] = time.perf_counter,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
         self.backend = backend
         self.ts = float(ts)
-        self._pacer = Pacer(self.ts, spin)
+        self._pacer = Pacer(self.ts, spin, clock=clock, sleep=sleep)
         self.output = math.nan
         #: ``tick(seconds)`` after every 25th sample: the plant time elapsed (progress)
         self.tick = tick
