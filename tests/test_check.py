@@ -76,6 +76,20 @@ def test_the_virtual_finger_passes_with_its_own_gain_and_delay():
     assert res.safe_reached and res.details["safe"]["back_at_rest"]
 
 
+@pytest.mark.parametrize("safe", [0.0, 0.01, 0.03, 0.06, 0.1])
+def test_the_finger_comes_back_from_a_pulse_but_not_all_the_way(safe):
+    """Creep and friction keep part of the pulse's response 1 s after the safe command
+    (the docs say up to 40 %, at these safe commands); the check passes at each."""
+    f = pfcdob.BalloonFinger(seed=0)
+    res = check(VirtualBackend(f), finger_limits(f), safe_command=safe)
+    assert res.verdict == "ok", res.reasons
+    s, p = res.details["safe"], res.details["pulse"]
+    kept = (s["force_n"] - s["rest_force_n"]) / p["force_change_n"]
+    # below: the two means' noise (0.01 N over 100 and 500 samples: 5 sigma = 0.006 N)
+    # is 0.02 of the smallest response here (0.28 N at 0.1 MPa); -0.05 leaves room
+    assert -0.05 < kept < 0.4, kept
+
+
 def test_json_document_has_the_promised_keys_and_finite_numbers():
     f = pfcdob.BalloonFinger(seed=0)
     d = check(VirtualBackend(f), finger_limits(f)).to_dict()

@@ -112,6 +112,35 @@ def test_pacer_skips_missed_deadlines_instead_of_bursting():
     assert p.wait()[0] == 4
 
 
+def test_pacer_counts_only_the_skips_before_the_end_of_a_loop():
+    """A loop of n deadlines stops at the first k >= n; a late wake there jumps over
+    deadlines after the end, which the loop never had to run (skipped_below)."""
+    clk = FakeClock()
+    p = rt.Pacer(0.002, spin=0.0, clock=clk, sleep=clk.sleep)
+    p.start(clk.now)
+    for _ in range(3):
+        p.wait()  # k = 0, 1, 2
+    clk.now += 0.0071  # deadlines 3, 4, 5 pass: 5 runs late, 3 and 4 are skipped
+    assert p.wait()[0] == 5 and p.skipped == 2
+    assert p.skipped_below(10) == 2  # both inside a loop of 10
+    assert p.skipped_below(4) == 1 and p.skipped_below(3) == 0  # 3 inside / none inside
+    assert p.wait()[0] == 6 and p.skipped_below(6) == 2  # an on-time wait skips nothing
+
+
+def test_a_run_that_freezes_at_its_last_sample_has_no_skipped_periods(tmp_path):
+    """A freeze at the last sample makes the final wait (the one that ends the loop) jump
+    past the end: those deadlines are not periods of the run, so n + skipped is the run's
+    grid (it was 2 more than the grid over UDP under load)."""
+    clk = FakeClock()
+    ctl, finger = make()
+    be = Freezing(VirtualBackend(finger), clk, {499: 0.0071})
+    res = rt.run_realtime(ctl, be, pfcdob.Step(1.5), cfg(duration=1.0, spin=0.0),
+                          clock=clk, sleep=clk.sleep)
+    tm = res.report["timing"]
+    assert res.report["samples"] == 500 and tm["skipped"] == 0
+    assert tm["n"] + tm["skipped"] == 500
+
+
 def test_pacer_rejects_bad_arguments():
     with pytest.raises(ValueError, match="period"):
         rt.Pacer(0.0)

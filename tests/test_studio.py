@@ -187,7 +187,7 @@ def test_host_header_is_checked_and_commands_refuse_a_foreign_origin(studio):
 
 
 def test_live_start_refuses_bad_input(client):
-    for body, reason in (({"plant": "tcp://x"}, "plant must be virtual"),
+    for body, reason in (({"plant": "tcp://x"}, "no backend registered for 'tcp'"),
                          ({"duration": -1}, "duration must be"),
                          ({"plant": "virtual", "x": 1}, "unknown key 'x'"),
                          ({"design": {"tclrt": 0}}, "design.tclrt must be > 0")):

@@ -340,6 +340,10 @@ class Design:
     schedule : {"setpoint", "measurement"}
         With a model map: what the operating force is read from (see
         :class:`pfcdob.PFCDOB`); ignored for a single model.
+    bench_source, bench_text : str, optional
+        The bench file the design was made on (``--bench``): its path and its text,
+        kept in the design file's ``[bench]`` table as a record (not applied when the
+        design is run: a run takes its own ``--bench``).
 
     Examples
     --------
@@ -357,6 +361,8 @@ class Design:
     u_max: float | None = None
     rate_limit: float | None = None
     schedule: str = "setpoint"
+    bench_source: str | None = None
+    bench_text: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, FOPDT | ModelMap):
@@ -467,6 +473,10 @@ def dumps_design(design: Design) -> str:
         lines += ["", "[limits]  # absent: no limit"]
         lines += [f"{k} = {_toml_value('limits.' + k, float(v))}" for k, v in limits
                   if v is not None]
+    if design.bench_text is not None:  # JSON strings are TOML basic strings
+        lines += ["", "[bench]  # the bench file the design was made on (a record)",
+                  f"source = {json.dumps(design.bench_source or '')}",
+                  f"text = {json.dumps(design.bench_text)}"]
     return "\n".join(lines) + "\n"
 
 
@@ -515,7 +525,8 @@ def load_design(path: str | Path) -> Design:
         the field name (``design.tclrt``, ``limits.u_max``, ...).
     """
     doc = _read_toml(path, "design", DESIGN_FORMAT, DESIGN_VERSION)
-    unknown = sorted(set(doc) - {"format", "version", "model", "level", "design", "limits"})
+    unknown = sorted(set(doc) - {"format", "version", "model", "level", "design", "limits",
+                                 "bench"})
     if unknown:
         raise ModelFileError(f"{unknown[0]}: unknown field")
     if "level" in doc and "model" in doc:
@@ -553,8 +564,15 @@ def load_design(path: str | Path) -> Design:
             and vals["u_min"] > vals["u_max"]):
         raise ModelFileError(f"limits.u_min: must be <= limits.u_max, got {vals['u_min']!r} "
                              f"> {vals['u_max']!r}")
+    bench = _table(doc, "bench", {"source", "text"}, required=False)
+    for k in ("source", "text"):
+        if k in bench and not isinstance(bench[k], str):
+            raise ModelFileError(f"bench.{k}: must be a string, got {bench[k]!r}")
+    if bench and "text" not in bench:
+        raise ModelFileError("bench.text: missing")
     return Design(model, ts=ts, tclrt=tclrt, dob=dob, cutoff_hz=cutoff, schedule=schedule,
-                  **vals)
+                  bench_source=bench.get("source") if bench else None,
+                  bench_text=bench.get("text"), **vals)
 
 
 # -- the model map ------------------------------------------------------------------------

@@ -17,6 +17,7 @@ import math
 from typing import Any
 
 from pfcdob.cli import CLIError
+from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 
 __all__ = ["register", "run"]
 
@@ -29,19 +30,20 @@ def register(sub: Any) -> None:
         "and size, the dead time), the round-trip latency and deadline misses of a paced "
         "loop, and whether the safe command is reached and held. Exit 0 when all pass, 1 "
         "with the reasons when one fails.")
-    p.add_argument("--plant", required=True, metavar="URL",
-                   help="virtual | udp://HOST:PORT | serial:DEVICE")
+    p.add_argument("--plant", default=None, metavar="URL",
+                   help=PLANT_HELP + " (required, or from --bench)")
     p.add_argument("--u-min", type=float, default=None,
                    help="the plant's input lower limit, MPa (required on a real plant)")
     p.add_argument("--u-max", type=float, default=None,
                    help="the plant's input upper limit, MPa (required on a real plant)")
-    p.add_argument("--safe-command", type=float, default=0.0,
+    p.add_argument("--safe-command", type=float, default=None,
                    help="the rest input held between phases and written last, MPa "
                    "(default 0)")
     p.add_argument("--pulse", type=float, default=None,
                    help="the pulse's height above the safe command, MPa (default a tenth "
                    "of the range, at most 0.02)")
-    p.add_argument("--ts", type=float, default=0.002, help="sample time, s (default 0.002)")
+    p.add_argument("--ts", type=float, default=None, help="sample time, s (default 0.002)")
+    add_bench_option(p)
     p.add_argument("--loop-seconds", type=float, default=10.0,
                    help="length of the paced loop, s (default 10)")
     p.add_argument("--rest-timeout", type=float, default=10.0,
@@ -60,20 +62,24 @@ def _positive(name: str, v: float) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pfcdob.cli._bench import apply_bench
     from pfcdob.cli._plant_progress import plant_progress
-    from pfcdob.cli.run import open_backend, plant_limits
+    from pfcdob.cli.run import in_process, open_backend, plant_limits
     from pfcdob.hw.backends import release
     from pfcdob.hw.check import commission, planned_seconds
 
+    bench = apply_bench(args, ts=0.002, safe_command=0.0)
+    if args.plant is None:
+        raise CLIError("give the plant: --plant URL, or --bench FILE with its plant")
     ts = _positive("--ts", args.ts)
     loop_s = _positive("--loop-seconds", args.loop_seconds)
     rest_s = _positive("--rest-timeout", args.rest_timeout)
-    if args.plant == "virtual":  # the finger knows its own limits
-        backend, finger = open_backend(args.plant, ts, seed=args.seed)
+    if in_process(args.plant):  # the finger knows its own limits
+        backend, finger = open_backend(args.plant, ts, seed=args.seed, bench=bench)
         lo, hi = plant_limits(args, finger)
     else:  # refused before the link is opened
         lo, hi = plant_limits(args, None)
-        backend, _ = open_backend(args.plant, ts, seed=args.seed, baud=args.baud)
+        backend, _ = open_backend(args.plant, ts, seed=args.seed, baud=args.baud, bench=bench)
     try:
         with plant_progress("check", planned_seconds(loop_s),
                             enabled=not (args.no_progress or args.json)) as tick:
@@ -85,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         release(backend, args.safe_command)
     doc = res.to_dict()
+    if bench is not None:
+        doc["bench"] = bench.to_dict()
     if args.json:
         print(json.dumps(doc, indent=2))
     else:

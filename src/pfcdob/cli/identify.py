@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from pfcdob.cli import CLIError, check_outputs
+from pfcdob.cli._bench import add_bench_option
 from pfcdob.identify import MIN_SAMPLES, FitResult, IdentificationError, fit_fopdt, step_test
 from pfcdob.modelio import ModelFileError, load_model, save_model
 from pfcdob.models import FOPDT
@@ -56,7 +57,7 @@ def register(subparsers: Any) -> None:
     g.add_argument("--duration", type=float, default=3.0, help="recorded length, s")
     g.add_argument("--t-step", type=float, default=0.5, help="step time, s")
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
-    g.add_argument("--ts", type=float, default=0.002, help="sample time, s")
+    g.add_argument("--ts", type=float, default=None, help="sample time, s (default 0.002)")
     g.add_argument("--save-data", metavar="FILE.csv", help="write the recorded step test")
     g.add_argument("--rest-timeout", type=float, default=10.0,
                    help="--plant: hold --u0 until the force is at rest, at most this long "
@@ -81,10 +82,12 @@ def register(subparsers: Any) -> None:
     sc.add_argument("--lag", type=float, default=0.0,
                     help="--static-map: align the force with the input this many s "
                     "earlier (about T + L of the model: a ramp's force is late by it)")
-    p.add_argument("--plant", default=None, metavar="udp://HOST:PORT|serial:DEVICE",
+    p.add_argument("--plant", default=None, metavar="URL",
                    help="run the test (the step test, --staircase or --static-map) on a "
-                   "plant, paced at --ts, within --u-min/--u-max (required); the safe "
-                   "command 0 is written at the end")
+                   "plant (udp://HOST:PORT, serial:DEVICE, python:MODULE:CLASS, a registered "
+                   "SCHEME:ADDRESS; docs/hardware.md), paced at --ts, within --u-min/--u-max "
+                   "(required); the safe command 0 is written at the end")
+    add_bench_option(p)
     p.add_argument("--loss", choices=("linear", "soft_l1", "huber", "cauchy"), default="linear",
                    help="least-squares loss (soft_l1 resists outliers)")
     c = p.add_argument_group(
@@ -208,6 +211,10 @@ def _report(fit: FitResult, source: str) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pfcdob.cli._bench import apply_bench
+
+    bench = apply_bench(args, ts=0.002)
+    args.safe_command = 0.0 if bench is None else bench.safe_command  # written at the end
     if args.show:
         return _show(args)
     if args.static_map is not None:
@@ -344,7 +351,7 @@ def _static_map(args: argparse.Namespace) -> int:
             check_levels([args.static_map], plant_limits(args, None, "--static-map on --plant"))
             from pfcdob.cli._plant_progress import plant_progress
 
-            backend, _ = open_backend(args.plant, args.ts)
+            backend, _ = open_backend(args.plant, args.ts, bench=args.bench_obj)
             planned = 0.5 + 2 * args.ramp_time  # static_map_test's rest, then both ramps
             try:
                 with plant_progress("identify", planned, enabled=not args.no_progress) as tick:
@@ -354,7 +361,7 @@ def _static_map(args: argparse.Namespace) -> int:
             except BackendError as exc:
                 raise CLIError(f"--plant {args.plant}: {exc}") from None
             finally:
-                release(backend, 0.0)
+                release(backend, args.safe_command)
             source = f"ramp on {args.plant}"
         else:
             from pfcdob.finger import BalloonFinger
@@ -380,15 +387,14 @@ def _static_map(args: argparse.Namespace) -> int:
 def _staircase_hw(args: argparse.Namespace, levels: list[float]
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
     """The staircase through ``--plant`` (UDP or serial), paced at ``--ts``."""
-    from pfcdob.cli.run import open_backend
+    from pfcdob.cli.run import in_process, open_backend, plant_limits
     from pfcdob.hw.backends import BackendError, release
     from pfcdob.hw.steptest import staircase_test_realtime
     from pfcdob.staircase import check_levels
 
-    if args.plant == "virtual" or not args.plant.startswith(("udp://", "serial:")):
-        raise CLIError(f"--plant {args.plant!r}: expected udp://HOST:PORT or serial:DEVICE "
-                       "(or --virtual)")
-    from pfcdob.cli.run import plant_limits
+    if in_process(args.plant):
+        raise CLIError(f"--plant {args.plant!r}: the staircase on the virtual finger is "
+                       "--staircase LEVELS --virtual")
 
     lo, hi = plant_limits(args, None, "--staircase on --plant")
     try:
@@ -403,7 +409,7 @@ def _staircase_hw(args: argparse.Namespace, levels: list[float]
 
     steps = len(staircase_inputs(levels))
     planned = 0.5 + hold * steps  # staircase_test_realtime's t_first, then each hold
-    backend, _ = open_backend(args.plant, args.ts)
+    backend, _ = open_backend(args.plant, args.ts, bench=args.bench_obj)
     try:
         with plant_progress("identify", planned, enabled=not args.no_progress) as tick:
             data = staircase_test_realtime(
@@ -412,7 +418,7 @@ def _staircase_hw(args: argparse.Namespace, levels: list[float]
     except (BackendError, ValueError) as exc:
         raise CLIError(f"--plant {args.plant}: {exc}") from None
     finally:
-        release(backend, 0.0)
+        release(backend, args.safe_command)
     _save_data(args, data)
     source = (f"staircase on {args.plant} (levels {args.staircase}, {hold:g} s each, up and "
               f"down, paced at {args.ts:g} s)")
@@ -458,12 +464,12 @@ def _plant_data(args: argparse.Namespace) -> _Data:
     """The paced step test on ``--plant``: from rest at ``--u0`` (waited for), within the
     plant's limits, the safe command 0 written at the end."""
     from pfcdob.cli._plant_progress import plant_progress
-    from pfcdob.cli.run import open_backend, plant_limits
+    from pfcdob.cli.run import in_process, open_backend, plant_limits
     from pfcdob.hw.backends import BackendError, release
     from pfcdob.hw.steptest import step_test_realtime
 
     backend_plant = None
-    if args.plant == "virtual":
+    if in_process(args.plant):
         from pfcdob.finger import BalloonFinger
 
         backend_plant = BalloonFinger(seed=args.seed, ts=args.ts)
@@ -474,7 +480,7 @@ def _plant_data(args: argparse.Namespace) -> _Data:
     timeout = float(args.rest_timeout)
     if not (math.isfinite(timeout) and timeout > 0):
         raise CLIError(f"--rest-timeout must be > 0 s, got {args.rest_timeout!r}")
-    backend, _ = open_backend(args.plant, args.ts, seed=args.seed)
+    backend, _ = open_backend(args.plant, args.ts, seed=args.seed, bench=args.bench_obj)
     window = 0.5  # wait_for_rest's judged window: the least the wait takes
     planned = window + args.duration
     try:
@@ -497,7 +503,7 @@ def _plant_data(args: argparse.Namespace) -> _Data:
     except (BackendError, ValueError) as exc:
         raise CLIError(f"--plant {args.plant}: {exc}") from None
     finally:
-        release(backend, 0.0)
+        release(backend, args.safe_command)
     _save_data(args, data)
     source = (f"step test on {args.plant} (amplitude {args.amplitude:g} MPa from "
               f"{args.u0:g} at {args.t_step:g} s, {args.duration:g} s, paced at {args.ts:g} s)")

@@ -1,7 +1,8 @@
 """``pfcdob run``: PFC(+DOB) paced in real time against a plant backend.
 
-The controller runs at ``--ts`` against ``virtual``, ``udp://HOST:PORT`` or
-``serial:DEVICE``, logs every sample and prints timing statistics next to an
+The controller runs at ``--ts`` against a plant URL (``virtual``, ``udp://HOST:PORT``,
+``serial:DEVICE``, ``python:MODULE:CLASS`` or a registered scheme:
+:mod:`pfcdob.hw.registry`), logs every sample and prints timing statistics next to an
 empty paced loop run at the same time. See ``docs/hardware.md``.
 """
 
@@ -17,10 +18,8 @@ from typing import Any
 
 from pfcdob._jsonio import write_json
 from pfcdob.cli import CLIError, RunFailed, check_outputs, launch_time
+from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 from pfcdob.dob import PAPER_CUTOFF_HZ
-
-# Physical input range of the nominal virtual finger (MPa), the default limits
-# for remote plants: p0 - p_max and p0 of pfcdob.FingerParams().
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,14 +29,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(append-only CSV), hold-then-safe on faults, print timing statistics next to an "
         "empty paced loop run at the same time.",
     )
-    p.add_argument("--plant", default="virtual",
-                   help="virtual | udp://HOST:PORT | serial:DEVICE (default virtual)")
+    p.add_argument("--plant", default=None,
+                   help=PLANT_HELP + " (default virtual)")
     p.add_argument("--baud", type=int, default=115200, help="serial baud rate")
     p.add_argument("--duration", type=float, default=10.0, help="run length [s]")
     p.add_argument("--log", default=None, help="CSV log file (default run-<time>.csv)")
     p.add_argument("--overwrite", action="store_true", help="allow replacing an existing log")
     p.add_argument("--report", default=None, help="also write the run report as JSON here")
-    p.add_argument("--ts", type=float, default=0.002, help="sample time [s]")
+    p.add_argument("--ts", type=float, default=None, help="sample time [s] (default 0.002)")
     p.add_argument("--spin-us", type=float, default=300.0,
                    help="busy-wait before each deadline [us] (default 300)")
     p.add_argument("--reference", default="2.0",
@@ -62,11 +61,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-dob", action="store_true", help="plain PFC")
     p.add_argument("--u-min", type=float, default=None, help="actuator lower limit [MPa]")
     p.add_argument("--u-max", type=float, default=None, help="actuator upper limit [MPa]")
-    p.add_argument("--safe-command", type=float, default=0.0,
+    p.add_argument("--safe-command", type=float, default=None,
                    help="command on faults, stop and exit [MPa] (default 0: pressure p0, "
                    "zero contact force)")
-    p.add_argument("--hold-samples", type=int, default=10,
-                   help="faulty samples to hold the last command before going safe")
+    p.add_argument("--hold-samples", type=int, default=None,
+                   help="faulty samples to hold the last command before going safe "
+                   "(default 10)")
+    add_bench_option(p)
     p.add_argument("--y-min", type=float, default=-1.0, help="valid measurement min [N]")
     p.add_argument("--y-max", type=float, default=50.0, help="valid measurement max [N]")
     p.add_argument("--stuck-samples", type=int, default=500,
@@ -162,26 +163,28 @@ def plant_limits(args: argparse.Namespace, plant: Any, what: str = "--plant") ->
 
 
 def open_backend(spec: str, ts: float, seed: int = 0, baud: int = 115200,
-                 reset: bool = False) -> tuple[Any, Any]:
-    """``(backend, plant_or_None)`` for a ``--plant`` spec."""
-    from pfcdob.hw import backends
+                 reset: bool = False, bench: Any = None) -> tuple[Any, Any]:
+    """``(backend, plant_or_None)`` for a ``--plant`` URL (:mod:`pfcdob.hw.registry`).
+
+    The plant is the in-process plant of a virtual backend (its limits are its own),
+    else None. With a bench file (:class:`pfcdob.hw.bench.Bench`), the backend speaks
+    N and MPa through its conversions. Every failure to find, build or open the
+    backend is a one-line CLIError naming the URL.
+    """
+    from pfcdob.hw.backends import VirtualBackend
+    from pfcdob.hw.registry import PlantURLError, open_plant
 
     try:
-        if spec == "virtual":
-            from pfcdob.finger import BalloonFinger
+        backend = open_plant(spec, ts=ts, seed=seed, baudrate=baud, reset=reset)
+    except PlantURLError as exc:
+        raise CLIError(f"--plant: {exc}") from None
+    plant = backend.plant if isinstance(backend, VirtualBackend) else None
+    return (backend if bench is None else bench.wrap(backend)), plant
 
-            finger = BalloonFinger(seed=seed, ts=ts)
-            return backends.VirtualBackend(finger), finger
-        if spec.startswith("udp://"):
-            host, _, port = spec[len("udp://"):].rpartition(":")
-            if not host or not port.isdigit():
-                raise CLIError(f"--plant {spec!r}: expected udp://HOST:PORT")
-            return backends.UDPBackend(host, int(port), reset=reset), None
-        if spec.startswith("serial:"):
-            return backends.SerialBackend(spec[len("serial:"):], baud), None
-    except (backends.BackendError, ValueError) as exc:
-        raise CLIError(f"--plant {spec}: {exc}") from None
-    raise CLIError(f"--plant {spec!r}: expected virtual, udp://HOST:PORT or serial:DEVICE")
+
+def in_process(spec: str) -> bool:
+    """Whether ``--plant`` names the in-process virtual finger (which has its own limits)."""
+    return isinstance(spec, str) and spec.partition("?")[0] == "virtual"
 
 
 def _model(args: argparse.Namespace, backend: Any, plant: Any,
@@ -279,7 +282,10 @@ def _apply_design(args: argparse.Namespace) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from pfcdob.cli._bench import apply_bench
     from pfcdob.hw import backends
+
+    apply_bench(args, plant="virtual", ts=0.002, safe_command=0.0, hold_samples=10)
 
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr))
     if not (math.isfinite(args.ts) and args.ts > 0):
@@ -343,9 +349,10 @@ def _run_with(args: argparse.Namespace, reference: Any, log: Path, faults: list,
     from pfcdob.hw.runner import calibrate, format_report, run_realtime
     from pfcdob.pfc_dob import PFCDOB
 
-    if args.plant != "virtual":  # before anything is opened or moved
+    if not in_process(args.plant):  # before anything is opened or moved
         plant_limits(args, None)
-    backend, plant = open_backend(args.plant, args.ts, args.seed, args.baud, args.reset_plant)
+    backend, plant = open_backend(args.plant, args.ts, args.seed, args.baud, args.reset_plant,
+                                  bench=args.bench_obj)
     ran = False
     try:
         u_min, u_max = plant_limits(args, plant)
@@ -380,6 +387,8 @@ def _run_with(args: argparse.Namespace, reference: Any, log: Path, faults: list,
         extra = {"command": sys.argv, "plant": args.plant, "reference": args.reference,
                  "tclrt": args.tclrt, "cutoff_hz": args.cutoff_hz, "dob": not args.no_dob,
                  "calibration": cost}
+        if args.bench_obj is not None:
+            extra["bench"] = {**args.bench_obj.to_dict(), "text": args.bench_obj.text}
         ran = True
         status = _status_printer() if _status_on(args) else None
         try:

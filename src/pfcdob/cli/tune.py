@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from pfcdob.cli import CLIError, check_output_dir, comma_floats
+from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -41,8 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "least cost written to design.toml, every verdict to tune.html. Offline with "
         "--step-csv and --freq-csv (T_CLRT from --tclrt, verified on the model).",
     )
-    p.add_argument("--plant", default="virtual",
-                   help="virtual | udp://HOST:PORT | serial:DEVICE (default virtual)")
+    p.add_argument("--plant", default=None,
+                   help=PLANT_HELP + " (default virtual)")
     p.add_argument("--step-csv", metavar="FILE", help="offline: recorded step test (t,u,y)")
     p.add_argument("--freq-csv", metavar="FILE",
                    help="offline: frequency response (force,freq_hz,re,im)")
@@ -55,7 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="sample time [s] (default 0.002; offline: the record's)")
     p.add_argument("--u-min", type=float, default=None, help="safe input minimum [MPa]")
     p.add_argument("--u-max", type=float, default=None, help="safe input maximum [MPa]")
-    p.add_argument("--safe-command", type=float, default=0.0, help="rest input [MPa]")
+    p.add_argument("--safe-command", type=float, default=None,
+                   help="rest input [MPa] (default 0)")
+    add_bench_option(p)
     p.add_argument("--step-amplitude", type=float, default=0.05, help="step test [MPa]")
     p.add_argument("--freqs", default=None, help="sine frequencies [Hz], comma-separated")
     p.add_argument("--sine-amplitude", type=float, default=0.005, help="sine amplitude [MPa]")
@@ -167,7 +170,7 @@ def _data_ts(t: Any, args: argparse.Namespace) -> float:
 
 
 def _online(args: argparse.Namespace, forces: list[float], progress: Any) -> Any:
-    from pfcdob.cli.run import open_backend
+    from pfcdob.cli.run import in_process, open_backend
     from pfcdob.tuning import DEFAULT_TCLRTS, SineTest, tune
 
     kw: dict[str, Any] = {"amplitude": args.sine_amplitude, "settle": args.sine_settle,
@@ -176,9 +179,10 @@ def _online(args: argparse.Namespace, forces: list[float], progress: Any) -> Any
     if args.freqs:
         kw["freqs_hz"] = tuple(comma_floats(args.freqs, "--freqs"))
     tclrts = comma_floats(args.tclrts, "--tclrts") if args.tclrts else DEFAULT_TCLRTS
-    if args.plant != "virtual":  # before anything is opened or moved
+    if not in_process(args.plant):  # before anything is opened or moved
         _limits(args, None)
-    backend, plant = open_backend(args.plant, args.ts, args.seed, args.baud, args.reset_plant)
+    backend, plant = open_backend(args.plant, args.ts, args.seed, args.baud, args.reset_plant,
+                                  bench=args.bench_obj)
     try:
         sine = SineTest(**kw)
         if plant is None:
@@ -214,6 +218,9 @@ def _population(args: argparse.Namespace, plant: Any) -> list[Any]:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
+    from pfcdob.cli._bench import apply_bench
+
+    apply_bench(args, plant="virtual", safe_command=0.0)  # --ts: the record's offline
     forces = comma_floats(args.force, "--force")
     args.ts_given = args.ts is not None
     args.ts = 0.002 if args.ts is None else args.ts
@@ -236,7 +243,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
             res = _with_progress(args, forces)
     except ValueError as exc:  # IdentificationError included
         raise CLIError(str(exc)) from None
-    _write(out, res, args.overwrite)
+    _write(out, res, args.overwrite, args.bench_obj)
     print(f"model: K={res.model.gain:.4g} N/MPa, T={res.model.time_constant:.4g} s, "
           f"L={res.model.delay:.4g} s")
     print(f"Q cutoff: {res.cutoff_hz:.4g} Hz (max |Q_d Delta| "
@@ -304,7 +311,16 @@ def _check_out(out: Path, overwrite: bool) -> None:
                        "another directory, or --overwrite to replace them")
 
 
-def _write(out: Path, res: Any, overwrite: bool) -> None:
+def _with_bench(design: Any, bench: Any) -> Any:
+    """The design with the bench file it was made on (its path and text), if any."""
+    import dataclasses
+
+    if bench is None:
+        return design
+    return dataclasses.replace(design, bench_source=bench.source, bench_text=bench.text)
+
+
+def _write(out: Path, res: Any, overwrite: bool, bench: Any = None) -> None:
     """All outputs staged, then committed together: an old design.toml never survives a
     tune that verified none, and a failed write leaves the earlier results whole."""
     from pfcdob._jsonio import atomic_open, write_json
@@ -314,7 +330,7 @@ def _write(out: Path, res: Any, overwrite: bool) -> None:
     try:
         with staged_output(out, overwrite=overwrite, names=OUTPUTS) as stage:
             if res.chosen is not None:
-                save_design(stage / "design.toml", res.to_design())
+                save_design(stage / "design.toml", _with_bench(res.to_design(), bench))
             res.step_test.to_csv(stage / "step_test.csv")
             write_freq_csv(stage / "frequency_response.csv", res)
             write_json(stage / "tune.json", res.to_dict())

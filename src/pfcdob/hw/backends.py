@@ -99,6 +99,19 @@ class Backend(Protocol):
         ...
 
 
+def sync_backend(backend: Any) -> None:
+    """``backend.sync()`` if it has one (optional: nothing piles up in most backends)."""
+    sync = getattr(backend, "sync", None)
+    if callable(sync):
+        sync()
+
+
+def describe_backend(backend: Any) -> dict[str, Any]:
+    """``backend.describe()`` if it has one, else its type's name (for the log header)."""
+    describe = getattr(backend, "describe", None)
+    return dict(describe()) if callable(describe) else {"type": type(backend).__name__}
+
+
 # ---------------------------------------------------------------------------
 # in-process virtual finger
 # ---------------------------------------------------------------------------
@@ -126,6 +139,26 @@ class VirtualBackend:
         self.last_command: float | None = None
         self._safe_applied = False
         self._closed = False
+
+    @classmethod
+    def from_url(cls, address: str = "", *, ts: float = 0.002, seed: int = 0
+                 ) -> VirtualBackend:
+        """``virtual``: a fresh :class:`pfcdob.BalloonFinger` (``seed``, ``ts``).
+
+        Parameters
+        ----------
+        address : str
+            Empty (``virtual`` names the one finger).
+        ts : float
+            The finger's sample time, s.
+        seed : int
+            Its noise seed.
+        """
+        if address:
+            raise ValueError(f"virtual takes no address, got {address!r}")
+        from pfcdob.finger import BalloonFinger
+
+        return cls(BalloonFinger(seed=int(seed), ts=float(ts)))
 
     def read(self, timeout: float = 0.0) -> float:
         """The plant's latest measurement; never waits.
@@ -279,6 +312,25 @@ class UDPBackend:
             self.sock.close()
             raise BackendError(f"no answer from udp://{host}:{port} "
                                f"within {connect_timeout:g} s")
+
+    @classmethod
+    def from_url(cls, address: str, *, reset: bool = False, connect_timeout: float = 1.0
+                 ) -> UDPBackend:
+        """``udp://HOST:PORT``: the address ``//HOST:PORT``.
+
+        Parameters
+        ----------
+        address : str
+            ``//HOST:PORT``.
+        reset : bool
+            Ask the server to reset its plant (``pfcdob serve-plant``).
+        connect_timeout : float
+            Longest wait for the server's answer, s.
+        """
+        host, _, port = address.removeprefix("//").rpartition(":")
+        if not address.startswith("//") or not host or not port.isdigit():
+            raise ValueError("expected udp://HOST:PORT")
+        return cls(host, int(port), reset=bool(reset), connect_timeout=float(connect_timeout))
 
     def _send(self, kind: int, value: float, flags: int = 0) -> None:
         self._seq += 1
@@ -739,6 +791,24 @@ class SerialBackend:
             raise BackendError(f"no measurement from {port!r} within {connect_timeout:g} s"
                                ) from None
 
+    @classmethod
+    def from_url(cls, address: str, *, baudrate: int = 115200, connect_timeout: float = 1.0
+                 ) -> SerialBackend:
+        """``serial:DEVICE``: a device path or a pyserial URL (``socket://H:P``).
+
+        Parameters
+        ----------
+        address : str
+            The device.
+        baudrate : int
+            Line speed, baud.
+        connect_timeout : float
+            Longest wait for the board's first measurement, s.
+        """
+        if not address:
+            raise ValueError("expected serial:DEVICE")
+        return cls(address, int(baudrate), connect_timeout=float(connect_timeout))
+
     def _drain(self) -> None:
         """Parse every whole line that has arrived (non-blocking)."""
         try:
@@ -983,7 +1053,7 @@ class FaultInjector:
     @property
     def events(self) -> Counter:
         """The wrapped backend's ``events``."""
-        return self.backend.events
+        return getattr(self.backend, "events", Counter())
 
     def _active(self) -> str | None:
         for f in self.faults:
@@ -1051,11 +1121,12 @@ class FaultInjector:
 
     def sync(self) -> None:
         """Sync the wrapped backend."""
-        self.backend.sync()
+        sync_backend(self.backend)
 
     def describe(self) -> dict[str, Any]:
         """The wrapped backend's description plus the injected faults."""
-        return {**self.backend.describe(), "injected_faults": [f.__dict__ for f in self.faults]}
+        return {**describe_backend(self.backend),
+                "injected_faults": [f.__dict__ for f in self.faults]}
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.backend, name)

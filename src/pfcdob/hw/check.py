@@ -17,8 +17,11 @@ otherwise reveal at full pressure:
    one write and the read of the measurement after it (p50, p99);
 4. **the safe state**: the safe command written flagged safe, its acknowledgement
    (:func:`pfcdob.hw.runner.confirm_safe`), and 1 s later whether the force is back
-   at its resting level (within 5 noise standard deviations and 5 % of the pulse's
-   response).
+   its resting level: within 5 noise standard deviations of it, or having undone at
+   least half of the pulse's response (:data:`BACK_FRACTION`). A soft actuator does
+   not return exactly: creep and friction keep part of a pulse's response (the virtual
+   finger keeps up to 40 % of a 0.02 MPa pulse's 1 s after it, at safe commands of 0 to
+   0.1 MPa, tests/test_check.py); a plant that ignores the safe command keeps all of it.
 
 The suggested ``--hold-samples`` is twice the longest run of unreadable samples of
 the loop plus one, at least 3: what the link showed it can drop, with room.
@@ -49,6 +52,9 @@ SAFE_SECONDS = 1.0
 REST_WINDOW = 0.5
 #: a settled change below this many standard errors of the noise is no response
 RESPONSE_SIGMAS = 5.0
+#: back at rest: at most this fraction of the pulse's response left 1 s after the safe
+#: command (or within 5 noise standard deviations of the resting force)
+BACK_FRACTION = 0.5
 
 
 @dataclass
@@ -261,7 +267,7 @@ def _measure(res: CheckResult, plant: PacedPlant, backend: Backend, ts: float,
     back = after[-max(20, len(after) // 5):]
     back = back[np.isfinite(back)]
     level = float(np.mean(back)) if back.size else math.nan
-    tol = max(5 * res.noise_std, 0.05 * abs(change) if math.isfinite(change) else 0.0)
+    tol = max(5 * res.noise_std, BACK_FRACTION * abs(change) if math.isfinite(change) else 0.0)
     held = bool(math.isfinite(level) and abs(level - rest_level) <= tol)
     res.safe_reached = bool(acked and held)
     res.details["safe"] = {"acknowledged": bool(acked), "force_n": level,

@@ -63,6 +63,7 @@ class Pacer:
         self.t0: float | None = None
         self.k = -1
         self.skipped = 0
+        self._last_skip = 0
 
     def start(self, t0: float | None = None) -> None:
         """Set deadline 0 and restart the count (and :attr:`skipped`).
@@ -76,6 +77,7 @@ class Pacer:
         self.t0 = self.clock() if t0 is None else float(t0)
         self.k = -1
         self.skipped = 0
+        self._last_skip = 0
 
     def wait(self) -> tuple[int, float, float]:
         """Wait for the next deadline.
@@ -96,10 +98,12 @@ class Pacer:
         deadline = self.t0 + self.k * self.period
         now = clock()
         late = now - deadline
+        self._last_skip = 0
         if late >= self.period:
             skip = int(late // self.period)
             self.k += skip
             self.skipped += skip
+            self._last_skip = skip
             deadline = self.t0 + self.k * self.period
         remaining = deadline - now
         if remaining > self.spin:
@@ -108,6 +112,19 @@ class Pacer:
         while now < deadline:
             now = clock()
         return self.k, deadline, now
+
+    def skipped_below(self, n: int) -> int:
+        """The deadlines skipped before index ``n``: :attr:`skipped` less those the last
+        wait jumped over at or beyond ``n`` (a loop of ``n`` deadlines that ends on a late
+        wake did not skip the periods after its end).
+
+        Parameters
+        ----------
+        n : int
+            The loop's number of deadlines (it stopped at the first ``k >= n``).
+        """
+        beyond = max(0, min(self._last_skip, self.k - int(n)))
+        return self.skipped - beyond
 
 
 def _pct(a: np.ndarray, q: float) -> float:
@@ -207,7 +224,7 @@ def empty_loop(period: float, duration: float, spin: float = 0.0003, *,
         dl.append(deadline)
         wk.append(wake)
         dn.append(clock())
-    return timing_stats(dl, wk, dn, period, pacer.skipped)
+    return timing_stats(dl, wk, dn, period, pacer.skipped_below(n))
 
 
 class _Baseline:

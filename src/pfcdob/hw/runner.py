@@ -60,7 +60,13 @@ from typing import Any
 
 import numpy as np
 
-from pfcdob.hw.backends import Backend, BackendError, ReadTimeout
+from pfcdob.hw.backends import (
+    Backend,
+    BackendError,
+    ReadTimeout,
+    describe_backend,
+    sync_backend,
+)
 from pfcdob.hw.faults import FaultDetector, HoldThenSafe
 from pfcdob.hw.pacing import Pacer, calibrate, empty_loop, empty_loop_baseline, timing_stats
 from pfcdob.hw.runlog import LOG_COLUMNS, LOG_FORMAT, LogWriteError, RunLog, read_log_header
@@ -452,7 +458,7 @@ def _open_log(log: str | Path | RunLog | None, controller: Controller, backend: 
     if isinstance(log, RunLog) or log is None:
         return log
     full_config = {"run": config.to_dict(), "controller": repr(controller),
-                   "backend": backend.describe(), **(extra_config or {})}
+                   "backend": describe_backend(backend), **(extra_config or {})}
     return RunLog(log, full_config, model, flush_interval=config.flush_interval, clock=clock,
                   overwrite=overwrite)
 
@@ -537,7 +543,7 @@ class _Run:
         # that now, not in the first paced sample
         self.controller.step(0.0, 0.0)
         self.controller.reset()
-        self.backend.sync()  # drop input that piled up before the run
+        sync_backend(self.backend)  # drop input that piled up before the run
         self.events_before = Counter(getattr(self.backend, "events", {}) or {})
 
     def loop(self, pacer: Pacer, paced: bool, base: Any, progress: Callable[[int], None] | None
@@ -580,7 +586,8 @@ class _Run:
                     if progress is not None:
                         progress(k)
         finally:
-            self.skipped = pacer.skipped
+            # the periods skipped within the run (the last wait may jump past its end)
+            self.skipped = pacer.skipped_below(n) if k >= n else pacer.skipped
             if paced:
                 gc.unfreeze()
                 if gc_was_enabled:

@@ -111,7 +111,7 @@ REST_FLOOR = 1e-3
 class Rest:
     """What :func:`wait_for_rest` measured.
 
-    Attributes
+    Parameters
     ----------
     waited : float
         Seconds held before the force was at rest (or the timeout).

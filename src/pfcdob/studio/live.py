@@ -197,16 +197,19 @@ class Live:
         design_toml : str
             The design file's text (``Studio.design_toml``).
         plant : str
-            ``virtual``, ``udp://HOST:PORT`` or ``serial:DEVICE`` (``pfcdob run --plant``).
+            A plant URL (``pfcdob run --plant``: :mod:`pfcdob.hw.registry`).
         duration : float
             Run length in s.
         reference : str
             ``pfcdob run --reference``.
         """
-        if not isinstance(plant, str) or not (plant == "virtual" or plant.startswith(
-                ("udp://", "serial:"))):
-            raise LiveError(f"plant must be virtual, udp://HOST:PORT or serial:DEVICE, "
-                            f"got {plant!r}")
+        from pfcdob.hw.registry import PlantURLError, load_backend_class, parse_plant_url
+
+        try:  # the backend must exist; opening it is the run's
+            scheme, address, _ = parse_plant_url(plant)
+            load_backend_class(scheme, address, plant)
+        except PlantURLError as exc:
+            raise LiveError(str(exc)) from None
         if not self._start_lock.acquire(blocking=False):
             raise LiveError("a run is being started")
         try:
