@@ -50,7 +50,7 @@ def test_metrics_agree_with_metrics_module():
     res = batch.run_batch(ctls, fingers, ref, 2.0, track_start=1.0, parallel=False)
     for i, (c, f) in enumerate(zip(ctls, fingers, strict=True)):
         r = pfcdob.simulate(c, f, ref, 2.0)
-        want = step_metrics(r.t, r.r, r.y)
+        want = step_metrics(r.t, r.r, r.y, start="setpoint")  # the batch engine: streaming
         want.update(tracking_metrics(r.t, r.r, r.y, skip=1.0))
         want["prediction_rms_error"] = prediction_error(r.y, r.prediction)["rms_error"]
         for k, v in want.items():
@@ -77,7 +77,7 @@ def test_step_window_and_pfc_only_from_dob_params():
     out, tr = batch.run_vectors(S[None, :], P[None, :], fp, np.zeros(1), Z, ref, win, record=True)
     np.testing.assert_allclose(tr[0][0], r.y, rtol=0, atol=1e-12)
     k1 = 1300
-    want = step_metrics(r.t[:k1], r.r[:k1], r.y[:k1])
+    want = step_metrics(r.t[:k1], r.r[:k1], r.y[:k1], start="setpoint")
     got = dict(zip(batch.METRICS, out[0], strict=True))
     for k in ("settling_time", "overshoot_pct", "iae", "steady_state_error", "rise_time"):
         assert math.isfinite(want[k])

@@ -155,3 +155,47 @@ def test_oscillation_downward_step_and_bad_input():
         metrics.oscillation(t, r, y, min_reversals=0)
     with pytest.raises(ValueError, match="no step"):
         metrics.oscillation(t, np.zeros_like(t), y)
+
+
+# -- the last step, from where the force was --------------------------------------------
+def test_a_record_that_starts_loaded_is_measured_from_where_the_force_was():
+    """r = 2 N from the first sample; the force starts at 2.69 N (where an earlier step
+    test left it) and relaxes as 2 + 0.69 exp(-t / tau): a downward step of 0.69 N with
+    no overshoot, settling (5 %) at tau ln 20 and rising 10-90 % in tau ln 9, to the
+    sample grid. Measured from an implied 0 (the old definition) it showed 34.5 %
+    overshoot and a rise time of 0."""
+    ts, tau = 0.002, 0.1
+    t = np.arange(1500) * ts
+    r = np.full(t.size, 2.0)
+    y = 2.0 + 0.69 * np.exp(-t / tau)
+    m = metrics.step_metrics(t, r, y)
+    assert m["overshoot_pct"] == 0.0
+    assert m["settling_time"] == pytest.approx(tau * math.log(20), abs=ts)
+    assert m["rise_time"] == pytest.approx(tau * math.log(9), abs=ts)
+    assert metrics.step_start(t, r, y) == (0, pytest.approx(2.69))
+
+
+def test_the_step_starts_at_the_last_change_from_the_force_before_it():
+    """A staircase 0 -> 1 -> 3 N whose second change comes before the force reached 1 N:
+    the step is 1 -> 3 N's change, from the force's mean over the 50 ms before it."""
+    ts = 0.002
+    t = np.arange(1000) * ts
+    r = np.where(t < 0.2, 0.0, np.where(t < 0.6, 1.0, 3.0))
+    y = np.where(t < 0.2, 0.0, np.where(t < 0.6, 0.8, 3.0))
+    y[(t >= 0.6) & (t < 0.7)] = 2.0  # halfway for 0.1 s
+    k0, level = metrics.step_start(t, r, y)
+    assert t[k0] == pytest.approx(0.6) and level == pytest.approx(0.8)
+    m = metrics.step_metrics(t, r, y)
+    # outside the 5 % band of the 2.2 N step (0.11 N) until 0.7 s: settles 0.1 s after
+    assert m["settling_time"] == pytest.approx(0.1, abs=ts)
+    # the start="setpoint" reading: the step from 1 N (the batch engine's, at rest)
+    assert metrics.step_metrics(t, r, y, start="setpoint")["overshoot_pct"] == 0.0
+    # held samples (valid=False) are left out: a spike there is not an overshoot
+    y2 = y.copy()
+    y2[800] = 4.0
+    assert metrics.step_metrics(t, r, y2)["overshoot_pct"] == pytest.approx(100 / 2.2)
+    valid = np.ones(t.size, bool)
+    valid[800] = False
+    assert metrics.step_metrics(t, r, y2, valid=valid)["overshoot_pct"] == 0.0
+    with pytest.raises(ValueError, match="start must be"):
+        metrics.step_metrics(t, r, y, start="zero")

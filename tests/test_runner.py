@@ -533,3 +533,27 @@ def test_a_run_that_skips_periods_keeps_every_sample_it_ran_at_its_own_time(tmp_
     sim = pfcdob.simulate(ctl2, finger2, pfcdob.Step(1.5), len(res.result) * 0.002)
     np.testing.assert_array_equal(res.result.y, sim.y)
     assert rep["verdict"]["ok"], rep["verdict"]
+
+
+def test_a_run_that_starts_loaded_has_one_verdict_in_the_report_and_in_plot(tmp_path, capsys):
+    """The finger left at 2.7 N (u at rest there) runs to a 2 N setpoint: the run's verdict
+    and ``pfcdob plot`` of its log give the same settling, overshoot and rise (one
+    function, metrics.step_metrics), measured from where the force was: no 34 %
+    'overshoot' of a step from 0."""
+    from pfcdob.cli import main
+
+    f0 = pfcdob.BalloonFinger(seed=0)
+    f = pfcdob.BalloonFinger(seed=0, u_init=f0.equilibrium_input(2.7))
+    ctl = pfcdob.PFCDOB(MODEL, 0.002, 0.1, u_min=f.u_min, u_max=f.u_max)
+    log = tmp_path / "loaded.csv"
+    res = rt.run_realtime(ctl, VirtualBackend(f), pfcdob.Step(2.0),
+                          cfg(duration=3.0, start_input=f0.equilibrium_input(2.7)),
+                          log=log, paced=False)
+    v = res.report["verdict"]
+    assert v["step"]["from"] == pytest.approx(2.7, abs=0.05) and v["step"]["to"] == 2.0
+    assert main(["plot", str(log)]) == 0
+    capsys.readouterr()
+    m = json.loads((tmp_path / "loaded_metrics.json").read_text())
+    assert m["settling_time"] == v["settling_time"] and m["overshoot_pct"] == v["overshoot_pct"]
+    assert m["rise_time"] == v["rise_time"]
+    assert v["overshoot_pct"] < 20  # of the 0.7 N step down (34 % was 0.69 N of 2 N)

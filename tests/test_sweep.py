@@ -44,7 +44,7 @@ def test_scenario_matches_single_loop_objects():
                             u_max=finger.u_max)
         r = pfcdob.simulate(ctl, finger, cfg.reference(), cfg.duration)
         k1 = int(round(step_end / cfg.ts))
-        want = pfcdob.metrics.step_metrics(r.t[:k1], r.r[:k1], r.y[:k1])
+        want = pfcdob.metrics.step_metrics(r.t[:k1], r.r[:k1], r.y[:k1], start="setpoint")
         got = dict(zip(batch.METRICS, res["metrics"][1, k], strict=True))
         for name in ("settling_time", "overshoot_pct", "iae", "rise_time"):
             v = want[name]

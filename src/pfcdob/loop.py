@@ -195,7 +195,8 @@ class ClosedLoopResult:
     def __len__(self) -> int:
         return len(self.t)
 
-    def metrics(self, kind: str | None = None, skip: float | None = None) -> dict[str, Any]:
+    def metrics(self, kind: str | None = None, skip: float | None = None,
+                valid: Any = None) -> dict[str, Any]:
         """Metrics of docs/algorithms.md §7.
 
         Parameters
@@ -206,6 +207,9 @@ class ClosedLoopResult:
             single jump or is constant, tracking metrics otherwise.
         skip : float, optional
             Tracking metrics ignore the first ``skip`` s (default 0).
+        valid : array_like of bool, optional
+            The samples step metrics count (default: finite ``y``): a run's held and
+            faulty samples are left out, as its verdict leaves them out.
 
         Returns
         -------
@@ -216,7 +220,7 @@ class ClosedLoopResult:
             jumps = np.count_nonzero(np.abs(np.diff(self.r)) > 0)
             kind = "step" if jumps <= 1 else "tracking"
         if kind == "step":
-            out: dict[str, Any] = _metrics.step_metrics(self.t, self.r, self.y)
+            out: dict[str, Any] = _metrics.step_metrics(self.t, self.r, self.y, valid=valid)
         elif kind == "tracking":
             out = _metrics.tracking_metrics(
                 self.t, self.r, self.y, skip=0.0 if skip is None else skip

@@ -20,6 +20,7 @@ __all__ = [
     "prediction_error",
     "settling_time",
     "step_metrics",
+    "step_start",
     "tracking_metrics",
 ]
 
@@ -44,8 +45,56 @@ def _step_index(r: np.ndarray) -> int:
     return int(np.argmax(dr)) + 1
 
 
+#: the force before a setpoint change: its mean over this long before the change (s), at
+#: most back to the change before
+PRE_WINDOW = 0.05
+
+
+def step_start(t: Any, r: Any, y: Any, *, jump: float = 0.0,
+               valid: Any = None) -> tuple[int, float]:
+    """The last setpoint change of a record and where the force was then.
+
+    The change is the last sample where ``r`` moves by more than ``jump`` (``k0``, the
+    first sample at the new level; 0 when ``r`` never moves: the setpoint was applied
+    at the first sample). The level is the mean of the valid ``y`` over the
+    :data:`PRE_WINDOW` before it (not before the change before it), else the last valid
+    sample before it; for a change at the first sample, the first valid sample. A run
+    that starts where an earlier experiment left the force is measured from there,
+    not from zero.
+
+    Parameters
+    ----------
+    t, r, y : array_like
+        Time (s), setpoint and output, equal lengths, at least two samples.
+    jump : float
+        A change of ``r`` larger than this in one sample is a setpoint change (>= 0).
+    valid : array_like of bool, optional
+        The samples that count (default: finite ``y``); e.g. not held by a fault policy.
+
+    Returns
+    -------
+    (int, float)
+        ``k0`` and the level (NaN when no valid sample is left to tell).
+    """
+    t, r, y = _arrays(t, r, y)
+    ok = np.isfinite(y) if valid is None else np.asarray(valid, dtype=bool) & np.isfinite(y)
+    ch = np.flatnonzero(np.abs(np.diff(r)) > jump)
+    k0 = int(ch[-1]) + 1 if ch.size else 0
+    if k0 == 0:
+        good = np.flatnonzero(ok)
+        return 0, float(y[good[0]]) if good.size else math.nan
+    prev = int(ch[-2]) + 1 if ch.size > 1 else 0
+    lo = max(prev, int(np.searchsorted(t, t[k0] - PRE_WINDOW - 1e-12)))
+    win = np.flatnonzero(ok[lo:k0]) + lo
+    if win.size:
+        return k0, float(np.mean(y[win]))
+    before = np.flatnonzero(ok[:k0])
+    return k0, float(y[before[-1]]) if before.size else math.nan
+
+
 def settling_time(
-    t: Any, r: Any, y: Any, band: float = 0.05, t_step: float | None = None
+    t: Any, r: Any, y: Any, band: float = 0.05, t_step: float | None = None,
+    start_level: float | None = None,
 ) -> float:
     """Time from the step until ``y`` enters and stays within ``band`` x step size.
 
@@ -65,6 +114,9 @@ def settling_time(
     t_step : float, optional
         Time of the step in s (the first sample at or after it starts the
         count); default: found from ``r`` as above.
+    start_level : float, optional
+        The level the step starts from, for its size (default: ``r`` before the
+        step; :func:`step_metrics` gives where the force was, :func:`step_start`).
 
     Returns
     -------
@@ -80,9 +132,9 @@ def settling_time(
     t, r, y = _arrays(t, r, y)
     k0 = _step_index(r) if t_step is None else int(np.searchsorted(t, t_step))
     r_final = r[-1]
-    r_before = r[k0 - 1] if k0 > 0 else 0.0
+    r_before = (r[k0 - 1] if k0 > 0 else 0.0) if start_level is None else start_level
     size = abs(r_final - r_before)
-    if size == 0:
+    if not size > 0:
         raise ValueError("reference has no step")
     outside = np.abs(y[k0:] - r_final) > band * size
     if not np.any(outside):
@@ -93,13 +145,24 @@ def settling_time(
     return float(t[k0 + last + 1] - t[k0])
 
 
-def step_metrics(t: Any, r: Any, y: Any, tail: float = 0.1) -> dict[str, float]:
-    """Step-response metrics.
+def step_metrics(t: Any, r: Any, y: Any, tail: float = 0.1, *, start: str = "force",
+                 jump: float = 0.0, valid: Any = None) -> dict[str, float]:
+    """Step-response metrics of the last setpoint change, from where the force was then.
 
     Returns ``settling_time`` (5 %), ``settling_time_2pct``, ``overshoot_pct``,
     ``rise_time`` (10-90 %), ``steady_state_error`` (final setpoint minus the
     mean of y over the last ``tail`` fraction of the record), ``iae`` and
-    ``ise`` (from the step on).
+    ``ise`` (from the step on). The one definition of these numbers for a run's
+    verdict, ``pfcdob plot``, the studio and the reproduction.
+
+    The step is the last change of ``r`` (:func:`step_start`), to ``r``'s final value;
+    it starts from the force then (``start="force"``: a run that starts loaded, or
+    whose setpoint changes before the force arrived, is measured from where the force
+    was), or from the setpoint before the change (``start="setpoint"``, 0 for a
+    setpoint applied at the first sample: the same for a record that starts at rest at
+    that setpoint, as the batch engine's populations do, which compute this one
+    streaming). The band, the overshoot and the 10-90 % levels are fractions of the
+    step from that start to the final setpoint.
 
     Parameters
     ----------
@@ -107,11 +170,17 @@ def step_metrics(t: Any, r: Any, y: Any, tail: float = 0.1) -> dict[str, float]:
         Sample times in s (the median interval is the integrals' ``ts``).
     r, y : array_like
         Setpoint and output at ``t`` (same units; equal lengths, at least two
-        samples). The step is the largest jump of ``r`` (or from 0 at the first
-        sample if ``r`` is constant).
+        samples).
     tail : float
         Fraction of the record's samples, at its end, averaged for
         ``steady_state_error`` (at least one sample).
+    start : {"force", "setpoint"}
+        Where the step starts (above).
+    jump : float
+        A change of ``r`` larger than this in one sample is a setpoint change.
+    valid : array_like of bool, optional
+        The samples that count (default: finite ``y``): held or faulty samples of a
+        run are left out of every number.
 
     Returns
     -------
@@ -123,30 +192,50 @@ def step_metrics(t: Any, r: Any, y: Any, tail: float = 0.1) -> dict[str, float]:
     Raises
     ------
     ValueError
-        For unequal lengths, fewer than two samples, or a reference without a step.
+        For unequal lengths, fewer than two samples, a step of size 0 (no step),
+        or an unknown ``start``.
     """
     t, r, y = _arrays(t, r, y)
+    if start not in ("force", "setpoint"):
+        raise ValueError(f"start must be 'force' or 'setpoint', got {start!r}")
     ts = float(np.median(np.diff(t)))
-    k0 = _step_index(r)
+    ok = np.isfinite(y) if valid is None else np.asarray(valid, dtype=bool) & np.isfinite(y)
+    if start == "force":
+        k0, y0 = step_start(t, r, y, jump=jump, valid=ok)
+    else:
+        ch = np.flatnonzero(np.abs(np.diff(r)) > jump)
+        k0 = int(ch[-1]) + 1 if ch.size else 0
+        y0 = float(r[k0 - 1]) if k0 > 0 else 0.0
     r_final = float(r[-1])
-    r_before = float(r[k0 - 1]) if k0 > 0 else 0.0
-    size = r_final - r_before
-    if size == 0:
+    size = r_final - y0
+    if not (math.isfinite(size) and size != 0):
         raise ValueError("reference has no step")
-    ya = y[k0:]
+    keep = np.flatnonzero(ok[k0:]) + k0
+    if keep.size == 0:
+        raise ValueError("no valid sample after the step")
+    ta, ra, ya = t[keep], r[keep], y[keep]
     sign = 1.0 if size > 0 else -1.0
     peak = float(np.max(sign * (ya - r_final)))
     overshoot = 100.0 * max(0.0, peak) / abs(size)
-    frac = sign * (ya - r_before) / abs(size)
+    frac = sign * (ya - y0) / abs(size)
     i10 = np.flatnonzero(frac >= 0.1)
     i90 = np.flatnonzero(frac >= 0.9)
-    rise = float(t[k0 + i90[0]] - t[k0 + i10[0]]) if i10.size and i90.size else math.nan
-    ntail = max(1, int(round(tail * len(y))))
-    sse = r_final - float(np.mean(y[-ntail:]))
-    e = r[k0:] - ya
+    rise = float(ta[i90[0]] - ta[i10[0]]) if i10.size and i90.size else math.nan
+    yv = y[ok]
+    ntail = max(1, int(round(tail * len(yv))))
+    sse = r_final - float(np.mean(yv[-ntail:]))
+    e = ra - ya
+
+    def settle(band: float) -> float:
+        outside = np.abs(ya - r_final) > band * abs(size)
+        if not np.any(outside):
+            return 0.0
+        last = int(np.flatnonzero(outside)[-1])
+        return math.nan if last == len(outside) - 1 else float(ta[last + 1] - t[k0])
+
     return {
-        "settling_time": settling_time(t, r, y, 0.05),
-        "settling_time_2pct": settling_time(t, r, y, 0.02),
+        "settling_time": settle(0.05),
+        "settling_time_2pct": settle(0.02),
         "overshoot_pct": overshoot,
         "rise_time": rise,
         "steady_state_error": sse,

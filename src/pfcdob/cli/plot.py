@@ -62,14 +62,17 @@ def cmd_plot(args: argparse.Namespace) -> int:
     png, mpath = out / f"{path.stem}.png", out / f"{path.stem}_metrics.json"
     check_outputs({"figure": png, "metrics": mpath}, inputs={"the log": path},
                   overwrite=args.overwrite)
+    held, faulty = _flags(path, len(res))
     good = np.isfinite(res.y) & np.isfinite(res.r)
-    metrics: dict[str, Any] = {"samples": len(res), "valid_samples": int(good.sum())}
+    metrics: dict[str, Any] = {"samples": len(res), "valid_samples": int(good.sum()),
+                               "held_samples": int(held.sum()),
+                               "fault_samples": int(faulty.sum())}
     if good.sum() >= 2:
         sub = ClosedLoopResult(t=res.t[good], r=res.r[good], y=res.y[good], u=res.u[good],
                                d_hat=res.d_hat[good], prediction=res.prediction[good],
                                model_output=res.model_output[good], ts=res.ts)
-        try:
-            metrics.update(sub.metrics())
+        try:  # the run's verdict's numbers: held samples left out (metrics.step_metrics)
+            metrics.update(sub.metrics(valid=~held[good]))
         except ValueError as exc:
             metrics["metrics_error"] = str(exc)
     for key in ("report", "model"):
@@ -83,7 +86,6 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     res.plot(ax=axes[0], signals=("r", "y", "prediction"))
-    held, faulty = _flags(path, len(res))
     for mask, style in ((faulty, {"marker": "x", "color": "tab:red", "label": "fault"}),
                         (held, {"marker": "o", "color": "tab:orange", "mfc": "none",
                                 "label": "held (last command kept)"})):

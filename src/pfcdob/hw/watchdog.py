@@ -237,11 +237,13 @@ def verdict(t: Any, r: Any, y: Any, held: Any, events: list[WatchdogEvent],
     -------
     dict
         ``ok`` (bool), ``reasons`` (list of str), ``settled`` (bool or None:
-        not judged), ``settling_time`` (s after the last jump, or None),
+        not judged), ``settling_time`` (s after the last jump, or None), and when
+        judged ``overshoot_pct``, ``rise_time`` and ``step`` (its time, the force it
+        started from, the setpoint), all of :func:`pfcdob.metrics.step_metrics`,
         ``oscillating`` (bool or None), ``held_fraction``, ``watchdog``
         (the events as dicts).
     """
-    from pfcdob.metrics import oscillation, settling_time
+    from pfcdob.metrics import oscillation, step_metrics, step_start
 
     t, r, y = (np.asarray(v, dtype=float) for v in (t, r, y))
     held = np.asarray(held, dtype=bool)
@@ -258,22 +260,27 @@ def verdict(t: Any, r: Any, y: Any, held: Any, events: list[WatchdogEvent],
             _held_and_watchdog(out, events, max_held)
         out["ok"] = not out["reasons"]
         return out
-    jumps = np.flatnonzero(np.abs(np.diff(r)) > jump) + 1
-    k0 = int(jumps[-1]) if len(jumps) else 0
+    valid = np.isfinite(y) & ~held
+    # the last setpoint change and where the force was then (metrics.step_start): the same
+    # numbers as pfcdob plot, the studio and the reproduction (metrics.step_metrics)
+    k0, before = step_start(t, r, y, jump=jump, valid=valid)
     seg = slice(k0, n)
     r_seg = r[seg]
     steady = np.ptp(r_seg) < 1e-9 if len(r_seg) else False
-    before = float(r[k0 - 1]) if k0 > 0 else (float(y[0]) if np.isfinite(y[0]) else 0.0)
-    ok_y = np.isfinite(y[seg]) & ~held[seg]
-    if steady and t[-1] - t[k0] >= grace and abs(r_seg[0] - before) > 1e-9 \
-            and ok_y.sum() >= 2:
+    ok_y = valid[seg]
+    if steady and t[-1] - t[k0] >= grace and math.isfinite(before) \
+            and abs(r_seg[0] - before) > 1e-9 and ok_y.sum() >= 2:
+        m = step_metrics(t, r, y, jump=jump, valid=valid)
+        st = m["settling_time"]
         tt = t[seg][ok_y] - t[k0]
         rr = np.concatenate([[before], r_seg[ok_y]])
         yy = np.concatenate([[before], y[seg][ok_y]])
-        st = settling_time(np.concatenate([[-1e-9], tt]), rr, yy)
         osc = oscillation(np.concatenate([[-1e-9], tt]), rr, yy)
         out["settled"] = bool(math.isfinite(st))
         out["settling_time"] = float(st) if math.isfinite(st) else None
+        out["overshoot_pct"] = float(m["overshoot_pct"])
+        out["rise_time"] = None if math.isnan(m["rise_time"]) else float(m["rise_time"])
+        out["step"] = {"t": float(t[k0]), "from": before, "to": float(r_seg[0])}
         out["oscillating"] = osc.oscillatory
         if not out["settled"]:
             out["reasons"].append("the last step did not settle (5 % band)")
