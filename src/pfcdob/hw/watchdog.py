@@ -243,8 +243,6 @@ def verdict(t: Any, r: Any, y: Any, held: Any, events: list[WatchdogEvent],
         ``oscillating`` (bool or None), ``held_fraction``, ``watchdog``
         (the events as dicts).
     """
-    from pfcdob.metrics import oscillation, step_metrics, step_start
-
     t, r, y = (np.asarray(v, dtype=float) for v in (t, r, y))
     held = np.asarray(held, dtype=bool)
     n = len(t)
@@ -260,7 +258,18 @@ def verdict(t: Any, r: Any, y: Any, held: Any, events: list[WatchdogEvent],
             _held_and_watchdog(out, events, max_held)
         out["ok"] = not out["reasons"]
         return out
-    valid = np.isfinite(y) & ~held
+    _judge_last_step(out, t, r, y, np.isfinite(y) & ~held, jump, grace)
+    _held_and_watchdog(out, events, max_held)
+    out["ok"] = not out["reasons"]
+    return out
+
+
+def _judge_last_step(out: dict[str, Any], t: np.ndarray, r: np.ndarray, y: np.ndarray,
+                     valid: np.ndarray, jump: float, grace: float) -> None:
+    """The verdict's settling and oscillation of the last step (into ``out``)."""
+    from pfcdob.metrics import oscillation, step_metrics, step_start
+
+    n = len(t)
     # the last setpoint change and where the force was then (metrics.step_start): the same
     # numbers as pfcdob plot, the studio and the reproduction (metrics.step_metrics)
     k0, before = step_start(t, r, y, jump=jump, valid=valid)
@@ -287,9 +296,6 @@ def verdict(t: Any, r: Any, y: Any, held: Any, events: list[WatchdogEvent],
         if osc.oscillatory:
             out["reasons"].append(f"the last step oscillates ({osc.reversals} reversals, "
                                   f"{osc.overshoot_pct:.0f} % overshoot)")
-    _held_and_watchdog(out, events, max_held)
-    out["ok"] = not out["reasons"]
-    return out
 
 
 def _held_and_watchdog(out: dict[str, Any], events: list[WatchdogEvent],
