@@ -14,7 +14,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: the generators, in groups that share one computation (one tune, one reproduction), so
 #: that the checks run in parallel without computing anything twice
-GROUPS = [("tune_readme", "tune_doc"), ("finger_o3", "finger_dob"), ("margins_worked",),
+GROUPS = [("tune_readme", "tune_doc", "tune_plant_time"), ("finger_o3", "finger_dob"),
+          ("margins_worked",),
           ("small_signal_gain",), ("input_linearization",), ("analysis_margins",),
           ("embedded_sizes",), ("dob_amplifies",), ("identification_transient",),
           ("identification_residuals",), ("strict_amplitude",), ("finger_table",)]

@@ -226,3 +226,91 @@ def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path):
                                                                   chosen["dob"])
     assert design.tclrt in (0.1, 0.2)
     assert not design.dob or design.cutoff_hz <= summary["cutoff"]["chosen_hz"]
+
+
+# -- plant time, rest, margins flagged ------------------------------------------------
+def test_the_progress_counts_plant_time_and_never_promises_less_than_it_takes():
+    """done is the plant time spent (samples x ts); total is the plan (planned_plant_time,
+    re-planned per phase: an upper bound but for the operating-point search); at every
+    report total >= done, and at the end total == done == the samples the plant took."""
+    from pfcdob.tuning import planned_plant_time
+
+    f = pfcdob.BalloonFinger(seed=0)
+    n = {"steps": 0}
+    step = f.step
+
+    def counted(u):
+        n["steps"] += 1
+        return step(u)
+
+    f.step = counted
+    seen = []
+    kw = dict(sine=SHORT_SINE, rest=0.3, trial_duration=2.0, tclrts=(0.2, 0.1))
+    plan = planned_plant_time([1.0, 2.0], settle=2.0, **kw)
+    tune(f, [1.0, 2.0], progress=lambda *a: seen.append(a), **kw)
+    done = n["steps"] * f.ts
+    assert all(total >= d - 1e-9 for _, d, total in seen)
+    assert [d for _, d, _ in seen] == sorted(d for _, d, _ in seen)
+    assert seen[-1][0] == "done" and seen[-1][1] == pytest.approx(done)
+    assert seen[-1][2] == pytest.approx(done)
+    # the trials and the verification stay within their planned upper bounds (the
+    # verification's plan is exact per candidate: 2 x (0.3 + 2) + 0.3 + 3 periods of the
+    # 0.5 Hz sinusoid = 10.9 s, and 6 candidates at most)
+    last = {lbl.split()[0]: d for lbl, d, _ in seen}
+    assert last["T_CLRT"] - last["sine"] <= plan["tclrt"] + 1e-9
+    assert last["verifying"] - last["T_CLRT"] <= plan["verify"] + 1e-9
+    assert plan["verify"] == pytest.approx(6 * 10.9 + 0.1)
+    assert done <= plan["total"] + 2 * 3 * 2.0  # Newton: at most 3 more holds per force
+
+
+class _Loaded:
+    """A plant left loaded: its force relaxes as 1.5 exp(-t / tau) N, whatever the input,
+    plus noise; the step test's response on top (gain 20, first order, 0.1 s)."""
+
+    ts, u_min, u_max = TS, -1.0, 1.0
+
+    def __init__(self, tau: float) -> None:
+        self.tau, self.k, self.x = tau, 0, 0.0
+        self.rng = np.random.default_rng(5)
+        self.output = 0.0
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, u: float) -> float:
+        self.k += 1
+        self.x += (TS / 0.1) * (20.0 * u - self.x)
+        self.output = (1.5 * math.exp(-self.k * TS / self.tau) + self.x
+                       + 0.01 * self.rng.standard_normal())
+        return self.output
+
+
+def test_tune_waits_for_a_loaded_plant_to_rest_or_names_the_drift():
+    with pytest.raises(ValueError, match=r"not at rest after .* drifts -[0-9.e]+ N/s.*"
+                                         r"--rest-timeout"):
+        tune(_Loaded(tau=3.0), [0.5], sine=SHORT_SINE, rest=0.3, rest_timeout=1.0,
+             tclrts=(0.2,), trial_duration=1.0)
+    # a relaxation that ends within the timeout is waited for: the step test then starts
+    # at rest (the fit finds no initial transient to complain of)
+    plant = _Loaded(tau=0.3)
+    res = tune(plant, [0.5], sine=SHORT_SINE, rest=0.3, rest_timeout=10.0, tclrts=(0.2,),
+               trial_duration=1.0)
+    assert not any("rest" in w for w in res.fit.warnings), res.fit.warnings
+    assert res.model.gain == pytest.approx(20.0, rel=0.1)
+
+
+def test_low_margins_are_named_on_the_model_and_the_measured_response():
+    from types import SimpleNamespace
+
+    from pfcdob.tuning import HIGH_MS, LOW_GM_DB, TuneResult
+
+    ok = {"gain_margin_db": 9.0, "ms": 1.5}
+    res = SimpleNamespace(margins={"1": ok, "2": {"gain_margin_db": 4.9, "ms": 1.9}},
+                          margins_measured={"1": {"gain_margin_db": None, "ms": 2.3},
+                                            "2": ok})
+    low = TuneResult.low_margins(res)
+    assert low == ["gain margin 4.9 dB at 2 N (under 6 dB)",
+                   "Ms 2.30 at 1 N on the measured response (over 2)"]
+    assert (LOW_GM_DB, HIGH_MS) == (6.0, 2.0)
+    res.margins["2"]["gain_margin_db"] = LOW_GM_DB  # at the threshold: not flagged
+    assert TuneResult.low_margins(res) == low[1:]

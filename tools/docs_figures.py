@@ -64,6 +64,15 @@ def tune_readme() -> str:
     )
 
 
+def tune_plant_time() -> str:
+    """docs/tuning.md, "Plant time": the plan and the plant time spent, phase by phase."""
+    pt = _tune().plant_time
+    return (f"On the virtual finger at `--force 1,2` with the defaults: planned at most "
+            f"{pt['planned']:.0f} s, spent {pt['total']:.0f} s (step test {pt['step']:.0f}, "
+            f"operating points and sine tests {pt['sines']:.0f}, T_CLRT trials "
+            f"{pt['tclrt']:.0f}, verification {pt['verify']:.0f} s).\n")
+
+
 def tune_doc() -> str:
     """docs/tuning.md, "On the virtual finger": the rules' figures and every verdict."""
     res = _tune()
@@ -488,6 +497,7 @@ GENERATORS: dict[str, Callable[[], str]] = {
     "strict_amplitude": strict_amplitude,
     "tune_readme": tune_readme,
     "tune_doc": tune_doc,
+    "tune_plant_time": tune_plant_time,
     "finger_table": finger_table,
 }
 

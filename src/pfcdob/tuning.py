@@ -34,6 +34,7 @@ step test and frequency response (no trials: T_CLRT is given).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -60,12 +61,21 @@ from pfcdob.verification import Candidate, Criteria, Verdict, choose, verify
 
 __all__ = [
     "DEFAULT_TCLRTS",
+    "HIGH_MS",
+    "LOW_GM_DB",
     "SineTest",
     "TclrtTrial",
     "TuneResult",
+    "planned_plant_time",
     "tune",
     "tune_from_records",
 ]
+
+#: margins flagged in tune's printout and tune.html: a gain margin under this (dB) ...
+LOW_GM_DB = 6.0
+#: ... or a sensitivity peak over this (a common robustness floor: 6 dB and Ms 2, about
+#: 30 deg of phase margin)
+HIGH_MS = 2.0
 
 #: T_CLRT candidates in s, tried from the slowest downwards.
 DEFAULT_TCLRTS = (0.5, 0.3, 0.2, 0.15, 0.1, 0.07, 0.05, 0.03, 0.02)
@@ -199,6 +209,10 @@ class TuneResult:
     margins_measured : dict
         The design's margins on the measured responses per force
         (:func:`pfcdob.analysis.loop_measured`; ``stable`` null).
+    plant_time : dict
+        Plant time in s spent per phase (``step``, ``sines``, ``tclrt``, ``verify``),
+        its ``total`` and the ``planned`` total (:func:`planned_plant_time`); empty
+        offline.
     """
 
     model: FOPDT
@@ -221,6 +235,7 @@ class TuneResult:
     margins: dict[str, Any] = field(default_factory=dict, repr=False)
     margins_note: str = ""
     margins_measured: dict[str, Any] = field(default_factory=dict, repr=False)
+    plant_time: dict[str, float] = field(default_factory=dict, repr=False)
 
     @property
     def cutoff_hz(self) -> float:
@@ -241,6 +256,22 @@ class TuneResult:
         best = min(self.verdicts, key=lambda v: (len(v.reasons), v.settling_time))
         return (f"no candidate design passed its closed-loop verification; the closest, "
                 f"{best.candidate.label}: {'; '.join(best.reasons)}")
+
+    def low_margins(self) -> list[str]:
+        """The design's margins below what a bench should accept, in words: a gain margin
+        under :data:`LOW_GM_DB` dB or a sensitivity peak over :data:`HIGH_MS`, at any
+        force, on the model margins and on the measured responses (empty: none)."""
+        out = []
+        for where, table in (("", self.margins), (" on the measured response",
+                                                  self.margins_measured)):
+            for f, m in table.items():
+                gm = m.get("gain_margin_db")
+                if gm is not None and gm < LOW_GM_DB:
+                    out.append(f"gain margin {gm:.1f} dB at {f} N{where} (under "
+                               f"{LOW_GM_DB:g} dB)")
+                if m.get("ms") is not None and m["ms"] > HIGH_MS:
+                    out.append(f"Ms {m['ms']:.2f} at {f} N{where} (over {HIGH_MS:g})")
+        return out
 
     def q_delta_curves(self, cutoff_hz: float) -> np.ndarray:
         """``|Q_d Delta|`` at every measured frequency and operating point for one cutoff.
@@ -298,7 +329,8 @@ class TuneResult:
                              "why_not": self.why_not_verified() or None,
                              "candidates": [v.to_dict() for v in self.verdicts]},
             "margins": {"note": self.margins_note, "per_force": self.margins,
-                        "measured": self.margins_measured},
+                        "measured": self.margins_measured, "low": self.low_margins()},
+            "plant_time_s": self.plant_time,
         }
 
 
@@ -309,6 +341,7 @@ class _SafePlant:
         self.plant, self.lo, self.hi = plant, lo, hi
         self.ts = float(plant.ts)
         self.missing = 0
+        self.samples = 0  # the plant time spent: samples x ts
         self.output = 0.0
 
     def reset(self) -> None:
@@ -317,6 +350,7 @@ class _SafePlant:
         self.output = y if math.isfinite(y) else self.output
 
     def step(self, u: float) -> float:
+        self.samples += 1
         y = float(self.plant.step(min(max(float(u), self.lo), self.hi)))
         if math.isfinite(y):
             self.output = y
@@ -330,15 +364,110 @@ class _SafePlant:
 
 
 class _Clock:
-    """Plant seconds done against the estimate, reported to ``progress``."""
+    """The plant time done (the samples the plant was stepped) against the plan.
 
-    def __init__(self, progress: Progress | None, total: float) -> None:
-        self.progress, self.total, self.done = progress, total, 0.0
+    ``plan`` holds each phase's planned plant seconds (an upper bound where the phase
+    has one: the trials, the verification). The total reported is what was done, plus
+    what the current phase has left of its plan, plus the plans of the phases to come:
+    it shrinks when a phase ends early and grows when one overruns its plan, so the
+    time left is never a guess kept after the fact.
+    """
 
-    def tick(self, phase: str, seconds: float) -> None:
-        self.done = min(self.total, self.done + seconds)
+    def __init__(self, progress: Progress | None, safe: _SafePlant,
+                 plan: dict[str, float]) -> None:
+        self.progress, self.safe, self.plan = progress, safe, dict(plan)
+        self.pending = list(plan)
+        self.current: str | None = None
+        self.t_current = 0.0
+        self.planned = sum(plan.values())  # the first plan, before any phase re-planned
+        self.spent: dict[str, float] = {}
+
+    def done(self) -> float:
+        return self.safe.samples * self.safe.ts
+
+    def begin(self, phase: str, seconds: float | None = None) -> None:
+        """Start a phase of the plan (re-planned to ``seconds`` when given)."""
+        self._close()
+        if seconds is not None:
+            self.plan[phase] = seconds
+        if phase in self.pending:
+            self.pending.remove(phase)
+        self.current, self.t_current = phase, self.done()
+
+    def _close(self) -> None:
+        if self.current is not None:
+            self.spent[self.current] = self.done() - self.t_current
+
+    def total(self) -> float:
+        done = self.done()
+        left = 0.0
+        if self.current is not None:
+            left = max(0.0, self.plan[self.current] - (done - self.t_current))
+        return done + left + sum(self.plan[p] for p in self.pending)
+
+    def tick(self, label: str) -> None:
         if self.progress is not None:
-            self.progress(phase, self.done, self.total)
+            self.progress(label, self.done(), self.total())
+
+    def finish(self) -> None:
+        self._close()
+        self.current, self.pending = None, []
+        self.tick("done")
+
+    def summary(self) -> dict[str, float]:
+        """The plant time spent per phase, its total, and the first plan's total (s)."""
+        return {**self.spent, "total": self.done(), "planned": self.planned}
+
+
+def planned_plant_time(forces: Sequence[float], *, ts: float = 0.002, rest: float = 1.0,
+                       step_duration: float = 3.0, sine: SineTest | None = None,
+                       tclrts: Sequence[float] = DEFAULT_TCLRTS, max_trials: int = 30,
+                       trial_duration: float = 3.0, n_cutoff: int = 2,
+                       settle: float | None = None) -> dict[str, float]:
+    """The plant time :func:`tune` plans, phase by phase, in s.
+
+    ``step``: the rest and the step test (more if the plant is not at rest);
+    ``sines``: per force, the operating point (three holds of ``settle``, default
+    ``max(rest, 2)``: about, the Newton steps may take one to six) and the sine tests;
+    ``tclrt``: at most every T_CLRT trial; ``verify``: at most every candidate
+    (``n_cutoff`` cutoffs and the DOB off at every T_CLRT), each steps to every force
+    and a sinusoid. ``total`` is their sum: an upper bound but for the Newton steps.
+
+    Parameters
+    ----------
+    forces : sequence of float
+        The operating points.
+    ts, rest, step_duration, sine, tclrts, max_trials, trial_duration
+        As :func:`tune`.
+    n_cutoff : int
+        Cutoffs verified per T_CLRT (:func:`candidates`).
+    settle : float, optional
+        One hold of the operating-point search, s.
+
+    Returns
+    -------
+    dict of str to float
+    """
+    sine = SineTest() if sine is None else sine
+    n = len(tuple(forces))
+    hold = max(rest, 2.0) if settle is None else settle
+    trials = min(int(max_trials) // max(n, 1) * n, len(tuple(tclrts)) * n)
+    plan = {"step": rest + step_duration,
+            "sines": n * (3 * hold + sine.duration(ts)),
+            "tclrt": trials * (rest + trial_duration + min(rest, 0.1)),
+            "verify": (n_cutoff + 1) * len(tuple(tclrts))
+            * _per_candidate(tuple(forces), rest, trial_duration) + min(rest, 0.1)}
+    plan["total"] = sum(plan.values())
+    return plan
+
+
+def _per_candidate(forces: Sequence[float], rest: float, duration: float) -> float:
+    """Plant time of one candidate's verification (:func:`pfcdob.verification.verify`'s
+    defaults): a step to each force and the sinusoid's periods, each from ``rest``."""
+    from pfcdob.verification import VERIFY_SINE_PERIODS, sinusoid_for
+
+    sine = sinusoid_for(forces)
+    return len(forces) * (rest + duration) + rest + VERIFY_SINE_PERIODS / sine.frequency
 
 
 def _limits(plant: Any, u_limits: tuple[float, float] | None) -> tuple[float, float]:
@@ -368,10 +497,23 @@ def _forces(forces: Sequence[float]) -> tuple[float, ...]:
 
 
 def _identify(safe: _SafePlant, amplitude: float, duration: float, t_step: float,
-              u_safe: float, rest: float, strict: bool) -> tuple[FitResult, StepTestData]:
-    """Step 1: the step test from rest and the fit, its checks applied when ``strict``."""
+              u_safe: float, rest: float, strict: bool, rest_timeout: float = 10.0
+              ) -> tuple[FitResult, StepTestData]:
+    """Step 1: the step test from rest and the fit, its checks applied when ``strict``.
+
+    After ``rest`` s at the safe input the force must be at rest
+    (:func:`pfcdob.rest.judge_rest`); if it is not (a plant left loaded), the
+    safe input is held on until it is, at most ``rest_timeout`` s more, else the
+    tune stops with the drift measured."""
+    from pfcdob.rest import judge_rest, not_at_rest, wait_for_rest
+
     safe.reset()
-    safe.hold(u_safe, rest)
+    held = safe.hold(u_safe, rest)
+    if not judge_rest(held, safe.ts).at_rest:
+        r = wait_for_rest(safe, u_safe, timeout=rest_timeout)
+        if not r.at_rest:
+            raise ValueError(not_at_rest(dataclasses.replace(r, waited=r.waited + rest),
+                                         u_safe, "--rest-timeout"))
     data = step_test(safe, amplitude, duration=duration, t_step=t_step, u0=u_safe, reset=False)
     try:
         fit = fit_fopdt(data.t, data.u, data.y, u_limits=(safe.lo, safe.hi))
@@ -436,7 +578,7 @@ def _search_tclrt(safe: _SafePlant, model: FOPDT, forces: tuple[float, ...],
                                         "smaller T_CLRT not tried"), tuple(trials)
         batch = [_trial(safe, model, tc, f, u_safe, rest, duration) for f in forces]
         trials += batch
-        clock.tick(f"T_CLRT {tc:g} s", len(forces) * (rest + duration))
+        clock.tick(f"T_CLRT {tc:g} s")
         if any(t.oscillatory for t in batch):
             if chosen is None:
                 raise ValueError(f"the slowest T_CLRT candidate, {tc:g} s, already oscillates "
@@ -501,7 +643,7 @@ def _verify_all(cands: Sequence[Candidate], model: FOPDT, ts: float, safe: _Safe
             v = verify(c, model, ts, (safe.lo, safe.hi), safe, forces, prepare=prepare,
                        population=population, step_duration=duration, criteria=criteria)
             verdicts.append(v)
-            clock.tick(f"verifying {c.label}", (len(forces) + 1) * (rest + duration) + 3.0)
+            clock.tick(f"verifying {c.label}")
             if _raw_cost(v) < best:
                 best_at, best = i, _raw_cost(v)
         if i + 1 >= MIN_TCLRTS and best_at >= 0 and i - best_at >= PATIENCE:
@@ -532,6 +674,7 @@ def tune(
     population: Sequence[Any] = (),
     criteria: Criteria | None = None,
     max_ms: float = 2.5,
+    rest_timeout: float = 10.0,
 ) -> TuneResult:
     """Identify, measure, choose and verify the design on ``plant`` (module docstring).
 
@@ -564,13 +707,17 @@ def tune(
         At most this many trials (each T_CLRT costs one per force).
     rest : float
         Time in s at the safe input before each phase.
+    rest_timeout : float
+        Before the step test, a force not at rest after ``rest`` is waited for at most
+        this much longer (s); then the tune stops with the drift measured.
     strict : bool
         Refuse a step test whose checks found problems (default).
     damping : float
         Damping ratio of the Q filter.
     progress : callable, optional
-        ``progress(phase, done, total)`` in seconds of plant time (total: an
-        estimate with every T_CLRT tried).
+        ``progress(phase, done, total)`` in seconds of plant time: done is the plant
+        time spent, total what is planned (:func:`planned_plant_time`, re-planned as
+        each phase starts and ends).
     population : sequence of Plant
         Simulated plants the candidates are verified on too (on the virtual
         finger: fingers drawn about it); none on hardware.
@@ -605,17 +752,20 @@ def tune(
         raise ValueError(f"u_safe ({u_safe!r}) must be within the limits [{lo!r}, {hi!r}]")
     safe = _SafePlant(plant, lo, hi)
     ts = safe.ts
-    per_point = 3 * max(rest, 2.0) + sine.duration(ts)  # ~3 Newton steps, then the sines
-    total = (rest + step_duration + len(forces) * per_point
-             + len(tclrts) * len(forces) * (rest + trial_duration)
-             + 3 * (2 + PATIENCE) * ((len(forces) + 1) * (rest + trial_duration) + 3.0))
-    clock = _Clock(progress, total)
+    plan = planned_plant_time(forces, ts=ts, rest=rest, step_duration=step_duration,
+                              sine=sine, tclrts=tclrts, max_trials=max_trials,
+                              trial_duration=trial_duration)
+    plan.pop("total")
+    clock = _Clock(progress, safe, plan)
     try:
+        clock.begin("step")
         fit, data = _identify(safe, step_amplitude, step_duration, t_step, u_safe, rest,
-                              strict)
+                              strict, rest_timeout)
         model = fit.rounded_model(ts)
-        clock.tick("step test", rest + step_duration)
+        clock.tick("step test")
         freqs = sine.usable(ts)
+        hold = max(rest, 4.0 * model.time_constant + model.delay)  # _operating_input's
+        clock.begin("sines", len(forces) * (3 * hold + sine.duration(ts)))
         inputs, G = [], []
         for f in forces:
             safe.reset()
@@ -626,12 +776,15 @@ def tune(
                                         transient=sine.transient))
             inputs.append(u0)
             safe.hold(u_safe, min(rest, 0.1))
-            clock.tick(f"sine tests at {f:g} N", per_point)
+            clock.tick(f"sine tests at {f:g} N")
         choice = choose_cutoff((freqs, np.array(G)), model, ts, candidates=cutoffs,
                                margin=margin, damping=damping)
+        clock.begin("tclrt")
         tclrt, note, trials = _search_tclrt(safe, model, forces, tclrts, u_safe, rest,
                                             trial_duration, int(max_trials), clock)
         cands = candidates(choice, trials, tclrt)
+        clock.begin("verify", len(cands) * _per_candidate(forces, rest, trial_duration)
+                    + min(rest, 0.1))
         chosen, verdicts = _verify_all(cands, model, ts, safe, forces, population, u_safe,
                                        rest, trial_duration, criteria, clock)
         chosen, verdicts, margins, mnote, measured = _check_margins(
@@ -639,17 +792,18 @@ def tune(
             measured=(freqs, np.array(G)))
     finally:
         safe.hold(u_safe, ts)  # leave the plant at the safe input
-    if safe.missing > 0.1 * (total / ts):
+    if safe.missing > 0.1 * safe.samples:
         raise ValueError(f"{safe.missing} samples could not be read: the measurement is "
                          "unreliable")
-    clock.tick("done", total)
+    clock.finish()
     return TuneResult(model=model, fit=fit, step_test=data, ts=ts, forces=forces,
                       inputs=tuple(inputs), freqs_hz=freqs, response=np.array(G),
                       cutoff=choice, trials=trials, tclrt=tclrt, tclrt_note=note,
                       u_min=lo, u_max=hi, verdicts=verdicts, chosen=chosen,
                       verification_note=_note(len(verdicts), forces, len(population))
                       + _edge(chosen, [v.candidate for v in verdicts], trials),
-                      margins=margins, margins_note=mnote, margins_measured=measured)
+                      margins=margins, margins_note=mnote, margins_measured=measured,
+                      plant_time=clock.summary())
 
 
 def _why_not_robust(m: dict[str, Any], force: str) -> str:
@@ -800,7 +954,7 @@ def tune_from_records(
     safe = _SafePlant(LTIPlant(model, step.ts), lo, hi)
     chosen, verdicts = _verify_all(cands, model, step.ts, safe, forces, (), min(max(0.0, lo), hi),
                                    0.0, 3.0,
-                                   criteria, _Clock(None, 1.0))
+                                   criteria, _Clock(None, safe, {}))
     chosen, verdicts, margins, mnote, measured = _check_margins(
         chosen, verdicts, model, step.ts, None, forces, lo, hi, MAX_MS, measured=(freqs, G))
     return TuneResult(model=model, fit=fit, step_test=step, ts=step.ts, forces=forces,

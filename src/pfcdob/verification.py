@@ -37,6 +37,7 @@ from pfcdob.models import FOPDT
 from pfcdob.pfc_dob import PFCDOB
 
 __all__ = [
+    "VERIFY_SINE_PERIODS",
     "Candidate",
     "Criteria",
     "Verdict",
@@ -208,6 +209,10 @@ class Verdict:
                 "cost": self.cost, "runs": [r.to_dict() for r in self.runs]}
 
 
+#: the verification sinusoid's length, in periods (:func:`verify`'s default)
+VERIFY_SINE_PERIODS = 3.0
+
+
 def sinusoid_for(forces: Sequence[float], frequency: float = 0.5) -> Sinusoid:
     """The verification sinusoid across the operating forces.
 
@@ -302,7 +307,7 @@ def verify(
     population: Sequence[Any] = (),
     sine: Sinusoid | None = None,
     step_duration: float = 3.0,
-    sine_periods: float = 3.0,
+    sine_periods: float = VERIFY_SINE_PERIODS,
     criteria: Criteria | None = None,
 ) -> Verdict:
     """Run ``candidate`` in closed loop on ``plant`` and ``population``; its :class:`Verdict`.

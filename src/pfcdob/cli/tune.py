@@ -24,6 +24,7 @@ import csv
 import html
 import io
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -68,7 +69,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tclrt", type=float, default=0.1, help="offline: T_CLRT [s]")
     p.add_argument("--trial-duration", type=float, default=3.0, help="one trial [s]")
     p.add_argument("--max-trials", type=int, default=30, help="at most this many trials")
-    p.add_argument("--rest", type=float, default=1.0, help="rest before each phase [s]")
+    p.add_argument("--rest", type=float, default=1.0,
+                   help="rest at the safe input before each phase [s] (default 1)")
+    p.add_argument("--rest-timeout", type=float, default=10.0,
+                   help="before the step test, wait at most this much longer for the force "
+                   "to come to rest [s] (default 10)")
     p.add_argument("--force-model", action="store_true",
                    help="tune from a step test whose checks found problems")
     p.add_argument("--population", type=int, default=20,
@@ -185,6 +190,8 @@ def _online(args: argparse.Namespace, forces: list[float], progress: Any) -> Any
                                   bench=args.bench_obj)
     try:
         sine = SineTest(**kw)
+        if not args.no_progress:
+            _announce_plan(args, forces, sine, tclrts)
         if plant is None:
             from pfcdob.hw.steptest import PacedPlant
 
@@ -195,6 +202,7 @@ def _online(args: argparse.Namespace, forces: list[float], progress: Any) -> Any
                     u_safe=args.safe_command, step_amplitude=args.step_amplitude, sine=sine,
                     tclrts=tclrts, trial_duration=args.trial_duration,
                     max_trials=args.max_trials, rest=args.rest,
+                    rest_timeout=args.rest_timeout,
                     strict=not args.force_model, progress=progress,
                     population=_population(args, plant))
     finally:
@@ -260,16 +268,53 @@ def cmd_tune(args: argparse.Namespace) -> int:
           f"input std {v.input_std:.2g} MPa"
           + ("" if math.isnan(v.population_failed) else
              f", {100 * v.population_failed:.0f} % of the population's runs failed") + ")")
-    for f, m in res.margins.items():
-        gm = "inf" if m["gain_margin_db"] is None else f"{m['gain_margin_db']:.1f} dB"
-        pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f} deg"
-        print(f"  margins at {f} N: GM {gm}, PM {pm}, Ms {m['ms']:.2f}, disk margin "
-              f"{m['disk_margin']:.2f} ({'stable' if m['stable'] else 'UNSTABLE'})")
-    for f, m in res.margins_measured.items():
-        pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f} deg"
-        print(f"  on the measured response at {f} N: PM {pm}, Ms {m['ms']:.2f}")
+    _print_margins(res)
     print(f"wrote {out / 'design.toml'} and {out / 'tune.html'}")
     return 0
+
+
+def _gm_pm(m: dict[str, Any]) -> tuple[str, str]:
+    gm = "inf" if m["gain_margin_db"] is None else f"{m['gain_margin_db']:.1f} dB"
+    pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f} deg"
+    return gm, pm
+
+
+def _print_margins(res: Any) -> None:
+    """Per force: on the plant's small-signal model where it has one, else the identified
+    model's once (the same at every force) and each force's measured response; then the
+    low margins flagged."""
+    per_force = len({repr(sorted(m.items())) for m in res.margins.values()}) > 1 or \
+        len(res.margins) == 1
+    if per_force:
+        for f, m in res.margins.items():
+            gm, pm = _gm_pm(m)
+            print(f"  margins at {f} N: GM {gm}, PM {pm}, Ms {m['ms']:.2f}, disk margin "
+                  f"{m['disk_margin']:.2f} ({'stable' if m['stable'] else 'UNSTABLE'})")
+    elif res.margins:
+        m = next(iter(res.margins.values()))
+        gm, pm = _gm_pm(m)
+        print(f"  margins on the identified model (one model, the same at every force): "
+              f"GM {gm}, PM {pm}, Ms {m['ms']:.2f}, disk margin {m['disk_margin']:.2f} "
+              f"({'stable' if m['stable'] else 'UNSTABLE'})")
+    for f, m in res.margins_measured.items():
+        gm, pm = _gm_pm(m)
+        print(f"  margins on the measured response at {f} N: GM {gm}, PM {pm}, "
+              f"Ms {m['ms']:.2f}")
+    for w in res.low_margins():
+        print(f"  WARNING: low margin: {w}")
+
+
+def _announce_plan(args: argparse.Namespace, forces: list[float], sine: Any,
+                   tclrts: Any) -> None:
+    """The planned plant time, before anything moves."""
+    from pfcdob.tuning import planned_plant_time
+
+    p = planned_plant_time(forces, ts=args.ts, rest=args.rest, sine=sine, tclrts=tclrts,
+                           max_trials=args.max_trials, trial_duration=args.trial_duration)
+    print(f"pfcdob tune: plant time at most about {p['total']:.0f} s "
+          f"({p['total'] / 60:.1f} min): step test {p['step']:.0f} s, operating points and "
+          f"sine tests about {p['sines']:.0f} s, T_CLRT trials at most {p['tclrt']:.0f} s, "
+          f"verification at most {p['verify']:.0f} s", file=sys.stderr)
 
 
 def _with_progress(args: argparse.Namespace, forces: list[float]) -> Any:
@@ -473,6 +518,17 @@ def _margins_table(res: Any) -> str:
         if res.margins_measured else "")
 
 
+def _low_margins_html(res: Any) -> str:
+    """The low margins (TuneResult.low_margins), flagged in red; nothing when none."""
+    low = res.low_margins()
+    if not low:
+        return ""
+    items = "".join(f"<li>{html.escape(w)}</li>" for w in low)
+    return (f'<div class="low-margins" style="color:#b00;border:2px solid #b00;padding:4px">'
+            f"<b>Low margins</b> (a gain margin under 6 dB or Ms over 2.0: little room "
+            f"for a plant that differs from its model):<ul>{items}</ul></div>")
+
+
 def _table(head: list[str], rows: list[list[str]]) -> str:
     h = "".join(f"<th>{html.escape(x)}</th>" for x in head)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
@@ -527,6 +583,6 @@ def report_html(res: Any) -> str:
         f"multiplied.</p>{_fig_verification(res)}{_verification_table(res)}"
         f"<h2>Loop margins of the design</h2><p>{html.escape(res.margins_note)} "
         "(pfcdob.analysis.loop; the design must be stable with Ms at most 2.5 at every "
-        f"force).</p>{_margins_table(res)}"
+        f"force).</p>{_low_margins_html(res)}{_margins_table(res)}"
         "</body></html>\n"
     )

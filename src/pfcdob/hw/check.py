@@ -5,7 +5,7 @@ backend answers what a wrong wiring, a slow link or a missing safe state would
 otherwise reveal at full pressure:
 
 1. **rest and noise**: the safe command held until the force is at rest
-   (:func:`pfcdob.hw.steptest.wait_for_rest`), then 1 s recorded: its standard
+   (:func:`pfcdob.rest.wait_for_rest`), then 1 s recorded: its standard
    deviation about its mean is the sensor noise;
 2. **a small pulse** within the limits (default up from the safe command by a tenth of
    the room there, at most 0.02 MPa), 2 s up and 2 s back: the FOPDT fit of the pulse

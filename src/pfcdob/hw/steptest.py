@@ -13,7 +13,6 @@ import contextlib
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -21,8 +20,17 @@ import numpy as np
 from pfcdob.hw.backends import Backend, BackendError
 from pfcdob.hw.runner import Pacer
 from pfcdob.identify import StepTestData, step_test
+from pfcdob.rest import (  # the rest judgement is the core's (tune uses it too)
+    REST_FLOOR,
+    REST_SIGMAS,
+    Rest,
+    judge_rest,
+    not_at_rest,
+    wait_for_rest,
+)
 
-__all__ = ["PacedPlant", "Rest", "step_test_realtime", "wait_for_rest"]
+__all__ = ["REST_FLOOR", "REST_SIGMAS", "PacedPlant", "Rest", "judge_rest", "not_at_rest",
+           "step_test_realtime", "wait_for_rest"]
 
 
 class PacedPlant:
@@ -97,94 +105,6 @@ class PacedPlant:
         if self.tick is not None and self.samples % 25 == 0:
             self.tick(self.samples * self.ts)
         return self.output
-
-
-#: the force has settled when the mean of the last half-window differs from the first
-#: half's by at most this many standard errors of that difference (noise alone: |z| > 4
-#: once in 16 000 windows) ...
-REST_SIGMAS = 4.0
-#: ... or by at most this much (N): a quantized, noiseless sensor's constant reading
-REST_FLOOR = 1e-3
-
-
-@dataclass(frozen=True)
-class Rest:
-    """What :func:`wait_for_rest` measured.
-
-    Parameters
-    ----------
-    waited : float
-        Seconds held before the force was at rest (or the timeout).
-    drift : float
-        Change of the force over the last window, in N/s (mean of its second
-        half minus mean of its first, per half-window).
-    noise_std : float
-        Standard deviation of the force about the halves' means, in N.
-    at_rest : bool
-        Whether the force settled within the timeout.
-    """
-
-    waited: float
-    drift: float
-    noise_std: float
-    at_rest: bool
-
-
-def _settled(y: np.ndarray) -> tuple[bool, float, float]:
-    """``(at rest, change between the halves in N, noise std)`` of one window."""
-    h = len(y) // 2
-    a, b = y[:h], y[h:2 * h]
-    d = float(np.mean(b) - np.mean(a))
-    sd = float(np.sqrt((np.var(a) + np.var(b)) / 2.0))
-    se = sd * math.sqrt(2.0 / h)  # of the difference of two means of h samples
-    return abs(d) <= max(REST_SIGMAS * se, REST_FLOOR), d, sd
-
-
-def wait_for_rest(plant: Any, u: float, *, window: float = 0.5, timeout: float = 10.0
-                  ) -> Rest:
-    """Hold ``u`` until the measured force is at rest, at most ``timeout`` s.
-
-    At rest: over the last ``window`` s the force's mean moved by no more than
-    :data:`REST_SIGMAS` standard errors (from the noise measured in the same
-    window), or :data:`REST_FLOOR` N. Unreadable samples (NaN) are left out.
-
-    Parameters
-    ----------
-    plant : object
-        A plant (``ts``, ``step(u)``), e.g. :class:`PacedPlant` (already reset).
-    u : float
-        The input to hold (MPa).
-    window : float
-        Length of the judged window in s (at least 20 samples).
-    timeout : float
-        Give up after this long (s); ``Rest.at_rest`` is then False.
-
-    Returns
-    -------
-    Rest
-    """
-    ts = float(plant.ts)
-    n = max(20, int(round(window / ts)))
-    limit = max(n, int(round(timeout / ts)))
-    ys: list[float] = []
-    d, sd = math.nan, math.nan
-    for k in range(1, limit + 1):
-        ys.append(float(plant.step(u)))
-        if k >= n and k % 5 == 0:
-            y = np.asarray(ys[-n:])
-            y = y[np.isfinite(y)]
-            if len(y) >= 20:
-                ok, d, sd = _settled(y)
-                if ok:
-                    return Rest(k * ts, d / (n * ts / 2.0), sd, True)
-    return Rest(limit * ts, d / (n * ts / 2.0), sd, False)
-
-
-def not_at_rest(rest: Rest, u: float, option: str = "--rest-timeout") -> str:
-    """The one-line reason for a plant that did not come to rest (see :func:`wait_for_rest`)."""
-    return (f"the plant is not at rest after {rest.waited:g} s at u = {u:g} MPa: the force "
-            f"still drifts {rest.drift:+.3g} N/s; let it settle, or wait longer with "
-            f"{option} S")
 
 
 def step_test_realtime(backend: Backend, ts: float, amplitude: float, duration: float = 3.0,
