@@ -78,7 +78,17 @@ def test_simulate_equals_pfcdob_simulate(client, studio, plant):
             for k, v in got["metrics"][exp][name].items():
                 assert v == pytest.approx(truth[name][k], rel=1e-9, abs=1e-9), (exp, name, k)
     assert set(got["traces"]["step_1"]) >= {"t", "r", "pfc", "pfc_dob", "pid"}
-    assert got["q_delta"]["peak"] > 0
+    qd = got["q_delta"]
+    assert qd["peak"] == max(max(c) for c in qd["curves"].values()) > 0
+    # the number says what it is: the plant, the force, the frequency, the cutoff
+    assert qd["peak"] == max(qd["curves"][qd["peak_curve"]]) and qd["cutoff_hz"] == 3.0
+    assert f"max |Q_d Δ| {qd['peak']:.2f} on " in qd["describes"]
+    assert "Q cutoff 3 Hz" in qd["describes"] and "Hz)" in qd["describes"]
+    if plant == "mismatch":
+        assert "the model plant" in qd["describes"]
+    else:
+        assert f"the {plant} finger's small-signal model at {qd['peak_curve']}" \
+            in qd["describes"] and qd["peak_curve"].endswith(" N")
 
 
 def test_q_delta_curve_is_the_observers_inner_loop_on_the_linearised_finger(client, studio):

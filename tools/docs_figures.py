@@ -260,7 +260,45 @@ def _arm_version() -> str:
 
 
 #: blocks whose figures depend on a tool's version: checked only with the version they name
-VERSIONED = {"embedded_sizes": lambda: f"arm-none-eabi-gcc {_arm_version()},"}
+VERSIONED = {"embedded_sizes": lambda: f"arm-none-eabi-gcc {_arm_version()},",
+             "readme_c_size": lambda: f"arm-none-eabi-gcc {_arm_version()}:"}
+
+
+def readme_c_size() -> str:
+    """README.md's C export paragraph: flash and RAM of the PFC+DOB float row of
+    :func:`embedded_sizes` (the same table)."""
+    row = _c_rows()["PFC+DOB, float"]
+    return (f"takes {row['text']} B of flash and {row['state']} B of RAM in single "
+            f"precision (PFC+DOB on the reproduction's design, arm-none-eabi-gcc "
+            f"{_arm_version()}: docs/embedded.md)\n")
+
+
+@functools.cache
+def _c_rows() -> dict[str, dict[str, int]]:
+    """``arm-none-eabi-size`` figures of the unscheduled exports, by row label."""
+    import shutil
+    import tempfile
+
+    from pfcdob.finger import BalloonFinger
+    from pfcdob.hw import c_export as ce
+    from pfcdob.models import FOPDT
+    from pfcdob.pfc_dob import PFCDOB
+    from pfcdob.sweep import nominal_model
+
+    if not (shutil.which("arm-none-eabi-gcc") and shutil.which("arm-none-eabi-size")):
+        raise Unavailable("arm-none-eabi-gcc (Debian: gcc-arm-none-eabi)")
+    f = BalloonFinger()
+    m = FOPDT(*nominal_model(0.002)).rounded(0.002)
+    rows = {}
+    with tempfile.TemporaryDirectory() as d:
+        for label, dob, single in (("PFC+DOB, float", True, True), ("PFC, float", False, True),
+                                   ("PFC+DOB, double", True, False)):
+            ctl = PFCDOB(m, 0.002, 0.1, cutoff_hz=60.0 / (2.0 * math.pi), dob=dob,
+                         u_min=f.u_min, u_max=f.u_max)
+            out = Path(d) / label.replace(", ", "_").replace("+", "")
+            ce.export_c(ctl, out, single_precision=single, date="2026-01-01")
+            rows[label] = ce.target_size(out, out / "size")
+    return rows
 
 
 def embedded_sizes() -> str:
@@ -280,17 +318,11 @@ def embedded_sizes() -> str:
     f = BalloonFinger()
     m = FOPDT(*nominal_model(0.002)).rounded(0.002)
     rows = []
+    for label, sz in _c_rows().items():
+        flash = f"{sz['text']} B" + ("" if "float" in label else
+                                     " + about 2 KB of libgcc's software double")
+        rows.append(f"| {label} | {flash} | {sz['state']} B | {sz['stack']} B |")
     with tempfile.TemporaryDirectory() as d:
-        for label, dob, single in (("PFC+DOB, float", True, True), ("PFC, float", False, True),
-                                   ("PFC+DOB, double", True, False)):
-            ctl = PFCDOB(m, 0.002, 0.1, cutoff_hz=60.0 / (2.0 * math.pi), dob=dob,
-                         u_min=f.u_min, u_max=f.u_max)
-            out = Path(d) / label.replace(", ", "_").replace("+", "")
-            ce.export_c(ctl, out, single_precision=single, date="2026-01-01")
-            sz = ce.target_size(out, out / "size")
-            flash = f"{sz['text']} B" + ("" if single else
-                                         " + about 2 KB of libgcc's software double")
-            rows.append(f"| {label} | {flash} | {sz['state']} B | {sz['stack']} B |")
         mm, levels = _finger_map()
         for single in (True, False):
             ctl = PFCDOB(mm, 0.002, 0.1, cutoff_hz=60.0 / (2.0 * math.pi), u_min=f.u_min,
@@ -498,6 +530,7 @@ GENERATORS: dict[str, Callable[[], str]] = {
     "tune_readme": tune_readme,
     "tune_doc": tune_doc,
     "tune_plant_time": tune_plant_time,
+    "readme_c_size": readme_c_size,
     "finger_table": finger_table,
 }
 

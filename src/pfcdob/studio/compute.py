@@ -358,8 +358,18 @@ class Studio:
         qd = q_delta(np.concatenate(meas), model, ts, np.tile(Q_FREQS, len(meas)),
                      req.cutoff_hz)
         curves = {lab: qd[i * n:(i + 1) * n].tolist() for i, lab in enumerate(labels)}
+        worst = max(curves, key=lambda lab: max(curves[lab]))
+        plant = (f"the {req.plant} finger's small-signal model" if isinstance(req.plant, str)
+                 else "the model plant (your model with the mismatch)")
+        i = int(np.argmax(curves[worst]))
+        # what the number is: which plant, at which force and frequency, for which cutoff
         return {"freq_hz": Q_FREQS.tolist(), "curves": curves,
-                "peak": max(max(c) for c in curves.values())}
+                "peak": max(curves[worst]), "peak_curve": worst,
+                "peak_hz": float(Q_FREQS[i]), "cutoff_hz": req.cutoff_hz,
+                "describes": f"max |Q_d Δ| {max(curves[worst]):.2f} on {plant}"
+                + (f" at {worst}" if isinstance(req.plant, str) else "")
+                + f" ({float(Q_FREQS[i]):.3g} Hz), Q cutoff {req.cutoff_hz:.4g} Hz, against "
+                "the design's model"}
 
     def simulate(self, body: Any) -> dict[str, Any]:
         """``POST /api/simulate``: metrics, traces (decimated) and |Q_d Delta|."""

@@ -157,8 +157,7 @@ async function update() {
     await nextFrame();
     const ms = performance.now() - t0;
     studio.latencies.push(ms);
-    $("status").textContent = `updated in ${ms.toFixed(0)} ms; max |Q_d Δ| ` +
-      res.q_delta.peak.toFixed(2);
+    $("status").textContent = `updated in ${ms.toFixed(0)} ms; ${res.q_delta.describes}`;
     document.body.dataset.updates = String(studio.latencies.length);
   } catch (err) {
     $("error").textContent = err.message;
