@@ -88,10 +88,15 @@ def test_published_samples_are_the_runs_own_every_one_in_order(tmp_path):
     assert client.messages[0]["type"] == "hello" and client.messages[0]["ts"] == TS
     k = np.concatenate([m["k0"] + np.arange(len(m["t"])) for m in samples])
     np.testing.assert_array_equal(k, np.arange(len(res.t)))  # none lost, none repeated
+    # each at its own time (a run that skipped periods on a busy machine included)
+    np.testing.assert_allclose([t for m in samples for t in m["t"]], res.t, atol=1e-6)
     for key, col in (("y", res.y), ("u", res.u), ("d_hat", res.d_hat), ("r", res.r)):
         got = np.array([np.nan if v is None else v for m in samples for v in m[key]])
         np.testing.assert_allclose(got, col, rtol=0, atol=1e-6)  # sent to 6 decimals, nan: null
     assert end["stop_reason"] == "completed" and end["samples"] == len(res.t)
+    rep = out["res"].report
+    assert end["held"] == 0 and end["faults"] == rep["faults"] == {}
+    assert end["log"] is None  # run without a log
     assert not path.exists()  # removed when the run ends
 
 
@@ -167,3 +172,48 @@ def test_cli_run_control_refuses_a_bad_path(tmp_path, capsys):
                  str(tmp_path / "r.csv"), "--control", str(f), "--no-status"]) == 2
     assert "not a socket" in capsys.readouterr().err
     assert not (tmp_path / "r.csv").exists()
+
+
+def test_the_end_message_gives_the_held_samples_the_faults_and_the_log(tmp_path):
+    """What the studio shows when a run ends: its stop reason, held samples, fault counts
+    by kind and log path, the report's own numbers."""
+    from pfcdob.hw.backends import FaultInjector, parse_fault
+
+    path, log = tmp_path / "c.sock", tmp_path / "run.csv"
+    ch = ControlChannel(path)
+    ch.open()
+    client = Client(path)
+    ctl, finger = _ctl()
+    backend = FaultInjector(VirtualBackend(finger), [parse_fault("timeout@0.3:3", TS)])
+    res = rt.run_realtime(ctl, backend, pfcdob.Step(2.0), _config(0.6), paced=False,
+                          baseline=False, control=ch, log=log)
+    end = client.wait("end")
+    rep = res.report
+    assert end["faults"] == rep["faults"] == {"timeout": 3}
+    assert end["held"] == int(np.count_nonzero(res.extra["action"] == "hold")) == 3
+    assert end["log"] == str(log) and end["stop_reason"] == rep["stop_reason"] == "completed"
+
+
+def test_a_run_that_skips_periods_publishes_each_sample_at_its_own_time(tmp_path):
+    """A freeze makes the pacer skip periods 51 and 52 (tests/test_runner.py): the channel
+    sends the samples run, each with its own t, y, u (it sent the grid's first n rows:
+    NaN rows for the skipped periods, and the run's last samples never)."""
+    from test_runner import FakeClock, Freezing
+
+    path = tmp_path / "c.sock"
+    ch = ControlChannel(path)
+    ch.open()
+    client = Client(path)
+    ctl, finger = _ctl()
+    clk = FakeClock()
+    be = Freezing(VirtualBackend(finger), clk, {50: 0.0071})
+    res = rt.run_realtime(ctl, be, pfcdob.Step(2.0), _config(0.4), baseline=False,
+                          control=ch, clock=clk, sleep=clk.sleep)
+    client.wait("end")
+    assert res.report["timing"]["skipped"] == 2
+    samples = [m for m in client.messages if m["type"] == "samples"]
+    t = np.array([v for m in samples for v in m["t"]])
+    y = np.array([v for m in samples for v in m["y"]], dtype=float)
+    np.testing.assert_allclose(t, res.result.t, atol=1e-6)
+    np.testing.assert_allclose(y, res.result.y, atol=1e-6)
+    assert np.isfinite(y).all()

@@ -198,6 +198,12 @@ def test_host_header_is_checked_and_commands_refuse_a_foreign_origin(studio):
 
 def test_live_start_refuses_bad_input(client):
     for body, reason in (({"plant": "tcp://x"}, "no backend registered for 'tcp'"),
+                         ({"plant": "udp://127.0.0.1:9"}, "give the plant's input limits"),
+                         ({"plant": "virtual", "u_min": 0.0}, "give both u_min and u_max"),
+                         ({"plant": "virtual", "u_min": "a", "u_max": 1},
+                          "must be numbers"),
+                         ({"plant": "virtual", "u_min": 0.2, "u_max": 0.1},
+                          "u_min 0.2 must be below u_max 0.1"),
                          ({"duration": -1}, "duration must be"),
                          ({"plant": "virtual", "x": 1}, "unknown key 'x'"),
                          ({"design": {"tclrt": 0}}, "design.tclrt must be > 0")):

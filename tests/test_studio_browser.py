@@ -200,6 +200,7 @@ def test_live_view_shows_a_run_and_safe_stop_brings_it_to_safe(page, tmp_path):
             raise AssertionError("the run ended before its loop began")
         assert sock.exists()
         page.get_by_role("tab", name="Live").click()
+        assert page.get_by_role("button", name="Safe stop").is_disabled()  # nothing attached
         page.get_by_label("control socket (pfcdob run --control PATH)").fill(str(sock))
         page.get_by_role("button", name="Attach").click()
         try:
@@ -227,9 +228,33 @@ def test_live_view_shows_a_run_and_safe_stop_brings_it_to_safe(page, tmp_path):
                         f"{page.locator('#live-info').inner_text()!r}")
         assert "safe command 0 written: true" in page.locator("#ack").inner_text()
         out, _ = run.communicate(timeout=60)
+        # the end: the run's own stop reason, its held and fault counts and its log
+        page.wait_for_function("document.body.dataset.ended !== undefined", timeout=15_000)
+        end = page.locator("#live-end").inner_text()
+        assert "run ended: safe-stop requested on the control channel" in end, end
+        assert " held, faults: none" in end and f"log {log}" in end, end
+        assert page.get_by_role("button", name="Safe stop").is_disabled()
     finally:
         if run.poll() is None:
             run.kill()
+    # before Start the page says what Start will use, and a real plant needs its limits
+    page.get_by_label("plant (virtual, udp://HOST:PORT, serial:DEVICE, python:MODULE:CLASS)"
+                      ).fill("udp://127.0.0.1:9")
+    summary = page.locator("#start-summary").inner_text()
+    assert "on udp://127.0.0.1:9" in summary and "MISSING" in summary, summary
+    assert "T_CLRT" in summary and "model K" in summary
+    page.get_by_role("button", name="Start run").click()
+    page.wait_for_function("document.getElementById('live-info').textContent"
+                           ".includes('input limits')", timeout=10_000)
+    # the next run starts with no acknowledgement of the last one on the page
+    page.get_by_label("plant (virtual, udp://HOST:PORT, serial:DEVICE, python:MODULE:CLASS)"
+                      ).fill("virtual")
+    assert "the virtual finger's own" in page.locator("#start-summary").inner_text()
+    page.get_by_label("duration [s]").fill("2")
+    page.get_by_role("button", name="Start run").click()
+    page.wait_for_function("document.body.dataset.ack === undefined && "
+                           "!document.getElementById('safe-stop').disabled", timeout=60_000)
+    assert page.locator("#ack").inner_text() == ""
     # a safe-stopped run did not complete: its verdict fails, and says why
     assert run.returncode == 1, out
     assert "verdict: failed (stopped early: safe-stop requested on the control channel" in out
@@ -237,7 +262,9 @@ def test_live_view_shows_a_run_and_safe_stop_brings_it_to_safe(page, tmp_path):
     assert report["stop_reason"] == "safe-stop requested on the control channel"
     assert report["safe_command_written"] is True
     assert report["samples"] < 30 / 0.002
-    assert page.console_errors == []
+    # the one refused Start (no limits for a real plant) is the page's only failed request
+    assert page.console_errors == [
+        "Failed to load resource: the server responded with a status of 400 (Bad Request)"]
 
 
 def test_with_a_token_a_request_without_it_is_403(browser):

@@ -5,14 +5,16 @@ the user's own processes only). Every connected client receives JSON lines:
 
 - ``{"type": "hello", "ts", "n_samples", "safe_command", "pid"}`` on connecting;
 - ``{"type": "samples", "k0", "t", "r", "y", "u", "d_hat"}`` about every
-  ``interval`` s with the samples recorded since the last message (``k0`` is the
-  first one's index);
+  ``interval`` s with the samples run since the last message (``k0`` is the
+  first one's number among the samples run; each at its own time ``t``: a period the
+  loop skipped has no sample);
 - ``{"type": "ack", "cmd": "safe_stop", "state": "safe", "safe_command",
   "safe_command_written", "stop_reason"}`` as soon as the loop has written the
   safe command after a ``safe_stop``; ``state`` is ``"safe"`` when the plant
   confirmed it, ``"unconfirmed"`` when it did not (the run's end writes it
   again), ``"stopped"`` when the run had already ended another way;
-- ``{"type": "end", "stop_reason", "samples"}`` when the run ends.
+- ``{"type": "end", "stop_reason", "samples", "held", "faults", "log"}`` when the run
+  ends (the held samples, the fault counts by kind, the log's path).
 
 A client sends one command per line: ``{"cmd": "safe_stop"}``; anything else
 gets ``{"type": "error", "message"}``.
@@ -132,8 +134,14 @@ class ControlChannel:
             with contextlib.suppress(Exception):
                 self._publish()
                 self._answer_acks()
+                run = self._run
+                log = getattr(getattr(run, "runlog", None), "path", None)
                 self._broadcast({"type": "end", "stop_reason": stop_reason,
-                                 "samples": self._done()})
+                                 "samples": self._done(),
+                                 "held": int(sum(getattr(run, "held_flags", ()))),
+                                 "faults": dict(getattr(run.policy, "counts", {}))
+                                 if hasattr(run, "policy") else {},
+                                 "log": None if log is None else str(log)})
                 self._flush_all(timeout=0.5)
         for c in self._clients:
             with contextlib.suppress(OSError):
@@ -232,7 +240,8 @@ class ControlChannel:
         self._acks.clear()
 
     def _done(self) -> int:
-        return len(self._run.deadlines)
+        """Samples the loop has run (its ``ks`` grows first, then its timing)."""
+        return min(len(self._run.deadlines), len(getattr(self._run, "ks", self._run.deadlines)))
 
     def _publish(self) -> None:
         run = self._run
@@ -241,10 +250,12 @@ class ControlChannel:
         if k1 <= k0 or not self._clients:
             self._sent = max(k0, k1) if not self._clients else k0
             return
-        rows = [run.rec.row(k) for k in range(k0, k1)]
+        # the j-th sample run is at grid index ks[j] (a skipped period has no sample)
+        grid = list(run.ks[k0:k1]) if hasattr(run, "ks") else list(range(k0, k1))
+        rows = [run.rec.row(k) for k in grid]
         ts = run.config.ts
-        msg = {"type": "samples", "k0": k0, "t": [round(k * ts, 6) for k in range(k0, k1)],
-               "r": [_num(run.r_all[k]) for k in range(k0, k1)],
+        msg = {"type": "samples", "k0": k0, "t": [round(k * ts, 6) for k in grid],
+               "r": [_num(run.r_all[k]) for k in grid],
                "y": [_num(r[0]) for r in rows], "u": [_num(r[1]) for r in rows],
                "d_hat": [_num(r[2]) for r in rows]}
         self._sent = k1

@@ -181,7 +181,8 @@ class _Handlers:
     def _start(self, b: Any) -> Response:
         if not isinstance(b, dict):
             raise LiveError("the request must be an object")
-        extra = set(b) - {"design", "model", "plant", "duration", "reference"}
+        extra = set(b) - {"design", "model", "plant", "duration", "reference", "u_min",
+                          "u_max"}
         if extra:
             raise LiveError(f"unknown key {sorted(extra)[0]!r}")
         duration = b.get("duration", 20.0)
@@ -194,9 +195,16 @@ class _Handlers:
         spec = {"design": b.get("design", {})}
         if "model" in b:
             spec["model"] = b["model"]
+        lims = [b.get(k) for k in ("u_min", "u_max")]
+        if any(v is not None and (isinstance(v, bool) or not isinstance(v, int | float))
+               for v in lims):
+            raise LiveError("u_min and u_max must be numbers (MPa)")
+        if (lims[0] is None) != (lims[1] is None):
+            raise LiveError("give both u_min and u_max (the plant's input limits, MPa)")
         toml = self.studio.design_toml(spec)
         return JSONResponse(self.live.start(toml, b.get("plant", "virtual"), float(duration),
-                                            reference))
+                                            reference,
+                                            None if lims[0] is None else tuple(lims)))
 
     async def live_safe_stop(self, request: Request) -> Response:
         return await self._command(request, lambda b: JSONResponse(

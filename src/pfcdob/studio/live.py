@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import socket
@@ -171,6 +172,8 @@ class Live:
             s = self._sock
             if s is None:
                 raise LiveError("not attached to a run")
+            if self.ended is not None:  # the run's own reason, not the closed channel's
+                raise LiveError(f"the run has ended: {self.ended.get('stop_reason')}")
             self.last_ack = None
         try:  # outside the lock: the event streams go on reading meanwhile
             s.sendall(b'{"cmd": "safe_stop"}\n')  # 21 bytes: the socket buffer takes them
@@ -189,7 +192,8 @@ class Live:
             return self.last_ack
 
     def start(self, design_toml: str, plant: str, duration: float,
-              reference: str = "2.0") -> dict[str, Any]:
+              reference: str = "2.0",
+              u_limits: tuple[float, float] | None = None) -> dict[str, Any]:
         """Start ``pfcdob run`` with the design against ``plant`` and attach to it.
 
         Parameters
@@ -202,6 +206,9 @@ class Live:
             Run length in s.
         reference : str
             ``pfcdob run --reference``.
+        u_limits : (float, float), optional
+            The plant's input limits in MPa (``--u-min/--u-max``): required on any plant
+            but the in-process virtual finger, whose own they are.
         """
         from pfcdob.hw.registry import PlantURLError, load_backend_class, parse_plant_url
 
@@ -210,15 +217,23 @@ class Live:
             load_backend_class(scheme, address, plant)
         except PlantURLError as exc:
             raise LiveError(str(exc)) from None
+        if u_limits is None and plant.partition("?")[0] != "virtual":
+            raise LiveError(f"plant {plant}: give the plant's input limits u_min and u_max "
+                            "(MPa): there is no default for a real plant")
+        if u_limits is not None:
+            lo, hi = (float(v) for v in u_limits)
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise LiveError(f"u_min {lo:g} must be below u_max {hi:g} (finite, MPa)")
+            u_limits = (lo, hi)
         if not self._start_lock.acquire(blocking=False):
             raise LiveError("a run is being started")
         try:
-            return self._start(design_toml, plant, duration, reference)
+            return self._start(design_toml, plant, duration, reference, u_limits)
         finally:
             self._start_lock.release()
 
-    def _start(self, design_toml: str, plant: str, duration: float, reference: str
-               ) -> dict[str, Any]:
+    def _start(self, design_toml: str, plant: str, duration: float, reference: str,
+               u_limits: tuple[float, float] | None = None) -> dict[str, Any]:
         if self.process is not None and self.process.poll() is None:
             raise LiveError("a run started here is still running: safe-stop it first")
         work = Path(tempfile.mkdtemp(prefix="pfcdob-studio-run-"))
@@ -229,6 +244,8 @@ class Live:
                "--plant", plant, "--duration", repr(float(duration)), "--reference",
                reference, "--log", str(work / "run.csv"), "--control", str(ctl),
                "--no-status"]
+        if u_limits is not None:  # the plant's, over the design file's
+            cmd += [f"--u-min={u_limits[0]!r}", f"--u-max={u_limits[1]!r}"]
         out = open(work / "run.out", "wb")
         self.process = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
                                         stdin=subprocess.DEVNULL, start_new_session=True)

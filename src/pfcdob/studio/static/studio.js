@@ -261,15 +261,41 @@ function onLiveMessages(msgs) {
       if (cut) for (const k of ["t", "r", "y", "u", "d"]) live[k].splice(0, cut);
       live.dirty = true;
     } else if (m.type === "hello") {
+      // a new run: nothing of the last one's acknowledgement or end stays on the page
       for (const k of ["t", "r", "y", "u", "d"]) live[k].length = 0;
+      $("ack").textContent = "";
+      delete document.body.dataset.ack;
+      $("live-end").textContent = "";
+      $("safe-stop").disabled = false;
       $("live-info").textContent = `attached: run pid ${m.pid}, ts ${m.ts * 1000} ms, ` +
-        `${m.n_samples} samples, safe command ${m.safe_command}`;
+        `${m.n_samples} samples, safe command ${m.safe_command} MPa`;
     } else if (m.type === "ack") {
       showAck(m);
     } else if (m.type === "end") {
-      $("live-info").textContent += ` — run ended: ${m.stop_reason}`;
+      showEnd(m);
     }
   }
+}
+
+function showEnd(m) {
+  $("safe-stop").disabled = true;
+  const faults = Object.entries(m.faults || {}).map(([k, v]) => `${k} x${v}`).join(", ");
+  $("live-end").textContent = `run ended: ${m.stop_reason}; ${m.samples} samples, ` +
+    `${m.held ?? 0} held, faults: ${faults || "none"}` + (m.log ? `; log ${m.log}` : "");
+  document.body.dataset.ended = m.stop_reason;
+}
+
+function startSummary() {
+  const b = requestBody(), d = b.design, m = b.model;
+  const plant = $("live-plant").value.trim();
+  const lo = $("live-umin").value, hi = $("live-umax").value;
+  const virtual = plant.split("?")[0] === "virtual";
+  const lims = lo !== "" && hi !== "" ? `[${lo}, ${hi}] MPa (given here)`
+    : virtual ? "the virtual finger's own" : "MISSING: give the plant's input limits";
+  $("start-summary").textContent = `Start runs ` +
+    (d.dob ? `PFC+DOB (Q ${d.cutoff_hz} Hz)` : "PFC") + `, T_CLRT ${d.tclrt} s, model ` +
+    `K ${m.gain} N/MPa, T ${m.time_constant} s, L ${m.delay} s, on ${plant || "?"} for ` +
+    `${$("live-duration").value} s to ${$("live-reference").value}; input limits ${lims}`;
 }
 
 function showAck(a) {
@@ -386,11 +412,16 @@ async function init() {
     liveCommand("/api/live/attach", { path: $("control-path").value }));
   $("start-run").addEventListener("click", () => {
     const b = requestBody();
-    liveCommand("/api/live/start", { design: b.design, model: b.model,
-                                     plant: $("live-plant").value,
-                                     duration: num("live-duration"),
-                                     reference: $("live-reference").value });
+    const body = { design: b.design, model: b.model, plant: $("live-plant").value,
+                   duration: num("live-duration"), reference: $("live-reference").value };
+    if ($("live-umin").value !== "" || $("live-umax").value !== "") {
+      body.u_min = num("live-umin");
+      body.u_max = num("live-umax");
+    }
+    liveCommand("/api/live/start", body);
   });
+  document.addEventListener("input", startSummary);  // any field: the design or the run
+  startSummary();
   $("safe-stop").addEventListener("click", async () => {
     $("ack").textContent = "safe stop sent…";
     const res = await liveCommand("/api/live/safe-stop", {});
