@@ -9,6 +9,8 @@ const $ = (id) => document.getElementById(id);
 const TOKEN = new URLSearchParams(location.search).get("token");
 const COLORS = { r: "#888", pfc: "#1f77b4", pfc_dob: "#d62728", pid: "#2ca02c" };
 const LABELS = { pfc: "PFC", pfc_dob: "PFC+DOB", pid: "PI" };
+const EXP_LABELS = { step_1: "step to 1 N", step_2: "step to 2 N", step_3: "step to 3 N",
+                     sinusoid: "sinusoid" };
 const EXPS = ["step_1", "step_2", "step_3", "sinusoid"];
 
 function headers(json) {
@@ -72,7 +74,10 @@ function stepSeries() {
 }
 
 function setupPlots() {
-  for (const e of EXPS) makePlot("plot-" + e, stepSeries(), { ylabel: "force [N]" });
+  for (const e of EXPS) {
+    makePlot("plot-" + e, stepSeries(), { ylabel: "force [N]" });
+    makePlot("plot-u-" + e, stepSeries().slice(1), { ylabel: "input u [MPa]", height: 140 });
+  }
   makePlot("plot-qdelta", [], {
     xlabel: "frequency [Hz]", ylabel: "|Q_d Δ|",
     extra: { scales: { x: { time: false, distr: 3 }, y: { distr: 3 } } },
@@ -126,7 +131,8 @@ function fillTable(metrics) {
         if (v === null) return `<td data-key="${k}" data-value="null">—</td>`;
         return `<td data-key="${k}" data-value="${v}">${v.toFixed(digits)}</td>`;
       });
-      rows.push(`<tr data-experiment="${e}" data-controller="${c}"><td>${e}</td>` +
+      rows.push(`<tr data-experiment="${e}" data-controller="${c}">` +
+                `<td>${EXP_LABELS[e] || e}</td>` +
                 `<td>${LABELS[c]}</td>${cells.join("")}</tr>`);
     }
   }
@@ -149,6 +155,7 @@ async function update() {
       const tr = res.traces[e];
       if (!tr) continue;
       studio.plots["plot-" + e].setData([tr.t, tr.r, tr.pfc.y, tr.pfc_dob.y, tr.pid.y]);
+      studio.plots["plot-u-" + e].setData([tr.t, tr.pfc.u, tr.pfc_dob.u, tr.pid.u]);
     }
     qdeltaPlot(res.q_delta);
     fillTable(res.metrics);
