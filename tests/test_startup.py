@@ -197,5 +197,13 @@ def test_a_command_runs_on_one_blas_thread_unless_the_user_chose():
     first, inside, after = _blas_threads(loaded)
     assert inside == "[1]" and first == after != "[1]"
     assert _blas_threads(before_numpy, {"OPENBLAS_NUM_THREADS": "2"}) == ["[2]"]
+    # a BLAS first loaded during the command (scipy's own OpenBLAS, another library than
+    # numpy's: what a command's scipy.linalg loads) is limited too; it was left at one
+    # thread a core, and reproduce took 1.7x its CPU time beside two busy processes
+    # (benchmarks/bench_reproduce_load.py)
+    late = ("import numpy, pfcdob.cli as c\nwith c._one_blas_thread():\n"
+            "    import scipy.linalg\n    print(max(b()), len(b()))\n")
+    most, libs = _blas_threads(late)
+    assert most == "1" and int(libs) >= 1, (most, libs)
     lib = "import numpy\nx = b()\nimport pfcdob\npfcdob.FOPDT(1.0, 1.0, 0.0)\nprint(x == b())\n"
     assert _blas_threads(lib) == ["True"]

@@ -207,25 +207,38 @@ def _one_blas_thread() -> Iterator[None]:
 
     pfcdob's matrices are small (tens of states): a BLAS thread pool only spins on them,
     and on a busy PC its spinning threads wait for cores the other programs hold
-    (``reproduce`` took 5-18x the CPU time beside two busy processes). Before numpy loads
-    (the console script), the variables are set, so that the command's own worker
-    processes (Dask workers, a run the studio starts) inherit them; once BLAS is loaded
-    (``main()`` called in a Python process), threadpoolctl limits it for the command's
-    duration and restores it after. The library itself (``import pfcdob``) never changes
-    a host program's threads.
+    (``reproduce`` took 5-18x the CPU time beside two busy processes). The variables are
+    set for the command (every BLAS loaded during it reads them, and its worker
+    processes, Dask workers or a run the studio starts, inherit them) and restored after;
+    the BLAS libraries already loaded (``main()`` called in a Python process that had
+    numpy) are limited by threadpoolctl for the command's duration. The library itself
+    (``import pfcdob``) never changes a host program's threads.
     """
     if any(os.environ.get(v) for v in BLAS_THREAD_VARIABLES):
         yield
         return
-    if "numpy" not in sys.modules:
-        for v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # not OMP: numba's threads
-            os.environ[v] = "1"
-        yield
-        return
-    from threadpoolctl import threadpool_limits
+    # the variables, for every BLAS loaded from now on (scipy's own OpenBLAS is another
+    # library than numpy's, loaded when a command first needs scipy.linalg: a limit set
+    # on the libraries loaded before it does not reach it) and for the command's worker
+    # processes; restored after the command
+    names = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # not OMP: numba's threads
+    saved = {v: os.environ.get(v) for v in names}
+    for v in names:
+        os.environ[v] = "1"
+    try:
+        if "numpy" not in sys.modules:
+            yield
+            return
+        from threadpoolctl import threadpool_limits
 
-    with threadpool_limits(limits=1, user_api="blas"):
-        yield
+        with threadpool_limits(limits=1, user_api="blas"):  # the ones already loaded
+            yield
+    finally:
+        for v, old in saved.items():
+            if old is None:
+                os.environ.pop(v, None)
+            else:
+                os.environ[v] = old
 
 
 def main(argv: Sequence[str] | None = None) -> int:
