@@ -315,3 +315,37 @@ def test_design_vectors_rejects_bad_arguments():
         batch.design_vectors(m, 0.002, 0.1, 9.5, 1.0, 0.0)
     with pytest.raises(ValueError, match="models"):
         batch.design_vectors(np.array([[30.0, -0.4, 0.04]]), 0.002, 0.1, 9.5)
+
+
+@pytest.mark.parametrize("scheduled", [False, True])
+def test_one_design_with_per_finger_limits_equals_a_design_per_finger(scheduled):
+    """run_batch(u_limits=...): one controller repeated, each scenario with its finger's
+    own input limits, gives exactly the metrics of one design per finger (the limits
+    enter only the kernel's clip), plain and scheduled over a model map (whose table
+    rows carry the limits too)."""
+    fingers = [pfcdob.BalloonFinger(pfcdob.FingerParams().sample(
+        np.random.default_rng([4, i]), 0.2), seed=i) for i in range(6)]
+    assert len({(f.u_min, f.u_max) for f in fingers}) == 6
+    if scheduled:
+        model = pfcdob.ModelMap([1.0, 2.0, 3.0], [pfcdob.FOPDT(40.0, 0.4, 0.05),
+                                                  pfcdob.FOPDT(50.0, 0.35, 0.05),
+                                                  pfcdob.FOPDT(60.0, 0.3, 0.05)])
+    else:
+        model = pfcdob.FOPDT(39.0, 0.34, 0.142)
+
+    def design(f):
+        return pfcdob.PFCDOB(model, 0.002, 0.1, u_min=f.u_min, u_max=f.u_max)
+
+    each = batch.run_batch([design(f) for f in fingers], fingers, pfcdob.Step(2.0), 1.0,
+                           parallel=False)
+    one = design(fingers[0])
+    shared = batch.run_batch([one] * len(fingers), fingers, pfcdob.Step(2.0), 1.0,
+                             parallel=False, u_limits=[(f.u_min, f.u_max) for f in fingers])
+    np.testing.assert_array_equal(shared.metrics, each.metrics)
+    # the limits matter here (the step saturates the input): the first finger's limits
+    # for all give other metrics
+    first = batch.run_batch([one] * len(fingers), fingers, pfcdob.Step(2.0), 1.0,
+                            parallel=False)
+    assert not np.array_equal(first.metrics, each.metrics)
+    with pytest.raises(ValueError, match="one \\(u_min, u_max\\) pair per scenario"):
+        batch.run_batch([one] * 2, fingers[:2], 2.0, 0.1, u_limits=[(0.0, 1.0)])

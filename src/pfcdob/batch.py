@@ -790,6 +790,25 @@ def run_vectors(CS: np.ndarray, CP: np.ndarray, FP: np.ndarray, UI: np.ndarray,
     return out, ((YR, UR, DR, PR) if record else None)
 
 
+def _set_limits(CP: np.ndarray, u_limits: Sequence[tuple[float, float]]) -> None:
+    """Each row's input limits, in its own parameters and in every row of its schedule."""
+    lim = np.asarray(u_limits, dtype=float)
+    if lim.shape != (CP.shape[0], 2) or not np.all(lim[:, 0] <= lim[:, 1]) \
+            or np.any(np.isnan(lim)):
+        raise ValueError(f"u_limits must be one (u_min, u_max) pair per scenario with "
+                         f"u_min <= u_max, got shape {lim.shape}")
+    cols = (kernels.C_HEAD + kernels.P_UMIN, kernels.C_HEAD + kernels.P_UMAX)
+    for i in range(CP.shape[0]):
+        row = CP[i]
+        row[cols[0]], row[cols[1]] = lim[i]
+        base = int(kernels.base_length(row))
+        if base < row.size and row[base] == kernels.SCHED_MARK:  # the table's rows too
+            ng = int(row[base + 2])  # grid points: the table's rows, each ``base`` long
+            start = base + 3 + ng
+            table = row[start:start + ng * base].reshape(ng, base)
+            table[:, cols[0]], table[:, cols[1]] = lim[i]
+
+
 def run_batch(
     controllers: Sequence[Any],
     fingers: Sequence[Any],
@@ -805,6 +824,7 @@ def run_batch(
     chunk: int = 2048,
     progress: Callable[[int, int], None] | None = None,
     preview: bool = False,
+    u_limits: Sequence[tuple[float, float]] | None = None,
 ) -> BatchResult:
     """Simulate N closed loops, controller ``i`` against finger ``i``.
 
@@ -838,6 +858,12 @@ def run_batch(
     preview : bool
         The controllers see the future setpoint (a known reference), as
         ``simulate(..., preview=True)``.
+    u_limits : sequence of (float, float), optional
+        Scenario ``i``'s input limits ``(u_min, u_max)``, in place of its controller's
+        own: the limits enter the kernel only as its clip (a design does not depend on
+        them), so one designed controller, repeated, runs against N fingers of N
+        regulator ranges exactly as N designs would (tests/test_batch.py), without
+        designing N times.
 
     Returns
     -------
@@ -874,9 +900,16 @@ def run_batch(
     r_ext = reference_signal(reference, n + H, ts)
     r = r_ext[:n]
     win = metric_windows(r, ts, step_end, track_start, track_end)
-    vecs = [controller_vectors(c) for c in controllers]
+    once: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # a controller repeated: once
+    vecs = []
+    for c in controllers:
+        if id(c) not in once:
+            once[id(c)] = controller_vectors(c)
+        vecs.append(once[id(c)])
     CS_all = stack_rows([v[0] for v in vecs])
     CP_all = stack_rows([v[1] for v in vecs])
+    if u_limits is not None:
+        _set_limits(CP_all, u_limits)
     FP_all = np.stack([s.params for s in specs])
     UI_all = np.array([s.u_init for s in specs])
     seeds = [s.seed for s in specs]

@@ -188,12 +188,16 @@ def population(cfg: ExperimentConfig, model: FOPDT, params: FingerParams, n: int
     fingers = [BalloonFinger(p, seed=cfg.seed + i) for i, p in enumerate(drawn)]
     period = 1.0 / cfg.sinusoid_frequency
     table: dict[str, Any] = {"finger": np.arange(n)}
+    # one design, each finger's own regulator range as its limits (the limits enter only
+    # the clip: the same runs as a design per finger, tests/test_batch.py)
+    lims = [(f.u_min, f.u_max) for f in fingers]
     for c, dob in (("pfc", False), ("pfc_dob", True)):
-        ctls = [_design(cfg, model, f, dob) for f in fingers]
+        ctls = [_design(cfg, model, fingers[0], dob)] * n
         st = run_batch(ctls, specs, Step(cfg.steps[1]), cfg.step_duration,
-                       preview=cfg.preview_for(STEP_EXPERIMENTS[1]))
+                       preview=cfg.preview_for(STEP_EXPERIMENTS[1]), u_limits=lims)
         sn = run_batch(ctls, specs, cfg.sinusoid(), cfg.sinusoid_periods * period,
-                       track_start=period, preview=cfg.preview_for("sinusoid"))
+                       track_start=period, preview=cfg.preview_for("sinusoid"),
+                       u_limits=lims)
         settle = st.column("settling_time")
         settle[st.column("unstable") > 0] = math.nan
         table[f"{c}_settling_time"] = settle
