@@ -402,7 +402,13 @@ def test_serial_disconnect_goes_safe_and_reports_it(pty_board, machine_load):
     assert rep["stop_reason"].startswith("fault: ")
     assert set(rep["faults"]) <= {"disconnected", "timeout"}
     assert list(res.extra["action"][-4:]) == ["hold"] * 3 + ["safe"]
-    assert len(res.result) == 101 + 4
+    # the promise: safe within hold_samples + 1 samples of the unplugging after sample
+    # 100 (101 samples, 3 held, the safe one), or sooner when the board was already late
+    # before it on a busy machine (its reads time out after 1.9 ms: a bad run that began
+    # before the unplugging ends the run earlier, as it must)
+    assert len(res.result) <= 101 + 4
+    bad_run_start = len(res.result) - 4
+    assert all(f for f in res.extra["fault"][bad_run_start:]), res.extra["fault"][-6:]
 
 
 def test_serial_loop_url_without_a_board_is_a_clear_error():
