@@ -231,17 +231,9 @@ def _number(doc: Mapping[str, Any], table: str, field: str) -> float:
 
 def _read_toml(path: str | Path, kind: str, fmt: str, version: int) -> dict[str, Any]:
     """Read a TOML file and check its ``format`` and ``version`` keys."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ModelFileError(f"{p}: no such {kind} file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ModelFileError(f"{p}: cannot read: {exc}") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ModelFileError(f"{p}: not valid TOML: {exc}") from None
+    from pfcdob._tomlio import read_toml
+
+    doc, _ = read_toml(path, kind, ModelFileError)
     if doc.get("format") != fmt:
         raise ModelFileError(f"format: expected {fmt!r}, got {doc.get('format')!r}")
     if doc.get("version") != version:

@@ -32,7 +32,6 @@ that do not hold the safe command are errors naming the key.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -195,17 +194,10 @@ def load_bench(path: str | Path) -> Bench:
     BenchFileError
         One line naming the file and the key.
     """
+    from pfcdob._tomlio import read_toml
+
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise BenchFileError(f"{p}: no such bench file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise BenchFileError(f"{p}: cannot read: {exc}") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise BenchFileError(f"{p}: not valid TOML: {exc}") from None
+    doc, text = read_toml(p, "bench", BenchFileError)
     try:
         return _bench(doc, str(p), text)
     except BenchFileError as exc:
