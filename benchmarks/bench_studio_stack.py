@@ -136,13 +136,19 @@ def measure(which: str) -> list[float]:
     return lat[1:]  # the first change warms the page
 
 
+#: the studio's latency budget of one design change, median of 20 (ms; docs/studio.md)
+BUDGET_MS = 150.0
+
+
 def main() -> None:
     which = sys.argv[1] if len(sys.argv) > 1 else "studio"
     if which not in ("studio", "panel"):
         sys.exit("usage: bench_studio_stack.py studio|panel")
     lat = measure(which)
-    print(f"{which}: design-change latency median {statistics.median(lat):.1f} ms, "
-          f"max {max(lat):.1f} ms ({len(lat)} changes)")
+    med = statistics.median(lat)
+    print(f"{which}: design-change latency median {med:.1f} ms, "
+          f"max {max(lat):.1f} ms ({len(lat)} changes); the budget {BUDGET_MS:g} ms "
+          f"{'met' if med <= BUDGET_MS else 'NOT met'}")
 
 
 if __name__ == "__main__":
