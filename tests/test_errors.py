@@ -553,3 +553,35 @@ def test_an_interrupt_python_cannot_raise_is_delivered_again_quietly(capsys, mon
 
     _simulate_runs(monkeypatch, command)
     assert one_line_error(capsys, ["simulate"], status=130) == "pfcdob simulate: interrupted"
+
+
+def test_a_ctrl_c_that_python_wraps_in_another_exception_is_still_an_interrupt(
+        monkeypatch, capsys):
+    """A SIGINT that lands in a class body's ``__set_name__`` (numba's import does this:
+    CI saw ``RuntimeError: Error calling __set_name__ ...`` and a traceback) surfaces as
+    a RuntimeError caused by the KeyboardInterrupt: one line and 130, as any Ctrl-C."""
+    import signal
+
+    import pfcdob.cli.simulate as sim
+    from pfcdob.cli import main
+
+    class Interrupted:
+        def __set_name__(self, owner, name):
+            signal.raise_signal(signal.SIGINT)  # the CLI's handler raises here
+
+    def command(args):
+        class Lowering:  # a class body, as numba's
+            attr = Interrupted()
+        return 0
+
+    monkeypatch.setattr(sim, "run", command)
+    assert main(["simulate"]) == 130
+    assert capsys.readouterr().err.strip() == "pfcdob simulate: interrupted"
+
+    # an error that is not an interrupt's stays an error (a traceback, not 130)
+    def broken(args):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(sim, "run", broken)
+    with pytest.raises(RuntimeError, match="a bug"):
+        main(["simulate"])

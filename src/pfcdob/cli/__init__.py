@@ -287,15 +287,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f"{command}: error: {_os_error(exc)}", file=sys.stderr)
         return 2
-    except ImportError:
-        # Ctrl-C while a C extension is being imported surfaces as an ImportError
-        # (numpy turns the interrupted import into one): still an interrupt
-        if interrupts.received:
+    except Exception as exc:
+        # Ctrl-C in the middle of an import can surface as another exception: an
+        # ImportError (numpy turns an interrupted C-extension import into one) or a
+        # RuntimeError whose cause is the KeyboardInterrupt (Python wraps an exception
+        # raised in a class body's __set_name__: numba's import, seen in CI): still an
+        # interrupt
+        if interrupts.received and (isinstance(exc, ImportError) or _from_interrupt(exc)):
             print(f"{command}: interrupted", file=sys.stderr)
             return 130
         raise
     finally:
         interrupts.restore()
+
+
+def _from_interrupt(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is among the exception's causes or contexts."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
 
 
 class _InterruptFlag:
