@@ -255,12 +255,89 @@ def test_the_progress_counts_plant_time_and_never_promises_less_than_it_takes():
     assert seen[-1][2] == pytest.approx(done)
     # the trials and the verification stay within their planned upper bounds (the
     # verification's plan is exact per candidate: 2 x (0.3 + 2) + 0.3 + 3 periods of the
-    # 0.5 Hz sinusoid = 10.9 s, and 6 candidates at most)
+    # 0.5 Hz sinusoid = 10.9 s, and 4 candidates at most: the line search over the two
+    # T_CLRT values with the rule's cutoff, then the lower cutoff and the DOB off)
     last = {lbl.split()[0]: d for lbl, d, _ in seen}
     assert last["T_CLRT"] - last["sine"] <= plan["tclrt"] + 1e-9
     assert last["verifying"] - last["T_CLRT"] <= plan["verify"] + 1e-9
-    assert plan["verify"] == pytest.approx(6 * 10.9 + 0.1)
+    assert plan["verify"] == pytest.approx(4 * 10.9 + 0.1)
     assert done <= plan["total"] + 2 * 3 * 2.0  # Newton: at most 3 more holds per force
+
+
+def _search(monkeypatch, cost, tcs=(0.02, 0.03, 0.05, 0.07, 0.1, 0.15, 0.2)):
+    """The verification's search with a stand-in ``verify`` whose cost is ``cost(c)``
+    (inf: not verified; each takes its planned plant time): the labels verified, in
+    order, and the design's. The progress never promises less than was done."""
+    from pfcdob import tuning
+    from pfcdob.robustness import CutoffChoice
+    from pfcdob.verification import Verdict
+
+    def fake(c, model, ts, limits, plant, forces, **k):
+        plant.hold(0.0, tuning._per_candidate(forces, 0.0, 0.0))  # its planned plant time
+        x = cost(c)
+        ok = math.isfinite(x)
+        return Verdict(candidate=c, runs=(), verified=ok, reasons=() if ok else ("no",),
+                       settling_time=x if ok else math.nan, overshoot_pct=0.0,
+                       input_std=1.0, sine_rms=1.0, population_failed=0.0)
+
+    monkeypatch.setattr(tuning, "verify", fake)
+    choice = CutoffChoice(candidates=np.array([2.0, 3.0]), max_q_delta=np.array([0.3, 0.4]),
+                          per_point=np.array([[0.3, 0.4]]), margin=0.5, cutoff_hz=3.0)
+    trials = [tuning.TclrtTrial(tclrt=t, force=1.0, oscillatory=False, reversals=0,
+                                overshoot_pct=0.0, settling_time=0.1, result=None)
+              for t in tcs]
+    cands = tuning.candidates(choice, trials, min(tcs))
+    f = pfcdob.BalloonFinger(seed=0)
+    safe = tuning._SafePlant(f, f.u_min, f.u_max)
+    seen = []
+    clock = tuning._Clock(lambda lbl, d, t: seen.append((d, t)), safe, {"verify": 0.0})
+    clock.begin("verify")
+    chosen, verdicts = tuning._verify_all(cands, pfcdob.FOPDT(52.8, 0.385, 0.068), f.ts, safe,
+                                          (1.0,), (), 0.0, 0.0, 0.0, None, clock)
+    assert seen and all(total >= done - 1e-9 for done, total in seen)
+    return [v.candidate.label for v in verdicts], chosen.candidate.label if chosen else None
+
+
+def test_the_verification_searches_t_clrt_with_the_rule_cutoff_then_the_rest_at_the_best(
+        monkeypatch):
+    """A line search over T_CLRT with the rule's cutoff (3 Hz here), from the fastest: at
+    least 3 values, stopping 2 values past the least cost; then the lower cutoff and the
+    DOB off at that T_CLRT only. The costs are known: a valley at 0.07 s, and PFC alone
+    cheaper there than either cutoff."""
+    valley = {0.02: 5.0, 0.03: 4.0, 0.05: 3.0, 0.07: 2.0, 0.1: 2.5, 0.15: 2.6, 0.2: 2.7}
+
+    def cost(c):
+        return valley[c.tclrt] * (1.0 if c.dob and c.cutoff_hz == 3.0 else
+                                  1.1 if c.dob else 0.9)
+
+    labels, design = _search(monkeypatch, cost)
+    assert labels == [f"PFC+DOB, T_CLRT {t:g} s, Q 3 Hz" for t in (0.02, 0.03, 0.05, 0.07,
+                                                                     0.1, 0.15)] + [
+        "PFC+DOB, T_CLRT 0.07 s, Q 2 Hz", "PFC, T_CLRT 0.07 s"]
+    assert design == "PFC, T_CLRT 0.07 s"
+    # the least cost at the fastest: the search still tries three values
+    labels, _ = _search(monkeypatch, lambda c: c.tclrt)
+    assert labels[:3] == [f"PFC+DOB, T_CLRT {t:g} s, Q 3 Hz" for t in (0.02, 0.03, 0.05)]
+    assert len(labels) == 5
+
+
+def test_when_no_rule_cutoff_candidate_is_verified_the_next_kind_gets_the_line_search(
+        monkeypatch):
+    """The rule's cutoff fails everywhere (all 7 T_CLRT tried); the lower cutoff gets the
+    line search, and the DOB off is tried at its best T_CLRT; the progress total grows with
+    the re-plan and never falls below what was done."""
+    valley = {0.02: 5.0, 0.03: 4.0, 0.05: 3.0, 0.07: 2.0, 0.1: 2.5, 0.15: 2.6, 0.2: 2.7}
+
+    def cost(c):
+        if c.dob and c.cutoff_hz == 3.0:
+            return math.inf
+        return valley[c.tclrt] * (1.0 if c.dob else 1.2)
+
+    labels, design = _search(monkeypatch, cost)
+    q3 = [f"PFC+DOB, T_CLRT {t:g} s, Q 3 Hz" for t in valley]
+    q2 = [f"PFC+DOB, T_CLRT {t:g} s, Q 2 Hz" for t in (0.02, 0.03, 0.05, 0.07, 0.1, 0.15)]
+    assert labels == q3 + q2 + ["PFC, T_CLRT 0.07 s"]
+    assert design == "PFC+DOB, T_CLRT 0.07 s, Q 2 Hz"
 
 
 class _Loaded:

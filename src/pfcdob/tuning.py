@@ -19,9 +19,10 @@ experiment". :func:`tune` automates both on any plant (``ts``, ``output``,
    the definition the reproduction uses); the smallest non-oscillatory one is
    the rule's T_CLRT. The number of trials is bounded.
 5. Verification (:mod:`pfcdob.verification`): the candidate designs about
-   the rule's choice (its cutoff and the next lower passing one with the DOB,
-   and the DOB off, at the rule's T_CLRT and slower non-oscillatory ones, a
-   line search from the fastest) run as the final controller in closed loop:
+   the rule's choice (a line search over the rule's T_CLRT and slower
+   non-oscillatory ones, from the fastest, with the rule's cutoff; then the
+   next lower passing cutoff and the DOB off at the T_CLRT of least cost) run
+   as the final controller in closed loop:
    steps to every operating force and a sinusoid across them, on the plant
    and on ``population``. The design is the verified candidate of least cost;
    when none is verified there is no design, and the verdicts say why.
@@ -394,6 +395,11 @@ class _Clock:
             self.pending.remove(phase)
         self.current, self.t_current = phase, self.done()
 
+    def replan(self, seconds: float) -> None:
+        """The current phase has ``seconds`` of plant time left from now."""
+        if self.current is not None:
+            self.plan[self.current] = self.done() - self.t_current + seconds
+
     def _close(self) -> None:
         if self.current is not None:
             self.spent[self.current] = self.done() - self.t_current
@@ -429,9 +435,11 @@ def planned_plant_time(forces: Sequence[float], *, ts: float = 0.002, rest: floa
     ``step``: the rest and the step test (more if the plant is not at rest);
     ``sines``: per force, the operating point (three holds of ``settle``, default
     ``max(rest, 2)``: about, the Newton steps may take one to six) and the sine tests;
-    ``tclrt``: at most every T_CLRT trial; ``verify``: at most every candidate
-    (``n_cutoff`` cutoffs and the DOB off at every T_CLRT), each steps to every force
-    and a sinusoid. ``total`` is their sum: an upper bound but for the Newton steps.
+    ``tclrt``: at most every T_CLRT trial; ``verify``: the line search over every T_CLRT
+    with the rule's cutoff, and the other ``n_cutoff - 1`` cutoffs and the DOB off at the
+    best T_CLRT (each candidate steps to every force and a sinusoid; re-planned, longer,
+    only when no candidate of the rule's cutoff is verified). ``total`` is their sum: an
+    upper bound but for the Newton steps and that case.
 
     Parameters
     ----------
@@ -455,7 +463,7 @@ def planned_plant_time(forces: Sequence[float], *, ts: float = 0.002, rest: floa
     plan = {"step": rest + step_duration,
             "sines": n * (3 * hold + sine.duration(ts)),
             "tclrt": trials * (rest + trial_duration + min(rest, 0.1)),
-            "verify": (n_cutoff + 1) * len(tuple(tclrts))
+            "verify": (len(tuple(tclrts)) + n_cutoff)
             * _per_candidate(tuple(forces), rest, trial_duration) + min(rest, 0.1)}
     plan["total"] = sum(plan.values())
     return plan
@@ -609,8 +617,8 @@ def candidates(choice: CutoffChoice, trials: Sequence[TclrtTrial], tclrt: float,
                  (*(Candidate(tc, fc, True) for fc in fcs), Candidate(tc, math.nan, False)))
 
 
-#: step 5 verifies at least this many T_CLRT values, and stops once the best cost
-#: was found :data:`PATIENCE` T_CLRT values back
+#: step 5's line search over T_CLRT verifies at least this many values, and stops once
+#: the least cost was found :data:`PATIENCE` values back
 MIN_TCLRTS = 3
 PATIENCE = 2
 
@@ -624,10 +632,15 @@ def _verify_all(cands: Sequence[Candidate], model: FOPDT, ts: float, safe: _Safe
                 forces: tuple[float, ...], population: Sequence[Any], u_safe: float,
                 rest: float, duration: float, criteria: Criteria | None, clock: _Clock
                 ) -> tuple[Verdict | None, tuple[Verdict, ...]]:
-    """Step 5: the candidates in closed loop, T_CLRT by T_CLRT from the fastest.
+    """Step 5: the candidates in closed loop.
 
-    A line search over T_CLRT: at least :data:`MIN_TCLRTS` values; it stops once
-    the least cost so far was found :data:`PATIENCE` values back.
+    The candidates of one kind (a cutoff with the DOB, or the DOB off) at every
+    T_CLRT, in :func:`candidates`' order: a line search over T_CLRT with the
+    first kind (the rule's cutoff), from the fastest, of at least
+    :data:`MIN_TCLRTS` values, stopping once the least cost so far was found
+    :data:`PATIENCE` values back; then each other kind at the T_CLRT of least
+    cost only. A kind of which no candidate was verified leaves no T_CLRT:
+    the next kind gets the line search.
     """
     def prepare(plant: Any) -> Any:
         p = plant if isinstance(plant, _SafePlant) else _SafePlant(plant, safe.lo, safe.hi)
@@ -635,19 +648,39 @@ def _verify_all(cands: Sequence[Candidate], model: FOPDT, ts: float, safe: _Safe
         p.hold(u_safe, rest)
         return p
 
+    def run(c: Candidate) -> Verdict:
+        v = verify(c, model, ts, (safe.lo, safe.hi), safe, forces, prepare=prepare,
+                   population=population, step_duration=duration, criteria=criteria)
+        verdicts.append(v)
+        clock.tick(f"verifying {c.label}")
+        return v
+
+    def kind(c: Candidate) -> tuple[float | None, bool]:  # nan is no dict key
+        return (c.cutoff_hz if c.dob else None, c.dob)
+
     tcs = sorted({c.tclrt for c in cands})
+    kinds = list(dict.fromkeys(kind(c) for c in cands))
+    by = {(c.tclrt, *kind(c)): c for c in cands}
+    per = _per_candidate(forces, rest, duration)
     verdicts: list[Verdict] = []
-    best_at, best = -1, math.inf
-    for i, tc in enumerate(tcs):
-        for c in (c for c in cands if c.tclrt == tc):
-            v = verify(c, model, ts, (safe.lo, safe.hi), safe, forces, prepare=prepare,
-                       population=population, step_duration=duration, criteria=criteria)
-            verdicts.append(v)
-            clock.tick(f"verifying {c.label}")
+    best_tc: float | None = None
+    for n, k in enumerate(kinds):
+        left = len(kinds) - n - 1  # the kinds after this one, one candidate each
+        if best_tc is not None:
+            if (best_tc, *k) in by:
+                run(by[best_tc, *k])
+            continue
+        clock.replan((len(tcs) + left) * per + min(rest, 0.1))
+        best_at, best = -1, math.inf
+        for i, tc in enumerate(tcs):
+            if (tc, *k) not in by:
+                continue
+            v = run(by[tc, *k])
             if _raw_cost(v) < best:
-                best_at, best = i, _raw_cost(v)
-        if i + 1 >= MIN_TCLRTS and best_at >= 0 and i - best_at >= PATIENCE:
-            break
+                best_at, best, best_tc = i, _raw_cost(v), tc
+            if i + 1 >= MIN_TCLRTS and best_at >= 0 and i - best_at >= PATIENCE:
+                break
+        clock.replan(left * per + min(rest, 0.1))
     safe.hold(u_safe, min(rest, 0.1))
     return choose(verdicts)
 
@@ -783,8 +816,7 @@ def tune(
         tclrt, note, trials = _search_tclrt(safe, model, forces, tclrts, u_safe, rest,
                                             trial_duration, int(max_trials), clock)
         cands = candidates(choice, trials, tclrt)
-        clock.begin("verify", len(cands) * _per_candidate(forces, rest, trial_duration)
-                    + min(rest, 0.1))
+        clock.begin("verify")  # re-planned by the line search
         chosen, verdicts = _verify_all(cands, model, ts, safe, forces, population, u_safe,
                                        rest, trial_duration, criteria, clock)
         chosen, verdicts, margins, mnote, measured = _check_margins(
