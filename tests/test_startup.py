@@ -132,8 +132,13 @@ class Seen(ev.Listener):
     def on_end(self, event):
         pass
 ev.register("numba:compile", Seen())
-from pfcdob.cli import main
-rc = main(sys.argv[1:])
+if sys.argv[1:] == ["warm-up"]:
+    from pfcdob._warmup import warm_up
+    warm_up()
+    rc = 0
+else:
+    from pfcdob.cli import main
+    rc = main(sys.argv[1:])
 print("COMPILED", ",".join(sorted(names)))
 sys.exit(rc)
 """
@@ -148,22 +153,20 @@ def test_the_install_time_warm_up_leaves_nothing_to_compile_in_the_first_run(tmp
     import subprocess
     import sys
 
-    def first_run(cache: str, warm: bool, *argv: str) -> list[str]:
-        env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / cache), "MPLBACKEND": "Agg"}
-        if warm:
-            subprocess.run([sys.executable, "-m", "pfcdob._warmup"], env=env, check=True,
-                           capture_output=True)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "MPLBACKEND": "Agg"}
+
+    def compiled(*argv: str) -> list[str]:
         proc = subprocess.run([sys.executable, "-c", _COUNT_COMPILES, *argv],
                               env=env, capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr
         line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("COMPILED"))
         return [n for n in line.split(" ", 1)[1].split(",") if n]
 
-    # the premise, that the listener sees compiles: a cold `simulate` compiles the
-    # controller's kernels (seconds, where a cold reproduce takes half a minute)
-    assert "pfcdob1_step" in first_run("cold", False, "simulate", "--duration", "0.2")
-    assert first_run("warm", True, "reproduce", "--quick", "--population", "10", "--out",
-                     str(tmp_path / "out")) == []
+    # the warm-up into the empty cache, watched by the same listener: the premise, that
+    # the listener sees compiles (the controller's kernel among them)
+    assert "pfcdob1_step" in compiled("warm-up")
+    assert compiled("reproduce", "--quick", "--population", "10", "--out",
+                    str(tmp_path / "out")) == []
 
 
 def _blas_threads(code: str, env: dict | None = None) -> str:
