@@ -20,14 +20,20 @@ def _run(*args: str) -> str:
 
 
 @pytest.mark.parametrize("args, expect", [
-    (("o3_dob_boundary.py", "--quick"), "| model dead time |"),
-    (("slow_plant.py",), "| gain k | time constant c |"),
-    (("o4_sinusoids.py",), "O4 met on"),
+    # one dead time of the coarse grid: its three rows, no other dead time's
+    (("o3_dob_boundary.py", "--quick", "--dead-times", "0.044"),
+     ["| model dead time |", "| 44 ms | gain k |", "| 44 ms | extra dead time |",
+      "| 44 ms | time constant c |"]),
+    (("slow_plant.py",), ["| gain k | time constant c |"]),
+    # the two fastest frequencies only (the slowest runs are the longest)
+    (("o4_sinusoids.py", "--frequencies", "0.7,1"), ["O4 met on", "sinusoids, O4 met"]),
 ])
-@pytest.mark.slow
 def test_study_runs_and_prints_its_table(args, expect):
     out = _run(str(STUDIES / args[0]), *args[1:])
-    assert expect in out, out[:2000]
+    for text in expect:
+        assert text in out, out[:2000]
+    if args[0] == "o3_dob_boundary.py":
+        assert out.count("| 44 ms |") == 3 and "| 10 ms |" not in out
 
 
 def test_readme_lists_every_study_and_no_missing_one():

@@ -1,6 +1,6 @@
 """Where O3 begins and where the paper's DOB stops working, over the model's dead time.
 
-    PYTHONPATH=src python tools/studies/o3_dob_boundary.py [--quick]
+    PYTHONPATH=src python tools/studies/o3_dob_boundary.py [--quick] [--dead-times 0.044,...]
 
 A generalisation of one design model (the retired o3_vs_dob study) to dead times of 10-60 ms.
 The design model is an FOPDT (K 39.1 N/MPa, T 0.344 s: the calibrated finger's
@@ -20,6 +20,7 @@ O3 holds where PFC alone is calm at 0.10 s and oscillatory at 0.05 s. Prints a M
 table: per dead time and family, the grid values where O3 holds, where PFC+DOB does not
 settle, and where O3 holds together with PFC+DOB settling, and settling sooner (the
 paper's combination). About 20 s on 2 cores (``--quick``: a coarser grid, 10 s;
+``--dead-times``: the model dead times in s, default 0.01,0.02,0.03,0.044,0.06;
 ``--cutoff-hz F``: another Q, e.g. 4.775 for 30 rad/s).
 """
 
@@ -94,14 +95,22 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="a coarser grid")
     ap.add_argument("--cutoff-hz", type=float, default=pfcdob.PAPER_CUTOFF_HZ,
                     help="the Q filter's cutoff (default: eq. 11 as printed, 60 rad/s)")
+    ap.add_argument("--dead-times", default=",".join(f"{v:g}" for v in DEAD_TIMES),
+                    help="the model's dead times in s, comma-separated (default: %(default)s)")
     args = ap.parse_args(argv)
+    try:
+        dead_times = [float(v) for v in args.dead_times.split(",")]
+    except ValueError:
+        ap.error(f"--dead-times must be numbers in s, comma-separated, got {args.dead_times!r}")
+    if not all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in dead_times):
+        ap.error(f"--dead-times must be in [0, 1] s, got {args.dead_times!r}")
     if not (math.isfinite(args.cutoff_hz) and 0.0 < args.cutoff_hz < 0.5 / TS):
         ap.error(f"--cutoff-hz must be in (0, {0.5 / TS:g}) Hz, got {args.cutoff_hz!r}")
     warnings.simplefilter("ignore")
     print("| model dead time | plant vs model | O3 holds | PFC+DOB does not settle | O3 holds "
           "and PFC+DOB settles | O3 holds and PFC+DOB settles sooner than PFC |")
     print("|---|---|---|---|---|---|")
-    for L in DEAD_TIMES:
+    for L in dead_times:
         model = pfcdob.FOPDT(GAIN, TAU, L)
         for kind, (values, unit, scale) in grids(args.quick).items():
             res = np.array([judge(model, _plant(kind, float(v), L), args.cutoff_hz)

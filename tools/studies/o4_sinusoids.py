@@ -1,6 +1,6 @@
 """How much does O4 depend on the declared sinusoid (offset, amplitude, frequency)?
 
-    PYTHONPATH=src python tools/studies/o4_sinusoids.py
+    PYTHONPATH=src python tools/studies/o4_sinusoids.py [--frequencies 0.1,0.2,...]
 
 The paper gives no offset, amplitude or frequency for its sinusoid: they are calibration
 choices. This scans them on the shipped finger, PFC alone exactly as the calibration
@@ -10,12 +10,15 @@ T_CLRT 0.10 s, preview of the known trajectory, 4 periods, the first one skipped
 error, cross-correlation lag up to a quarter period, and the max error once shifted by
 that lag). O4 asks 0.23 +- 0.04 N, a lag of at least 20 ms, and the shifted error at most
 half the error. Prints every sinusoid whose max error is within O4's band, and the one
-whose error the lag explains best. About 5 s.
+whose error the lag explains best. About 16 s (``--frequencies``: the frequencies in Hz
+scanned, default 0.1,0.2,0.3,0.5,0.6,0.7,1; the slowest take the longest).
 """
 
 from __future__ import annotations
 
+import argparse
 import itertools
+import math
 import warnings
 
 import numpy as np
@@ -32,7 +35,19 @@ FREQUENCIES = (0.1, 0.2, 0.3, 0.5, 0.6, 0.7, 1.0)
 PERIODS = 4.0
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frequencies", default=",".join(f"{v:g}" for v in FREQUENCIES),
+                    help="the sinusoids' frequencies in Hz, comma-separated "
+                    "(default: %(default)s)")
+    args = ap.parse_args(argv)
+    try:
+        freqs = [float(v) for v in args.frequencies.split(",")]
+    except ValueError:
+        ap.error(f"--frequencies must be numbers in Hz, comma-separated, got "
+                 f"{args.frequencies!r}")
+    if not all(math.isfinite(v) and 0.0 < v <= 10.0 for v in freqs):
+        ap.error(f"--frequencies must be in (0, 10] Hz, got {args.frequencies!r}")
     warnings.simplefilter("ignore")
     cfg = ExperimentConfig()
     nominal = cfg.make_plant()
@@ -42,7 +57,7 @@ def main() -> None:
     fit = fit_fopdt(data.t, data.u, data.y, u_limits=(nominal.u_min, nominal.u_max))
     model = fit.rounded_model(cfg.ts)
     rows = []
-    for off, amp, f in itertools.product(OFFSETS, AMPLITUDES, FREQUENCIES):
+    for off, amp, f in itertools.product(OFFSETS, AMPLITUDES, freqs):
         if off - amp < 0.2 or off + amp > 5.0:  # keep contact and stay below the finger's max
             continue
         ctl = pfcdob.PFCDOB(model, cfg.ts, TCLRTS[0], dob=False, u_min=finger.u_min,
