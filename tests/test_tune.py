@@ -138,6 +138,10 @@ def test_bad_inputs_are_one_clear_error():
     (["--force", ","], "--force: no value given"),
     (["--margin", "0"], "--margin must be > 0"),
     (["--force", "30"], "30 N is not reachable"),
+    (["--cutoffs", "3,250"], "--cutoffs must be frequencies in (0, 250) Hz"),
+    (["--cutoffs", "nan"], "--cutoffs must be frequencies"),
+    (["--cutoffs", "-1"], "--cutoffs must be frequencies"),
+    (["--cutoffs", "x"], "--cutoffs 'x': expected numbers"),
 ])
 def test_cli_bad_inputs_exit_2_with_one_line(tmp_path, capsys, args, message):
     assert main(["tune", "--no-progress", "--out", str(tmp_path / "o"), *args]) == 2
@@ -211,7 +215,8 @@ def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path):
     rc = main(["tune", "--plant", f"udp://127.0.0.1:{serve_plant[1]}", "--reset-plant",
                f"--u-min={f.u_min!r}", f"--u-max={f.u_max!r}", "--force", "2", "--freqs",
                "2,10", "--sine-settle", "0.2", "--sine-window", "0.5", "--tclrts", "0.2,0.1",
-               "--rest", "0.3", "--trial-duration", "2", "--out", str(out), "--no-progress"])
+               "--cutoffs", "3", "--rest", "0.3", "--trial-duration", "2", "--out", str(out),
+               "--no-progress"])
     assert rc == 0
     summary = json.loads((out / "tune.json").read_text())
     m = summary["model"]
@@ -225,6 +230,7 @@ def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path):
     assert chosen["verified"] and (design.tclrt, design.dob) == (chosen["tclrt"],
                                                                   chosen["dob"])
     assert design.tclrt in (0.1, 0.2)
+    assert summary["cutoff"]["candidates_hz"] == [3.0]  # --cutoffs
     assert not design.dob or design.cutoff_hz <= summary["cutoff"]["chosen_hz"]
 
 

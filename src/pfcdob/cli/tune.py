@@ -65,6 +65,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sine-amplitude", type=float, default=0.005, help="sine amplitude [MPa]")
     p.add_argument("--sine-settle", type=float, default=1.0, help="hold before each sine [s]")
     p.add_argument("--sine-window", type=float, default=1.0, help="shortest fit window [s]")
+    p.add_argument("--cutoffs", default=None,
+                   help="Q cutoff candidates [Hz], comma-separated, each below the Nyquist "
+                   "frequency (default: 0.5 to 60 Hz, robustness.DEFAULT_CUTOFFS)")
     p.add_argument("--tclrts", default=None, help="T_CLRT candidates [s], comma-separated")
     p.add_argument("--tclrt", type=float, default=0.1, help="offline: T_CLRT [s]")
     p.add_argument("--trial-duration", type=float, default=3.0, help="one trial [s]")
@@ -150,7 +153,8 @@ def _offline(args: argparse.Namespace, forces: list[float]) -> Any:
     return tune_from_records(StepTestData(t, u, y, ts), (freqs, G), fr_forces,
                              tclrt=args.tclrt,
                              u_limits=_limits(args, None, "offline tuning (--step-csv)"),
-                             margin=args.margin, strict=not args.force_model)
+                             margin=args.margin, strict=not args.force_model,
+                             **args.cutoff_kw)
 
 
 def _data_ts(t: Any, args: argparse.Namespace) -> float:
@@ -204,7 +208,7 @@ def _online(args: argparse.Namespace, forces: list[float], progress: Any) -> Any
                     max_trials=args.max_trials, rest=args.rest,
                     rest_timeout=args.rest_timeout,
                     strict=not args.force_model, progress=progress,
-                    population=_population(args, plant))
+                    population=_population(args, plant), **args.cutoff_kw)
     finally:
         from pfcdob.hw.backends import release
 
@@ -239,6 +243,15 @@ def cmd_tune(args: argparse.Namespace) -> int:
         raise CLIError(f"--ts must be > 0, got {args.ts!r}")
     if not 0 <= args.population <= 1000:
         raise CLIError(f"--population must be in [0, 1000], got {args.population!r}")
+    args.cutoff_kw = {}
+    if args.cutoffs is not None:  # checked before anything moves: the rule runs late
+        cutoffs = comma_floats(args.cutoffs, "--cutoffs")
+        # offline the record's sample time decides the Nyquist frequency (checked there)
+        nyq = math.inf if args.step_csv or args.freq_csv else 0.5 / args.ts
+        if not all(0 < c < nyq for c in cutoffs):
+            raise CLIError(f"--cutoffs must be frequencies in (0, {nyq:g}) Hz (below the "
+                           f"Nyquist frequency), got {args.cutoffs!r}")
+        args.cutoff_kw = {"cutoffs": tuple(cutoffs)}
     if not (math.isfinite(args.population_spread) and 0 <= args.population_spread < 1):
         raise CLIError(f"--population-spread must be in [0, 1), got "
                        f"{args.population_spread!r}")
