@@ -13,6 +13,7 @@ import contextlib
 import errno
 import importlib
 import os
+import re
 import signal
 import sys
 import threading
@@ -58,7 +59,19 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"pfcdob.cli.{name}").register(sub)
+    for p in (parser, *sub.choices.values()):
+        # argparse's own pattern knows -3 and -0.396 but not -3.96e-1, -inf or
+        # -0.02,0.02: those would be taken for options ("expected one argument")
+        p._negative_number_matcher = NEGATIVE_NUMBERS
     return parser
+
+
+_NUM = (r"(?:(?:\d(?:_?\d)*)?\.\d(?:_?\d)*|\d(?:_?\d)*\.?)(?:e[-+]?\d(?:_?\d)*)?"
+        r"|inf(?:inity)?|nan")
+#: An argument that starts with ``-`` and is a number as :func:`float` reads it, or a
+#: comma-separated list of them (``-3.96e-1``, ``-inf``, ``-0.02,0.02``): a value, never
+#: an option, for every command's parser.
+NEGATIVE_NUMBERS = re.compile(rf"^-(?:{_NUM})(?:,\s*(?:[-+]?(?:{_NUM}))?)*$", re.IGNORECASE)
 
 
 def launch_time() -> float:
