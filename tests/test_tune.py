@@ -270,6 +270,31 @@ def test_the_progress_counts_plant_time_and_never_promises_less_than_it_takes():
     assert done <= plan["total"] + 2 * 3 * 2.0  # Newton: at most 3 more holds per force
 
 
+def test_sines_back_to_back_measure_what_sines_after_a_hold_measure():
+    """SineTest's default: no hold between the sines (each starts where the one before
+    ended, its start-up discarded). On the noise-free finger at 1 N (a deterministic
+    simulation: the same on any CPU to rounding) the response differs from the one with a
+    1 s hold before each sine by under 1 % up to 40 Hz (0.7 % measured when the default
+    was chosen); above, where the finger's response is a few mN per MPa, under the sensor
+    noise of the real finger, by more."""
+    from pfcdob.tuning import _operating_input, _SafePlant
+
+    sine = SineTest()
+    freqs = sine.usable(0.002)
+    out = []
+    for settle in (0.0, 1.0):
+        f = pfcdob.BalloonFinger(seed=0, noise_std=0.0, adc_step=0.0)
+        safe = _SafePlant(f, f.u_min, f.u_max)
+        u0 = _operating_input(safe, 1.0, pfcdob.FOPDT(52.82, 0.3852, 0.068), 0.0, 0.03, 1.0)
+        out.append(frequency_response(lambda s=safe: s, freqs, u0=u0, amplitude=sine.amplitude,
+                                      settle=settle, periods=sine.periods,
+                                      min_duration=sine.min_duration,
+                                      transient=sine.transient))
+    assert sine.settle == 0.0
+    rel = np.abs(out[0] / out[1] - 1.0)
+    assert np.max(rel[freqs <= 40.0]) < 0.01, rel
+
+
 def _search(monkeypatch, cost, tcs=(0.02, 0.03, 0.05, 0.07, 0.1, 0.15, 0.2)):
     """The verification's search with a stand-in ``verify`` whose cost is ``cost(c)``
     (inf: not verified; each takes its planned plant time): the labels verified, in

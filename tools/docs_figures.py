@@ -101,6 +101,10 @@ def tune_doc() -> str:
         lines.append(f"| {v.candidate.label}{mark} | {'yes' if v.verified else 'no'} | "
                      f"{v.settling_time:.3f} | {v.overshoot_pct:.1f} | {v.sine_rms:.3f} | "
                      f"{v.input_std:.2g} | {100 * v.population_failed:.0f} % | {cost} |")
+    rejected = [v for v in res.verdicts if not v.verified]
+    if rejected:
+        lines += ["", "Not verified: " + "; ".join(f"{v.candidate.label}: {', '.join(v.reasons)}"
+                                                  for v in rejected) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -360,7 +364,7 @@ def analysis_margins() -> str:
                       ("PFC+DOB, T_CLRT 0.1 s, Q 9.549 Hz (eq. 11 as printed)",
                        {"cutoff_hz": 9.549}),
                       ("PFC+DOB, T_CLRT 0.1 s, Q 60 Hz", {"cutoff_hz": 60.0}),
-                      ("PFC+DOB, T_CLRT 0.1 s, Q 2 Hz (tune's design)", {"cutoff_hz": 2.0})):
+                      ("PFC+DOB, T_CLRT 0.1 s, Q 2 Hz", {"cutoff_hz": 2.0})):
         a = loop(PFCDOB(m, 0.002, 0.1, **kw), m).to_dict()
 
         def f(v: float | None, fmt: str) -> str:

@@ -97,14 +97,21 @@ class SineTest:
         Sine amplitude in input units (MPa for the finger), > 0: small, for a
         small-signal response.
     settle, transient, min_duration : float
-        Hold before each sine, start-up discarded, shortest fit window (s).
+        Hold before each sine, start-up discarded, shortest fit window (s). No
+        hold by default: the operating point was just held, and each sine
+        starts from the end of the one before, its start-up (at least a period
+        and ``transient``) discarded; on the noise-free virtual finger at 1 N
+        the response then differs from one measured after a 1 s hold by under
+        1 % up to 40 Hz (0.7 % measured; 2-14 % above, where the response is
+        under the sensor noise: tests/test_tune.py), for 16 s less plant time
+        per force.
     periods : int
         Whole periods fitted.
     """
 
     freqs_hz: tuple[float, ...] = tuple(float(f) for f in np.geomspace(0.5, 200.0, 16))
     amplitude: float = 0.005
-    settle: float = 1.0
+    settle: float = 0.0
     periods: int = 4
     min_duration: float = 1.0
     transient: float = 1.0

@@ -63,7 +63,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--step-amplitude", type=float, default=0.05, help="step test [MPa]")
     p.add_argument("--freqs", default=None, help="sine frequencies [Hz], comma-separated")
     p.add_argument("--sine-amplitude", type=float, default=0.005, help="sine amplitude [MPa]")
-    p.add_argument("--sine-settle", type=float, default=1.0, help="hold before each sine [s]")
+    p.add_argument("--sine-settle", type=float, default=0.0,
+                   help="hold at the operating point before each sine [s] (default 0: each "
+                   "sine starts where the one before ended)")
     p.add_argument("--sine-window", type=float, default=1.0, help="shortest fit window [s]")
     p.add_argument("--cutoffs", default=None,
                    help="Q cutoff candidates [Hz], comma-separated, each below the Nyquist "
