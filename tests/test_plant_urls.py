@@ -330,7 +330,11 @@ def test_the_example_backend_package_installs_and_passes_its_tests(tmp_path):
                         "--no-build-isolation", "--no-index", "--target", str(target), str(src)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    env = {**__import__("os").environ, "PYTHONPATH": str(target)}
+    import os
+
+    # prepended: the pfcdob under test stays the one this suite imports
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        p for p in (str(target), os.environ.get("PYTHONPATH", "")) if p)}
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                         "tests"], cwd=src, env=env,
                        capture_output=True, text=True, timeout=600)

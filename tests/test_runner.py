@@ -337,12 +337,14 @@ def test_log_layout_and_flushing(tmp_path):
     clk = FakeClock()
     path = tmp_path / "x.csv"
     log = rt.RunLog(path, {"a": 1, "inf": math.inf}, {"gain": 2.0}, clock=clk)
-    row = (0.0, 1.0, 0.5, 0.1, 0.0, math.nan, "0", 0.0, 0.0, 0.0, "", "control")
+    # one field per column (rt.LOG_COLUMNS): every row of a CSV is as wide as its header
+    row = (0.0, 1.0, 0.5, 0.1, 0.0, math.nan, math.nan, "0", 0.0, 0.0, 0.0, "", "control")
+    assert len(row) == len(rt.LOG_COLUMNS)
     log.append(row)
     text = path.read_text()
     assert text.count("\n") == 4  # header only: the row is not due yet
     clk.now += 0.1
-    log.append(row)
+    log.append((0.002, *row[1:]))  # the next sample: a log's time increases
     assert path.read_text().endswith("nan,0,0.0,0.0,0.0,,control\n")
     log.close({"stop_reason": "completed"})
     lines = path.read_text().splitlines()

@@ -17,7 +17,6 @@ from __future__ import annotations
 import csv
 import math
 import numbers
-import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -262,36 +261,20 @@ class ClosedLoopResult:
     def from_csv(cls, path: str | Path, label: str = "") -> ClosedLoopResult:
         """Read a file written by :meth:`to_csv` (or a run log with those columns).
 
-        ``#`` lines are skipped and empty fields read as ``nan``; a file without
-        the ``model_output`` column (written before it existed) reads it as
-        ``nan``. A malformed last line (a log cut by a crash) is dropped with a
-        warning; a malformed line elsewhere raises ``ValueError`` naming it.
+        By the rules of every CSV pfcdob reads (:mod:`pfcdob._csvio`): ``#``
+        lines are skipped, empty fields read as ``nan``; a file without the
+        ``model_output`` column (written before it existed) reads it as ``nan``.
+        A malformed last line (a log cut by a crash) is dropped with a warning;
+        a malformed line elsewhere, or time that does not increase (two runs in
+        one file), raises ``ValueError`` naming its line.
         """
-        path = Path(path)
-        with path.open(newline="") as fh:
-            lines = [(i + 1, ln) for i, ln in enumerate(fh) if not ln.startswith("#")]
-        reader = csv.DictReader([ln for _, ln in lines])
-        have = reader.fieldnames or []
-        missing = [s for s in SIGNALS if s not in have and s not in _OPTIONAL_COLUMNS]
-        if missing:
-            raise ValueError(f"{path}: missing column(s) {', '.join(missing)}")
-        present = [s for s in SIGNALS if s in have]
-        cols: dict[str, list[float]] = {s: [] for s in present}
-        rows = list(reader)
-        for j, row in enumerate(rows):
-            try:
-                # an empty field is nan; a missing one (None: a short line) is malformed
-                vals = [float(v) if v != "" else math.nan for v in (row[s] for s in present)]
-            except (TypeError, ValueError):
-                line = lines[j + 1][0] if j + 1 < len(lines) else j + 2
-                if j == len(rows) - 1:
-                    warnings.warn(f"{path}: dropped a malformed last line (data line {j + 1})",
-                                  stacklevel=2)
-                    break
-                raise ValueError(f"{path}: malformed data on line {line}: {row!r}") from None
-            for s, v in zip(present, vals, strict=True):
-                cols[s].append(v)
-        arr = {s: np.asarray(v, dtype=float) for s, v in cols.items()}
+        from pfcdob._csvio import read_columns
+
+        tab = read_columns(path, [s for s in SIGNALS if s not in _OPTIONAL_COLUMNS],
+                           optional=_OPTIONAL_COLUMNS, empty_is_nan=True, finite=False,
+                           increasing="t", drop_cut_last=True, min_rows=0)
+        cols = tab.columns
+        arr = dict(cols)
         for s in SIGNALS:
             if s not in arr:
                 arr[s] = np.full(len(arr["t"]), math.nan)

@@ -17,7 +17,6 @@ under ``warnings`` in ``--json``; ``--strict`` turns them into an error.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 from pathlib import Path
@@ -120,67 +119,18 @@ def read_step_csv(path: str | Path, t_col: str = "t", u_col: str = "u",
                   y_col: str = "y") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Read columns ``t_col, u_col, y_col`` of a CSV file with a header row.
 
-    Blank lines and lines starting with ``#`` are skipped. Raises
-    :class:`pfcdob.cli.CLIError` with a one-line reason (file and line) for
-    a missing or unreadable file, no header, missing columns, malformed rows,
-    non-numeric or non-finite values, too few samples and time that is not
-    strictly increasing.
+    By the rules of :mod:`pfcdob._csvio` (every value finite, time strictly
+    increasing, at least ``MIN_SAMPLES`` rows). Raises
+    :class:`pfcdob.cli.CLIError` with the reader's one-line reason (file and line).
     """
-    p = Path(path)
+    from pfcdob._csvio import CSVError, read_columns
+
     try:
-        text = p.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise CLIError(f"{p}: no such file") from None
-    except IsADirectoryError:
-        raise CLIError(f"{p}: is a directory, not a CSV file") from None
-    except UnicodeDecodeError:
-        raise CLIError(f"{p}: not a text CSV file") from None
-    except OSError as exc:
-        raise CLIError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    rows = [
-        (i, row) for i, row in enumerate(csv.reader(text.splitlines()), start=1)
-        if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#")
-    ]
-    if not rows:
-        raise CLIError(f"{p}: empty file (expected a header row with columns "
-                       f"{t_col},{u_col},{y_col})")
-    header = [c.strip() for c in rows[0][1]]
-    missing = [c for c in (t_col, u_col, y_col) if c not in header]
-    if missing:
-        raise CLIError(
-            f"{p}: missing column(s) {', '.join(repr(c) for c in missing)} "
-            f"(found: {', '.join(header) if any(header) else 'none'})"
-        )
-    dup = [c for c in (t_col, u_col, y_col) if header.count(c) > 1]
-    if dup:
-        raise CLIError(f"{p}: column {dup[0]!r} appears more than once in the header")
-    cols = [header.index(c) for c in (t_col, u_col, y_col)]
-    data: list[tuple[float, float, float]] = []
-    for line, row in rows[1:]:
-        if len(row) != len(header):
-            raise CLIError(
-                f"{p}: line {line}: malformed row: expected {len(header)} fields, got {len(row)}"
-            )
-        vals = []
-        for name, j in zip((t_col, u_col, y_col), cols, strict=True):
-            s = row[j].strip()
-            try:
-                v = float(s)
-            except ValueError:
-                raise CLIError(f"{p}: line {line}: column {name!r}: not a number: {s!r}") from None
-            if not math.isfinite(v):
-                raise CLIError(f"{p}: line {line}: column {name!r}: non-finite value {s!r}")
-            vals.append(v)
-        if data and vals[0] <= data[-1][0]:
-            what = "duplicated" if vals[0] == data[-1][0] else "decreasing"
-            raise CLIError(
-                f"{p}: line {line}: {what} time {vals[0]:g} (time must be strictly increasing)"
-            )
-        data.append((vals[0], vals[1], vals[2]))
-    if len(data) < MIN_SAMPLES:
-        raise CLIError(f"{p}: too few samples: {len(data)} (need at least {MIN_SAMPLES})")
-    arr = np.asarray(data, dtype=float)
-    return arr[:, 0], arr[:, 1], arr[:, 2]
+        tab = read_columns(path, (t_col, u_col, y_col), increasing=t_col,
+                           min_rows=MIN_SAMPLES, rows_are="samples")
+    except CSVError as exc:
+        raise CLIError(str(exc)) from None
+    return tab.columns[t_col], tab.columns[u_col], tab.columns[y_col]
 
 
 def load_model_arg(path: str | Path) -> FOPDT:

@@ -25,20 +25,22 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _flags(path: Path, n: int) -> tuple[Any, Any]:
     """``(held, faulty)`` per sample from a run log's ``action`` and ``fault`` columns (all
     False for a log without them, e.g. a simulation's CSV)."""
-    import csv
+    import warnings
 
     import numpy as np
 
+    from pfcdob._csvio import read_columns
+
     held, faulty = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-    with path.open(newline="", encoding="utf-8-sig") as fh:
-        rows = csv.DictReader(ln for ln in fh if not ln.startswith("#"))
-        if not {"action", "fault"} <= set(rows.fieldnames or ()):
-            return held, faulty
-        for i, row in enumerate(rows):
-            if i >= n:
-                break
-            held[i] = row.get("action") == "hold"
-            faulty[i] = bool(row.get("fault"))
+    with warnings.catch_warnings():  # a cut last line: said once, by from_csv
+        warnings.simplefilter("ignore")
+        tab = read_columns(path, ["t"], text=("action", "fault"), empty_is_nan=True,
+                           finite=False, drop_cut_last=True, min_rows=0)
+    if not {"action", "fault"} <= set(tab.columns):
+        return held, faulty
+    m = min(n, len(tab))
+    held[:m] = tab.columns["action"][:m] == "hold"
+    faulty[:m] = tab.columns["fault"][:m] != ""
     return held, faulty
 
 
@@ -51,8 +53,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
     path = Path(args.run)
     if not path.is_file():
         raise CLIError(f"{path}: no such file")
+    from pfcdob._csvio import CSVError
+
     try:
         res = ClosedLoopResult.from_csv(path, label=path.stem)
+    except CSVError as exc:
+        raise CLIError(str(exc)) from None
     except (ValueError, KeyError) as exc:
         raise CLIError(f"{path}: not a run log: {exc}") from None
     if len(res) < 2:

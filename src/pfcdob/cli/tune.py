@@ -98,19 +98,16 @@ def read_freq_csv(path: str | Path) -> tuple[list[float], Any, Any]:
     """``(forces, freqs_hz, G)`` of a ``force,freq_hz,re,im`` CSV (one block per force)."""
     import numpy as np
 
-    rows: dict[float, list[tuple[float, complex]]] = {}
+    from pfcdob._csvio import CSVError, read_columns
+
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            for i, row in enumerate(csv.DictReader(fh), start=2):
-                try:
-                    f = float(row["force"])
-                    rows.setdefault(f, []).append(
-                        (float(row["freq_hz"]), complex(float(row["re"]), float(row["im"]))))
-                except (KeyError, TypeError, ValueError):
-                    raise CLIError(f"{path}: line {i}: expected numeric columns "
-                                   "force,freq_hz,re,im") from None
-    except OSError as exc:
-        raise CLIError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        tab = read_columns(path, ("force", "freq_hz", "re", "im"))
+    except CSVError as exc:
+        raise CLIError(str(exc)) from None
+    c = tab.columns
+    rows: dict[float, list[tuple[float, complex]]] = {}
+    for f, fr, re_, im in zip(c["force"], c["freq_hz"], c["re"], c["im"], strict=True):
+        rows.setdefault(float(f), []).append((float(fr), complex(re_, im)))
     if not rows:
         raise CLIError(f"{path}: no operating point")
     forces = sorted(rows)

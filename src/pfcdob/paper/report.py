@@ -147,15 +147,17 @@ def _fig_steptests(res: ReproduceResult, plt: Any) -> Path:
 
 def _fig_population(res: ReproduceResult, plt: Any) -> Path:
     """Histograms of the population's step settling and sinusoid max error, both controllers."""
-    import csv
+    from pfcdob._csvio import read_columns
 
-    with (res.out / "population.csv").open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    keys = ("settling_time", "sinusoid_max_error")
+    cols = read_columns(res.out / "population.csv",
+                        [f"{c}_{k}" for c in ("pfc", "pfc_dob") for k in keys],
+                        finite=False, min_rows=0).columns
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     for ax, key, unit in zip(axes, ("settling_time", "sinusoid_max_error"), ("s", "N"),
                              strict=True):
         for c in ("pfc", "pfc_dob"):
-            x = [float(r[f"{c}_{key}"]) for r in rows]
+            x = cols[f"{c}_{key}"].tolist()
             ok = [v for v in x if math.isfinite(v)]
             ax.hist(ok, bins=40, alpha=0.55, color=STYLE[c]["color"],
                     label=f"{CONTROLLER_LABELS[c]} ({len(ok)}/{len(x)} finite)")
