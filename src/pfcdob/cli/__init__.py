@@ -102,6 +102,8 @@ def check_output_file(path: str | Path, what: str) -> Path:
     what : str
         The option, for the message (``--report``).
     """
+    if str(path).endswith(("/", os.sep)):  # Path() would drop the slash
+        raise CLIError(f"{what} {path}: names a directory (it ends in /), expected a file")
     p = Path(path)
     if p.is_dir():
         raise CLIError(f"{what} {p}: is a directory, expected a file")
@@ -122,12 +124,15 @@ def comma_floats(text: str, name: str) -> list[float]:
 
 def check_outputs(outputs: dict[str, str | Path | None], *,
                   inputs: dict[str, str | Path | None] | None = None,
-                  overwrite: bool = False) -> dict[str, Path]:
+                  overwrite: bool = False,
+                  others: dict[str, str | Path | None] | None = None) -> dict[str, Path]:
     """Every output file checked before any work: nothing is destroyed, or :class:`CLIError`.
 
-    An output must not be an input or another output (the same file, also through
-    a link), must not replace a FIFO, device or directory, and replaces an existing
-    file only with ``overwrite`` (``--overwrite``); its folder must be writable.
+    The one check of every output path of every command. An output must not be an
+    input, another output or one of ``others`` (the same file, also through a
+    link), must not be a directory (or a name ending in ``/``), a FIFO or a
+    device, and replaces an existing file only with ``overwrite``
+    (``--overwrite``); its folder must be writable.
 
     Parameters
     ----------
@@ -137,6 +142,9 @@ def check_outputs(outputs: dict[str, str | Path | None], *,
         Option or name -> path of the files the command reads.
     overwrite : bool
         Allow replacing existing output files.
+    others : dict, optional
+        Option -> path of other files the command creates itself (a control
+        socket): only kept distinct from the outputs.
 
     Returns
     -------
@@ -149,6 +157,9 @@ def check_outputs(outputs: dict[str, str | Path | None], *,
         return os.path.realpath(p)
 
     seen: dict[str, str] = {key(Path(v)): k for k, v in (inputs or {}).items() if v}
+    for k, v in (others or {}).items():
+        if v:
+            seen.setdefault(key(Path(v)), k)
     out: dict[str, Path] = {}
     for what, path in outputs.items():
         if path is None:
@@ -160,7 +171,7 @@ def check_outputs(outputs: dict[str, str | Path | None], *,
             raise CLIError(f"{what} {p} is {kind} {other}: writing it would destroy that; "
                            "choose another name")
         seen[key(p)] = what
-        check_output_file(p, what)
+        check_output_file(path, what)  # as given: a trailing / is part of what was meant
         try:
             target = writable_target(p)
         except OSError as exc:

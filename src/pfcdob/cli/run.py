@@ -295,12 +295,11 @@ def cmd_run(args: argparse.Namespace) -> int:
                        f"cannot be paced below {MIN_TS:g} s (use --force to try anyway)")
     reference = parse_reference(args.reference)
     _check_reference_range(args, reference)
-    log = Path(args.log) if args.log else Path(time.strftime("run-%Y%m%d-%H%M%S.csv"))
-    if log.exists() and not args.overwrite:
-        raise CLIError(f"log {log} exists (append-only: choose a new name or --overwrite)")
+    log = args.log if args.log else time.strftime("run-%Y%m%d-%H%M%S.csv")
     check_outputs({"--log": log, "--report": args.report},
                   inputs={"--design": args.design, "--model": args.model},
-                  overwrite=args.overwrite)
+                  others={"--control": args.control}, overwrite=args.overwrite)
+    log = Path(log)
     try:
         faults = [backends.parse_fault(f, args.ts) for f in args.inject]
     except ValueError as exc:
