@@ -711,7 +711,7 @@ def test_cli_argument_errors(tmp_path, capsys):
     cases = [
         (["--model", str(tmp_path / "m.toml"), "--out", "o"], "--tclrt is required"),
         (["--model", str(tmp_path / "m.toml"), "--tclrt", "nan", "--out", "o"],
-         "tclrt must be finite"),
+         "argument --tclrt: must be a finite number"),
         (["--model", str(tmp_path / "m.toml"), "--tclrt", "0.1", "--u-min", "1", "--u-max",
           "0", "--out", "o"], "u_min"),
         (["--design", str(tmp_path / "d.toml"), "--tclrt", "0.2", "--out", "o"],

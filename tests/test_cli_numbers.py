@@ -11,7 +11,7 @@ import argparse
 
 import pytest
 
-from pfcdob.cli import NEGATIVE_NUMBERS, build_parser, main
+from pfcdob.cli import NEGATIVE_NUMBERS, CLIError, build_parser, comma_floats, finite_float, main
 
 FORMS = ["-3.96e-1", "-3.96E-01", "-0.396", "-.5", "-5.", "-4", "-1_000.5", "-inf",
          "-Infinity", "-nan", "-0.02,0.02", "-1e-3,-2,3", "-1,,2"]
@@ -86,3 +86,31 @@ def test_a_negative_e_notation_limit_reaches_the_command(tmp_path, capsys):
 
     cfg = read_log_header(log)["config"]
     assert (cfg["run"]["u_min"], cfg["run"]["u_max"]) == (-0.396, 0.18)
+
+
+NUMBERS = [(c, a, p) for c, a, p in OPTIONS if a.type is finite_float]
+
+
+def test_every_float_option_is_a_finite_float():
+    """No option is read by plain float(): nan or inf would pass it (none means anything)."""
+    assert NUMBERS and not [a for _, a, _ in OPTIONS if a.type is float]
+
+
+@pytest.mark.parametrize("command, action, parser", NUMBERS,
+                         ids=[f"{c} {a.option_strings[-1]}" for c, a, _ in NUMBERS])
+def test_every_number_option_refuses_non_finite_values_in_one_line(command, action, parser,
+                                                                   capsys):
+    opt = action.option_strings[-1]
+    for bad in ("nan", "inf", "-inf", "1e999"):
+        with pytest.raises(SystemExit) as e:
+            parser.parse_args([opt, bad])
+        assert e.value.code == 2
+        last = capsys.readouterr().err.strip().splitlines()[-1]
+        assert f"argument {opt}" in last and "finite number" in last, last
+
+
+def test_number_lists_refuse_non_finite_values():
+    for bad in ("1,nan", "inf", "-inf,2", "1e999"):
+        with pytest.raises(CLIError, match="every value must be a finite number"):
+            comma_floats(bad, "--force")
+    assert comma_floats("-3.96e-1, 2,", "--force") == [-0.396, 2.0]

@@ -532,9 +532,9 @@ def test_errors_name_the_argument_or_the_data_at_fault(tmp_path, capsys):
         zip(t, np.where(t >= 0.5, 0.05, 0.0), 1e200 * np.minimum(t, 1.0), strict=True)))
     line = one_line_error(capsys, ["identify", str(path)])
     assert "column 'y' has values up to 1e+200" in line and "--u-min" not in line
-    assert "--disturbance must be a finite number" in one_line_error(
+    assert "argument --disturbance: must be a finite number" in one_line_error(
         capsys, ["simulate", "--disturbance", "nan"])
-    assert "--u-min must be a finite number" in one_line_error(
+    assert "argument --u-min: must be a finite number" in one_line_error(
         capsys, ["identify", "--virtual", "--u-min", "nan"])
 
 

@@ -175,6 +175,12 @@ def test_a_non_finite_preview_is_refused_and_leaves_the_state_alone(dob, error_d
     bad[ctl.delay_samples] = math.nan
     with pytest.raises(ValueError, match="previewed setpoints at index"):
         ctl.step(1.0, 0.2, bad)
+    # a table of trajectories (or one number) is not one trajectory: refused, not flattened
+    for shape in ((3, ctl.preview_horizon), (ctl.preview_horizon, 1), ()):
+        with pytest.raises(ValueError, match="one sequence of setpoints"):
+            ctl.step(1.0, 0.2, np.ones(shape))
+        with pytest.raises(ValueError, match="one sequence of setpoints"):
+            pfcdob.PFC(M, TS, 0.1).step(1.0, 0.2, np.ones(shape))
     assert ctl.step(1.0, 0.3, good) == ref.step(1.0, 0.3, good)
 
 

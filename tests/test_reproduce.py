@@ -245,9 +245,9 @@ def test_bad_options(tmp_path, capsys):
     cfg.write_text("this is [ not toml")
     assert cli.main(["reproduce", "--config", str(cfg), "--out", str(tmp_path)]) == 2
     assert "TOML" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exc:
-        cli.main(["reproduce", "--frobnicate"])
-    assert exc.value.code == 2
+    assert cli.main(["reproduce", "--frobnicate"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unrecognized arguments: --frobnicate" in err, err
 
 
 def test_config_file_runs_described_experiment(tmp_path):

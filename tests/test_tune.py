@@ -139,9 +139,13 @@ def test_bad_inputs_are_one_clear_error():
     (["--margin", "0"], "--margin must be > 0"),
     (["--force", "30"], "30 N is not reachable"),
     (["--cutoffs", "3,250"], "--cutoffs must be frequencies in (0, 250) Hz"),
-    (["--cutoffs", "nan"], "--cutoffs must be frequencies"),
+    (["--cutoffs", "nan"], "--cutoffs 'nan': every value must be a finite number"),
     (["--cutoffs", "-1"], "--cutoffs must be frequencies"),
     (["--cutoffs", "x"], "--cutoffs 'x': expected numbers"),
+    (["--rest", "-1"], "rest must be a time in s >= 0, got -1.0"),
+    (["--rest-timeout", "-0.5"], "rest_timeout must be a time in s >= 0"),
+    (["--trial-duration", "0"], "trial_duration must be a time in s > 0"),
+    (["--step-amplitude", "-0.05"], "step_amplitude"),
 ])
 def test_cli_bad_inputs_exit_2_with_one_line(tmp_path, capsys, args, message):
     assert main(["tune", "--no-progress", "--out", str(tmp_path / "o"), *args]) == 2
@@ -422,3 +426,33 @@ def test_low_margins_are_named_on_the_model_and_the_measured_response():
     assert (LOW_GM_DB, HIGH_MS) == (6.0, 2.0)
     res.margins["2"]["gain_margin_db"] = LOW_GM_DB  # at the threshold: not flagged
     assert TuneResult.low_margins(res) == low[1:]
+
+
+def test_offline_tune_from_epoch_timestamps_writes_the_record_sample_time(tmp_path):
+    """Timestamps since the epoch carry about 2e-7 s of resolution: the record's sample
+    time is their median interval rounded to it (0.002, not 0.002000093...), which
+    `pfcdob run --design` accepts."""
+    from pfcdob._csvio import sample_time
+
+    t = 1.766e9 + np.arange(2000) * 0.002
+    assert float(np.median(np.diff(t))) != 0.002 and sample_time(t) == 0.002
+    assert sample_time(np.arange(2000) * 0.0013) == 0.0013  # from zero: unrounded
+    u = np.where(t - t[0] > 0.5, 0.05, 0.0)
+    rec = pfcdob.LTIPlant(pfcdob.FOPDT(50.0, 0.4, 0.06), 0.002)
+    y = [rec.step(v) for v in u]
+    step = tmp_path / "step.csv"
+    step.write_text("t,u,y\n" + "".join(f"{a!r},{b!r},{c!r}\n" for a, b, c in
+                                        zip(t.tolist(), u.tolist(), y, strict=True)))
+    freq = tmp_path / "fr.csv"
+    f = np.geomspace(0.5, 50.0, 10)
+    g = pfcdob.robustness.discrete_response(pfcdob.FOPDT(50.0, 0.4, 0.06), 0.002, f)
+    freq.write_text("force,freq_hz,re,im\n" + "".join(
+        f"2,{a!r},{v.real!r},{v.imag!r}\n" for a, v in zip(f.tolist(), g.tolist(), strict=True)))
+    assert main(["tune", "--step-csv", str(step), "--freq-csv", str(freq), "--u-min", "-0.4",
+                 "--u-max", "0.2", "--force", "2", "--out", str(tmp_path / "o"),
+                 "--no-progress"]) == 0
+    design = load_design(tmp_path / "o" / "design.toml")
+    assert design.ts == 0.002
+    assert main(["run", "--design", str(tmp_path / "o" / "design.toml"), "--plant", "virtual",
+                 "--duration", "0.1", "--no-baseline", "--quiet", "--no-status", "--log",
+                 str(tmp_path / "r.csv")]) in (0, 1)  # accepted: it ran (a verdict, not 2)

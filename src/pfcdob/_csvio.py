@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CSVError", "Table", "read_columns"]
+__all__ = ["CSVError", "Table", "read_columns", "sample_time"]
 
 
 class CSVError(ValueError):
@@ -193,3 +193,21 @@ def _row(path: Path, line: int, row: list[str], width: int, present: list[str],
             raise CSVError(f"{path}: line {line}: column {name!r}: non-finite value {s!r}")
         out.append(v)
     return out
+
+
+def sample_time(t: np.ndarray) -> float:
+    """A record's sample time: the median interval, to the resolution of its timestamps.
+
+    Timestamps since the epoch (about 1.7e9 s) are resolved to about 2e-7 s in a
+    double, so their intervals carry that error: 0.002000093... for a 2 ms
+    record. The median is rounded to the decade above eight units in the last
+    place of the largest timestamp (1e-6 s there; no rounding that matters for
+    times from zero).
+    """
+    t = np.asarray(t, dtype=float)
+    ts = float(np.median(np.diff(t)))
+    res = float(np.spacing(np.max(np.abs(t))))
+    if not (math.isfinite(ts) and ts > 0 and res > 0):
+        return ts
+    digits = -math.ceil(math.log10(8.0 * res))
+    return float(round(ts, digits)) if digits < 15 else ts

@@ -90,12 +90,16 @@ def check_preview(preview: Sequence[float]) -> np.ndarray:
     Raises
     ------
     ValueError
-        If a value is nan or infinite, or the sequence is not numeric.
+        If a value is nan or infinite, or the sequence is not a one-dimensional
+        sequence of numbers (a table of rows is not one trajectory).
     """
     try:
-        pv = np.asarray(preview, dtype=float).reshape(-1)
+        pv = np.asarray(preview, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(f"preview must be a sequence of numbers, got {preview!r}") from None
+    if pv.ndim != 1:
+        raise ValueError(f"preview must be one sequence of setpoints (1-D), got an array of "
+                         f"shape {pv.shape}")
     if not np.isfinite(pv).all():
         raise ValueError(f"non-finite value in the previewed setpoints at index "
                          f"{int(np.flatnonzero(~np.isfinite(pv))[0])}")

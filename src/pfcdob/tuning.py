@@ -485,6 +485,21 @@ def _per_candidate(forces: Sequence[float], rest: float, duration: float) -> flo
     return len(forces) * (rest + duration) + rest + VERIFY_SINE_PERIODS / sine.frequency
 
 
+def _check_times(**times: float) -> None:
+    """Each a finite time in s: ``rest``, ``rest_timeout`` and ``t_step`` >= 0, the
+    durations > 0; a one-line ``ValueError`` naming the first that is not."""
+    for name, v in times.items():
+        positive = name.endswith("duration")
+        ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) \
+            and (v > 0 if positive else v >= 0)
+        if not ok:
+            raise ValueError(f"{name} must be a time in s {'> 0' if positive else '>= 0'}, "
+                             f"got {v!r}")
+    if times["t_step"] >= times["step_duration"]:
+        raise ValueError(f"t_step ({times['t_step']!r} s) must come before the end of the "
+                         f"step test (step_duration {times['step_duration']!r} s)")
+
+
 def _limits(plant: Any, u_limits: tuple[float, float] | None) -> tuple[float, float]:
     if u_limits is None:
         lo, hi = getattr(plant, "u_min", None), getattr(plant, "u_max", None)
@@ -786,6 +801,10 @@ def tune(
         raise ValueError(f"margin must be > 0, got {margin!r}")
     if isinstance(max_trials, bool) or int(max_trials) != max_trials or max_trials < 1:
         raise ValueError(f"max_trials must be an integer >= 1, got {max_trials!r}")
+    _check_times(rest=rest, rest_timeout=rest_timeout, t_step=t_step,
+                 step_duration=step_duration, trial_duration=trial_duration)
+    check_positive("step_amplitude", step_amplitude)
+    check_positive("max_ms", max_ms)
     sine = SineTest() if sine is None else sine
     lo, hi = _limits(plant, u_limits)
     if not lo <= u_safe <= hi:

@@ -12,12 +12,14 @@ import argparse
 import contextlib
 import errno
 import importlib
+import math
 import os
 import re
 import signal
 import sys
 import threading
 import time
+import typing
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -50,9 +52,16 @@ class RunFailed(Exception):
     """The command ran but failed (e.g. the run log could not be written): one line, status 1."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors on one line (as every other error of the CLI)."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every command registered."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="pfcdob",
         description="Force control of soft pneumatic actuators by PFC with a disturbance observer.",
     )
@@ -63,7 +72,21 @@ def build_parser() -> argparse.ArgumentParser:
         # argparse's own pattern knows -3 and -0.396 but not -3.96e-1, -inf or
         # -0.02,0.02: those would be taken for options ("expected one argument")
         p._negative_number_matcher = NEGATIVE_NUMBERS
+        for a in p._actions:
+            if a.type is float:  # no option of any command means anything by nan or inf
+                a.type = finite_float
     return parser
+
+
+def finite_float(text: str) -> float:
+    """An option's number: what :func:`float` reads, finite (argparse's ``type``)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return v
 
 
 _NUM = (r"(?:(?:\d(?:_?\d)*)?\.\d(?:_?\d)*|\d(?:_?\d)*\.?)(?:e[-+]?\d(?:_?\d)*)?"
@@ -119,6 +142,8 @@ def comma_floats(text: str, name: str) -> list[float]:
         raise CLIError(f"{name} {text!r}: expected numbers separated by commas") from None
     if not vals:
         raise CLIError(f"{name}: no value given")
+    if not all(math.isfinite(v) for v in vals):
+        raise CLIError(f"{name} {text!r}: every value must be a finite number")
     return vals
 
 
@@ -281,7 +306,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     interrupts = _InterruptFlag()
     try:
         parser = build_parser()
-        args = parser.parse_args(argv)
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # --help, or a usage error argparse printed in one line
+            return exc.code if isinstance(exc.code, int) else 2
         if args.command is None:
             parser.print_help()
             return 2

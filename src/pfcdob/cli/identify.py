@@ -146,9 +146,11 @@ def load_model_arg(path: str | Path) -> FOPDT:
 # output
 # ---------------------------------------------------------------------------
 def _sample_time(t: np.ndarray) -> float | None:
-    dt = np.diff(t)
-    ts = float(np.median(dt))
-    return ts if np.allclose(dt, ts, rtol=1e-6, atol=1e-12) else None
+    from pfcdob._csvio import sample_time
+
+    ts = sample_time(t)
+    res = 8.0 * float(np.spacing(np.max(np.abs(t))))  # the timestamps' own resolution
+    return ts if np.allclose(np.diff(t), ts, rtol=1e-6, atol=max(1e-12, res)) else None
 
 
 def _report(fit: FitResult, source: str) -> dict[str, Any]:

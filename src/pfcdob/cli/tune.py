@@ -162,10 +162,12 @@ def _data_ts(t: Any, args: argparse.Namespace) -> float:
 
     import numpy as np
 
+    from pfcdob._csvio import sample_time
+
     dt = np.diff(np.asarray(t, dtype=float))
     if dt.size == 0 or not np.all(dt > 0):
         raise CLIError(f"{args.step_csv}: the time column must increase")
-    ts = float(np.median(dt))
+    ts = sample_time(t)
     jitter = float(np.max(np.abs(dt - ts))) / ts
     if jitter > 0.01:
         print(f"pfcdob tune: warning: {args.step_csv}: sample intervals vary by up to "
