@@ -120,6 +120,11 @@ def test_q_delta_curve_is_the_observers_inner_loop_on_the_linearised_finger(clie
     ({"design": {"u_min": 1.0, "u_max": 0.5}}, "must be below design.u_max"),
     ({"design": {"dob": 1}}, "design.dob must be true or false"),
     ({"design": {}, "model": {"delay": -1.0}}, "model:"),
+    # physical ranges, said in the value's terms (not an overflow deep inside)
+    ({"design": {"tclrt": 1e308}}, "the prediction horizon is inf samples"),
+    ({"design": {}, "model": {"gain": 1e308}}, "gain 1e+308 (output units per input unit"),
+    ({"design": {}, "model": {"time_constant": 1e-300}},
+     "time constant 1e-300 s is below the sample time's resolution"),
     ([1, 2], "the request must be an object"),
 ])
 def test_bad_input_is_a_400_with_one_line(client, body, reason):

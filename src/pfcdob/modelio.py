@@ -273,7 +273,10 @@ def _parse_model(doc: Mapping[str, Any]) -> FOPDT:
     if delay < 0.0:
         raise ModelFileError(f"model.delay: must be >= 0, got {delay!r}")
     _table(doc, "model", {"type", "gain", "time_constant", "delay"})
-    return FOPDT(gain=gain, time_constant=tc, delay=delay)
+    try:  # the model's own ranges (FOPDT): one place for files, flags and the API
+        return FOPDT(gain=gain, time_constant=tc, delay=delay)
+    except ValueError as exc:
+        raise ModelFileError(f"model: {exc}") from None
 
 
 def load_model(path: str | Path) -> FOPDT:

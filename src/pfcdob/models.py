@@ -118,6 +118,11 @@ class FOPDT:
         gain = check_finite("gain", self.gain)
         if gain == 0.0:
             raise ValueError("gain must be non-zero")
+        if not MIN_GAIN <= abs(gain) <= MAX_GAIN:
+            raise ValueError(f"gain {gain:g} (output units per input unit, N/MPa for the "
+                             f"finger) is outside [{MIN_GAIN:g}, {MAX_GAIN:g}] in magnitude: "
+                             "a units mistake, and beyond what the controller's arithmetic "
+                             "resolves")
         object.__setattr__(self, "gain", gain)
         tc = check_positive("time_constant", self.time_constant)
         object.__setattr__(self, "time_constant", tc)
@@ -294,6 +299,15 @@ class ModelMap:
 #: the longest dead time in samples a model may have (a delay line of 8 MB)
 MAX_DELAY_SAMPLES = 1_000_000
 
+#: An FOPDT's gain magnitude, in output units per input unit, lies within these: the
+#: finger's is about 50 N/MPa; 1e-9 or 1e9 is a units mistake, and 1e308 would overflow
+#: the controller's arithmetic (its inverse and its products with the input).
+MIN_GAIN, MAX_GAIN = 1e-9, 1e9
+
+#: The largest ``ts / T`` a discretisation takes: beyond it ``exp(-ts/T)`` is below
+#: 1e-300 (a static plant at that rate) and the ZOH's matrix exponential overflows.
+MAX_TS_OVER_T = 690.0
+
 
 def delay_samples(delay: float, ts: float, *, warn: bool = True) -> int:
     """The dead time in whole samples, ``round(delay/ts)``: the one rounding rule.
@@ -313,7 +327,7 @@ def delay_samples(delay: float, ts: float, *, warn: bool = True) -> int:
         raise ValueError(f"delay must be >= 0, got {delay!r}")
     ratio = delay / ts
     if ratio > MAX_DELAY_SAMPLES:
-        raise ValueError(f"delay {delay:g} s is {ratio:,.0f} samples at ts={ts:g} s, above the "
+        raise ValueError(f"delay {delay:g} s is {ratio:.3g} samples at ts={ts:g} s, above the "
                          f"limit of {MAX_DELAY_SAMPLES:,} samples (the delay line's memory "
                          "budget, 8 MB)")
     d = int(round(ratio))
@@ -508,6 +522,11 @@ def discretize(model: Any, ts: float, delay: float | None = None) -> DiscreteMod
             raise ValueError(f"delay must be >= 0, got {L!r}")
         # the common case, kept fast for sweeps: scipy's ZOH of dx/dt = (-x + K u)/T
         T, K = model.time_constant, model.gain
+        if ts / T > MAX_TS_OVER_T:
+            raise ValueError(f"time constant {T:g} s is below the sample time's resolution "
+                             f"(ts / {MAX_TS_OVER_T:g} = {ts / MAX_TS_OVER_T:.3g} s at ts "
+                             f"{ts:g} s): the plant is static at this rate; give a time "
+                             f"constant >= {ts / MAX_TS_OVER_T:.3g} s or a smaller ts")
         Ad, Bd = zoh(np.array([[-1.0 / T]]), np.array([K / T]), ts)
         return DiscreteModel(A=Ad, B=Bd, C=np.array([1.0]), ts=ts, delay=delay_samples(L, ts))
     else:

@@ -225,6 +225,11 @@ class PFC:
             )
 
         if coincidence is None:
+            if tclrt / ts > MAX_HORIZON_SAMPLES:  # before any int(): tclrt may be 1e308
+                raise ValueError(
+                    f"the prediction horizon is {tclrt / ts:.3g} samples (tclrt / ts = "
+                    f"{tclrt:g} s / {ts:g} s), above the limit of {MAX_HORIZON_SAMPLES:,}: "
+                    "use a smaller tclrt or a larger ts")
             h = default_coincidence_points(tclrt, ts)
         else:
             try:
