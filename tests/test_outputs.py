@@ -148,23 +148,76 @@ def test_a_staged_directory_replaces_only_its_own_results(tmp_path):
     assert not [p for p in (*tmp_path.iterdir(), *out.iterdir()) if ".staging-" in p.name]
 
 
-def test_concurrent_staged_commits_leave_one_whole_result(tmp_path):
+def test_concurrent_runs_into_one_directory_one_wins_the_others_refuse_at_once(tmp_path):
+    """8 writers at once: the first holds the directory's run lock for its whole run, the
+    others refuse at once (one line naming the holder's process); one whole result."""
     out = tmp_path / "out"
-    barrier = threading.Barrier(8)
+    inside, release = threading.Event(), threading.Event()
+    refused: list[str] = []
 
     def run(i: int) -> None:
-        with staged_output(out, overwrite=True) as stage:
-            for j in range(20):
-                (stage / f"f{j}.txt").write_text(str(i))
-            barrier.wait()
+        try:
+            with staged_output(out, overwrite=True) as stage:
+                inside.set()
+                for j in range(20):
+                    (stage / f"f{j}.txt").write_text(str(i))
+                assert release.wait(60)
+        except OutputExists as exc:
+            refused.append(str(exc))
 
-    threads = [threading.Thread(target=run, args=(i,)) for i in range(8)]
-    for t in threads:
+    first = threading.Thread(target=run, args=(0,))
+    first.start()
+    assert inside.wait(60)
+    others = [threading.Thread(target=run, args=(i,)) for i in range(1, 8)]
+    for t in others:
         t.start()
-    for t in threads:
-        t.join()
-    values = {(out / f"f{j}.txt").read_text() for j in range(20)}
-    assert len(values) == 1  # every file from the same (the last) commit
+    for t in others:
+        t.join(60)  # at once: they never wait for the first
+    assert len(refused) == 7 and all(
+        f"process {os.getpid()}) is writing its results there now" in m and "\n" not in m
+        for m in refused), refused
+    release.set()
+    first.join(60)
+    assert {(out / f"f{j}.txt").read_text() for j in range(20)} == {"0"}
+    with staged_output(out, overwrite=True) as stage:  # released at the end: next run
+        (stage / "f0.txt").write_text("next")
+    assert (out / "f0.txt").read_text() == "next"
+
+
+def test_two_reproduce_into_one_out_at_once_one_refuses_in_one_line(tmp_path):
+    """The class's example, as two processes: the second refuses at once, exit 2."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "rep"
+    argv = [sys.executable, "-c", "import sys; from pfcdob.cli import main; "
+            "sys.exit(main(sys.argv[1:]))", "reproduce", "--quick", "--references", "1",
+            "--no-pid", "--population", "0", "--out", str(out)]
+    first = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                             text=True)
+    try:
+        lock = out / ".pfcdob-run.lock"
+        end = time.monotonic() + 120
+        while not (lock.exists() and lock.read_text().strip() == str(first.pid)):
+            assert first.poll() is None and time.monotonic() < end, first.stderr.read()
+            time.sleep(0.02)
+        # the first stopped while it holds the directory (whatever the machine's load, it
+        # cannot finish meanwhile): the second must refuse, not wait
+        os.kill(first.pid, signal.SIGSTOP)
+        try:
+            second = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+        finally:
+            os.kill(first.pid, signal.SIGCONT)
+        err = second.stderr.strip()
+        assert second.returncode == 2 and "\n" not in err, err
+        assert f"another pfcdob run (process {first.pid})" in err, err
+        # (the lock's release when a run ends: the threaded test above)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
 
 
 @pytest.mark.slow

@@ -15,8 +15,11 @@ rename) and, once complete, commits them under a lock (``NAME/.pfcdob.lock``):
    that verified nothing); then folders those files left empty;
 4. the new manifest is written.
 
-Files pfcdob did not write are left alone. So two runs into one directory never
-interleave (each stages apart, commits are serialised), an interrupted or failed
+Files pfcdob did not write are left alone. While a run writes into ``NAME`` it
+holds ``NAME/.pfcdob-run.lock`` (released when it ends, also by a crash): a second
+run into the same directory at the same time refuses at once, in one line, naming
+the first one's process. So two runs into one directory never interleave (and
+commits are serialised besides), an interrupted or failed
 run replaces nothing (what it finished is kept as ``NAME.interrupted``), a reused
 directory holds only the current run's results, and existing results are
 replaced only with ``overwrite`` (``--overwrite``).
@@ -36,6 +39,7 @@ __all__ = ["MANIFEST", "OutputExists", "existing_results", "staged_output"]
 
 MANIFEST = ".pfcdob-manifest.json"
 LOCK = ".pfcdob.lock"
+RUN_LOCK = ".pfcdob-run.lock"
 STAGING = ".pfcdob-staging-"
 
 
@@ -174,16 +178,41 @@ def staged_output(out: str | Path, *, overwrite: bool = False, what: str = "--ou
                      f"{', ...' if len(clash) > 3 else ''}): choose another directory, "
                      "or --overwrite to replace them", out, what)
     out.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(dir=out, prefix=STAGING))
+    with _run_lock(out, what):
+        stage = Path(tempfile.mkdtemp(dir=out, prefix=STAGING))
+        try:
+            yield stage
+            _commit(stage, out, overwrite, what, names)
+        except BaseException:
+            kept = out.with_name(out.name + ".interrupted")
+            with contextlib.suppress(OSError):
+                if any(stage.iterdir()):
+                    shutil.rmtree(kept, ignore_errors=True)
+                    shutil.move(str(stage), str(kept))  # a rename, or a copy across devices
+            raise
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _run_lock(out: Path, what: str) -> Iterator[None]:
+    """Hold ``out``'s run lock for the run, or refuse at once: another run holds it."""
     try:
-        yield stage
-        _commit(stage, out, overwrite, what, names)
-    except BaseException:
-        kept = out.with_name(out.name + ".interrupted")
-        with contextlib.suppress(OSError):
-            if any(stage.iterdir()):
-                shutil.rmtree(kept, ignore_errors=True)
-                shutil.move(str(stage), str(kept))  # a rename, or a copy across devices
-        raise
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX: the commit lock alone
+        yield
+        return
+    fd = os.open(out / RUN_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "another"
+            raise _clash(f"another pfcdob run (process {holder}) is writing its results "
+                         "there now: wait for it to end, or choose another directory",
+                         out, what) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        yield
     finally:
-        shutil.rmtree(stage, ignore_errors=True)
+        os.close(fd)  # releases the lock
