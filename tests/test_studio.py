@@ -351,3 +351,38 @@ def test_stopping_the_studio_stops_a_run_it_started(tmp_path, machine_load):
     finally:
         if p.poll() is None:
             p.kill()
+
+
+def test_ctrl_c_with_an_event_stream_open_is_one_line(tmp_path):
+    """SIGINT to ``pfcdob studio`` while a Live event stream is open: the streams end first,
+    so the server stops at once with one line (no uvicorn ERROR, no traceback), 130."""
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    cli = [sys.executable, "-c", "import sys; from pfcdob.cli import main; sys.exit(main())"]
+    p = subprocess.Popen([*cli, "studio", "--port", "0"], stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+    try:
+        seen, url = [], ""
+        while not url:
+            line = p.stdout.readline()
+            assert line, "the studio did not start: " + "".join(seen)
+            seen.append(line)
+            if line.startswith("studio: "):
+                url = line.split(" ", 1)[1].strip()
+        seen.append(p.stdout.readline())  # the model line
+        # open once urlopen returns: the headers came, the stream's handler runs
+        stream = urllib.request.urlopen(url + "api/live/stream", timeout=30)
+        p.send_signal(signal.SIGINT)
+        rc = p.wait(30)
+        rest = p.stdout.read()
+        stream.close()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        p.stdout.close()
+    assert rc == 130, rest
+    assert rest.strip() == "pfcdob studio: interrupted", rest

@@ -120,10 +120,19 @@ def cmd_studio(args: argparse.Namespace) -> int:
     live = Live()
     app = create_app(studio, token=token, hosts=hosts, live=live)
     url = f"http://{shown}:{port}/" + (f"?token={token}" if token else "")
-    # open event streams are cut after 2 s on Ctrl-C (uvicorn would wait for them)
+    closing = app.app.state.closing
+
+    class Server(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: Any) -> None:
+            # the event streams end first (within one poll), so the graceful shutdown
+            # has no open response to wait for, cancel and report
+            closing.set()
+            super().handle_exit(sig, frame)
+
+    # a stream that still hangs is cut after 2 s (uvicorn would wait for it)
     config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="on",
                             timeout_graceful_shutdown=2)
-    server = uvicorn.Server(config)
+    server = Server(config)
     print(f"studio: {url}", flush=True)
     m = studio.model
     print(f"model: K={m.gain:.4g} N/MPa, T={m.time_constant:.4g} s, L={m.delay:.4g} s "

@@ -274,6 +274,7 @@ def create_app(studio: Studio, *, token: str | None = None, hosts: set[str] | No
 
     app = Starlette(routes=routes, lifespan=lifespan)
     app.state.live = live
+    app.state.closing = h.closing  # set it to end the event streams (a server's shutdown)
     return _Guard(app, token, set(hosts or ()))
 
 
