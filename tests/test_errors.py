@@ -237,7 +237,7 @@ def test_reproduce_on_a_full_disk(tmp_path, capsys, monkeypatch):
 # -- the API: numbers are numbers, named in the message --------------------------------
 API_CASES = {
     "PFC tclrt 1e9": (lambda: pfcdob.PFC(MODEL, 0.002, tclrt=1e9), ValueError,
-                      "prediction horizon is 500,000,000,000 samples"),
+                      "prediction horizon is 5e\\+11 samples"),
     "PFCDOB dob 'no'": (lambda: pfcdob.PFCDOB(MODEL, 0.002, 0.1, dob="no"), TypeError,
                         "dob must be True or False"),
     "PFCDOB ts string": (lambda: pfcdob.PFCDOB(MODEL, "0.002", 0.1), ValueError,

@@ -198,9 +198,8 @@ def test_two_reproduce_into_one_out_at_once_one_refuses_in_one_line(tmp_path):
     first = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                              text=True)
     try:
-        lock = out / ".pfcdob-run.lock"
-        end = time.monotonic() + 120
-        while not (lock.exists() and lock.read_text().strip() == str(first.pid)):
+        end = time.monotonic() + 120  # its staging directory: it holds the lock
+        while not list(out.glob(f".pfcdob-staging-{first.pid}-*")):
             assert first.poll() is None and time.monotonic() < end, first.stderr.read()
             time.sleep(0.02)
         # the first stopped while it holds the directory (whatever the machine's load, it
@@ -218,6 +217,7 @@ def test_two_reproduce_into_one_out_at_once_one_refuses_in_one_line(tmp_path):
         if first.poll() is None:
             first.kill()
             first.wait()
+        first.stderr.close()
 
 
 @pytest.mark.slow

@@ -16,9 +16,10 @@ rename) and, once complete, commits them under a lock (``NAME/.pfcdob.lock``):
 4. the new manifest is written.
 
 Files pfcdob did not write are left alone. While a run writes into ``NAME`` it
-holds ``NAME/.pfcdob-run.lock`` (released when it ends, also by a crash): a second
-run into the same directory at the same time refuses at once, in one line, naming
-the first one's process. So two runs into one directory never interleave (and
+holds a lock on the directory itself (released when it ends, also by a crash; no
+file is left behind): a second run into the same directory at the same time
+refuses at once, in one line, naming the first one's process (its staging
+directory carries its process id). So two runs into one directory never interleave (and
 commits are serialised besides), an interrupted or failed
 run replaces nothing (what it finished is kept as ``NAME.interrupted``), a reused
 directory holds only the current run's results, and existing results are
@@ -39,7 +40,6 @@ __all__ = ["MANIFEST", "OutputExists", "existing_results", "staged_output"]
 
 MANIFEST = ".pfcdob-manifest.json"
 LOCK = ".pfcdob.lock"
-RUN_LOCK = ".pfcdob-run.lock"
 STAGING = ".pfcdob-staging-"
 
 
@@ -179,7 +179,7 @@ def staged_output(out: str | Path, *, overwrite: bool = False, what: str = "--ou
                      "or --overwrite to replace them", out, what)
     out.mkdir(parents=True, exist_ok=True)
     with _run_lock(out, what):
-        stage = Path(tempfile.mkdtemp(dir=out, prefix=STAGING))
+        stage = Path(tempfile.mkdtemp(dir=out, prefix=f"{STAGING}{os.getpid()}-"))
         try:
             yield stage
             _commit(stage, out, overwrite, what, names)
@@ -202,17 +202,16 @@ def _run_lock(out: Path, what: str) -> Iterator[None]:
     except ImportError:  # pragma: no cover - not POSIX: the commit lock alone
         yield
         return
-    fd = os.open(out / RUN_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    fd = os.open(out, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "another"
-            raise _clash(f"another pfcdob run (process {holder}) is writing its results "
-                         "there now: wait for it to end, or choose another directory",
-                         out, what) from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
+            pids = sorted({p.name[len(STAGING):].split("-")[0] for p in out.glob(STAGING + "*")
+                           if p.name[len(STAGING):].split("-")[0].isdigit()})
+            who = f" (process {', '.join(pids)})" if pids else ""
+            raise _clash(f"another pfcdob run{who} is writing its results there now: wait "
+                         "for it to end, or choose another directory", out, what) from None
         yield
     finally:
         os.close(fd)  # releases the lock

@@ -78,6 +78,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def given_options(parser: argparse.ArgumentParser, args: argparse.Namespace
+                  ) -> dict[str, str]:
+    """``dest -> how the user wrote it`` for each option of the command given a value
+    other than its default (the positional arguments by their metavar)."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    out = {}
+    for a in sub.choices[args.command]._actions:
+        if a.dest in ("help", "func") or a.default == argparse.SUPPRESS:
+            continue
+        if getattr(args, a.dest, a.default) != a.default:
+            out[a.dest] = a.option_strings[-1] if a.option_strings else (a.metavar or a.dest)
+    return out
+
+
+def refuse_unused(args: argparse.Namespace, uses: set[str], mode: str) -> None:
+    """A one-line :class:`CLIError` naming every option given that ``mode`` does not use
+    (an option either acts or is refused: it never silently does nothing)."""
+    unused = [opt for dest, opt in getattr(args, "given", {}).items() if dest not in uses]
+    if unused:
+        raise CLIError(f"{', '.join(unused)}: no effect with {mode} (leave "
+                       f"{'it' if len(unused) == 1 else 'them'} out)")
+
+
 def finite_float(text: str) -> float:
     """An option's number: what :func:`float` reads, finite (argparse's ``type``)."""
     try:
@@ -314,6 +337,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.print_help()
             return 2
         command = f"pfcdob {args.command}"
+        args.given = given_options(parser, args)
         with _one_blas_thread():
             status = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit

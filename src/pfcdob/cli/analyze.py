@@ -178,6 +178,17 @@ def _analyze_measured(args: argparse.Namespace, model: Any, ts: float, tclrt: fl
     from pfcdob.pfc_dob import PFCDOB
 
     forces, freqs, G = read_freq_csv(args.plant_frf)
+    if "force" in getattr(args, "given", {}):  # --force picks the file's operating points
+        want = _forces(args.force)
+        missing = [f for f in want if not any(abs(f - g) <= 1e-9 * max(1.0, abs(f))
+                                              for g in forces)]
+        if missing:
+            raise CLIError(f"--force {args.force}: {args.plant_frf} has operating points "
+                           f"{', '.join(f'{f:g}' for f in forces)} N (not "
+                           f"{', '.join(f'{f:g}' for f in missing)})")
+        keep = [i for i, g in enumerate(forces) if any(abs(f - g) <= 1e-9 * max(1.0, abs(f))
+                                                      for f in want)]
+        forces, G = [forces[i] for i in keep], G[keep]
     designs: dict[str, dict[str, Any]] = {"pfc": {}, "pfc_dob": {}}
     results: dict[tuple[str, float], Any] = {}
     try:
@@ -198,10 +209,29 @@ def _analyze_measured(args: argparse.Namespace, model: Any, ts: float, tclrt: fl
             "_results": results}
 
 
+#: the options each source of the design and of the plant uses (refuse_unused)
+DESIGN_USES = {"--design": {"design", "cutoff_hz"},
+               "--model": {"model", "tclrt", "cutoff_hz", "ts"}}
+PLANT_USES = {"the virtual finger": {"plant", "force", "seed"},
+              "--plant-model": {"plant_model", "force"},
+              "--plant-frf": {"plant_frf", "force"}}
+COMMON = {"out", "overwrite"}
+
+
+def _modes(args: argparse.Namespace) -> tuple[str, str]:
+    return ("--design" if args.design else "--model",
+            "--plant-frf" if args.plant_frf else "--plant-model" if args.plant_model
+            else "the virtual finger")
+
+
 def cmd_analyze(args: argparse.Namespace) -> int:
     from pfcdob._jsonio import atomic_open, write_json
     from pfcdob._outdir import OutputExists, existing_results, staged_output
+    from pfcdob.cli import refuse_unused
 
+    design, plant = _modes(args)
+    refuse_unused(args, DESIGN_USES[design] | PLANT_USES[plant] | COMMON,
+                  f"{design} on {plant}")
     out = Path(args.out)
     check_output_dir(out, "--out", create=False)
     names = ("analysis.json", "analysis.html")

@@ -162,9 +162,46 @@ def _report(fit: FitResult, source: str) -> dict[str, Any]:
     return out
 
 
+#: the options each mode of identify uses (the rest are refused: refuse_unused); a mode
+#: is what is done (a step test, --staircase, --static-map, --show) and from where
+_OUT = {"plot", "save", "overwrite"}
+_CSV = {"data", "t_col", "u_col", "y_col"}
+_FIT = {"u_min", "u_max", "y_min", "y_max", "loss", "strict"}
+_STEP = {"amplitude", "u0", "duration", "t_step", "ts", "save_data"}
+_PLANT = {"plant", "bench", "ts", "no_progress", "u_min", "u_max"}
+USES: dict[tuple[str, str], set[str]] = {
+    ("--show", ""): {"show"},
+    ("--static-map", "--virtual"): {"static_map", "virtual", "ts", "seed", "ramp_time", "lag"},
+    ("--static-map", "--plant"): {"static_map", "ramp_time", "lag"} | _PLANT,
+    ("--staircase", "DATA.csv"): {"staircase", "strict"} | _CSV | _OUT,
+    ("--staircase", "--virtual"): {"staircase", "virtual", "seed", "ts", "hold", "u_min",
+                                   "u_max", "save_data", "strict"} | _OUT,
+    ("--staircase", "--plant"): {"staircase", "hold", "save_data", "strict"} | _PLANT | _OUT,
+    ("a step test", "DATA.csv"): _CSV | _FIT | _OUT,
+    ("a step test", "--virtual"): {"virtual", "seed"} | _STEP | _FIT | _OUT,
+    ("a step test", "--plant"): {"seed", "rest_timeout"} | _PLANT | _STEP | _FIT | _OUT,
+}
+COMMON = {"json"}
+
+
+def _mode(args: argparse.Namespace) -> tuple[str, str]:
+    what = ("--show" if args.show else "--static-map" if args.static_map is not None
+            else "--staircase" if args.staircase is not None else "a step test")
+    if what == "--show":
+        return what, ""
+    where = ("DATA.csv" if args.data else "--virtual" if args.virtual
+             else "--plant" if args.plant or args.bench else "")
+    return what, where
+
+
 def run(args: argparse.Namespace) -> int:
+    from pfcdob.cli import refuse_unused
     from pfcdob.cli._bench import apply_bench
 
+    what, where = _mode(args)
+    if (what, where) in USES:  # (no source: the mode's own message below)
+        refuse_unused(args, USES[what, where] | COMMON | {"data", "virtual", "plant"},
+                      f"{what} from {where}" if where else what)
     bench = apply_bench(args, ts=0.002)
     args.safe_command = 0.0 if bench is None else bench.safe_command  # written at the end
     if args.show:

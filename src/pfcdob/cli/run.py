@@ -295,6 +295,15 @@ def cmd_run(args: argparse.Namespace) -> int:
                        f"cannot be paced below {MIN_TS:g} s (use --force to try anyway)")
     reference = parse_reference(args.reference)
     _check_reference_range(args, reference)
+    given = getattr(args, "given", {})
+    for dest, opt in (("watch_grace", "--watch-grace"), ("watch_window", "--watch-window")):
+        v = getattr(args, dest)
+        if not v >= 0:
+            raise CLIError(f"{opt} must be >= 0 s, got {v!r}")
+        if dest in given and v >= args.duration:  # an option that would do nothing
+            raise CLIError(f"{opt} {v:g} s: the run lasts {args.duration:g} s, so the "
+                           "watchdog would never judge its tracking (give less than the "
+                           "duration)")
     log = args.log if args.log else time.strftime("run-%Y%m%d-%H%M%S.csv")
     check_outputs({"--log": log, "--report": args.report},
                   inputs={"--design": args.design, "--model": args.model},

@@ -1,0 +1,160 @@
+"""Every option either acts in the mode it is given in or is refused in one line naming
+it (pfcdob.cli.refuse_unused): generated over every option of the command and every mode
+of its table, so that an option added later must be placed in the table."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from pfcdob.cli import build_parser, main
+from pfcdob.cli import identify as identify_cli
+
+
+def _actions(command: str) -> dict[str, argparse.Action]:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return {a.dest: a for a in sub.choices[command]._actions if a.dest != "help"}
+
+
+def _give(a: argparse.Action) -> list[str]:
+    """The option with a value other than its default."""
+    opt = a.option_strings[-1]
+    if a.nargs == 0:
+        return [opt]
+    if a.choices:
+        return [opt, next(c for c in a.choices if c != a.default)]
+    if a.type is int:
+        return [opt, "7"]
+    if a.type is not None and a.type is not str:
+        return [opt, "0.0123"]
+    return [opt, "/tmp/pfcdob-test-not-written"]
+
+
+# each mode's command line (nothing is read: the refusal comes first)
+IDENTIFY_MODES = {
+    ("--show", ""): ["--show", "m.toml"],
+    ("--static-map", "--virtual"): ["--static-map", "0.1", "--virtual"],
+    ("--static-map", "--plant"): ["--static-map", "0.1", "--plant", "udp://127.0.0.1:9"],
+    ("--staircase", "DATA.csv"): ["data.csv", "--staircase"],
+    ("--staircase", "--virtual"): ["--staircase", "0.02,0.04", "--virtual"],
+    ("--staircase", "--plant"): ["--staircase", "0.02,0.04", "--plant", "udp://127.0.0.1:9"],
+    ("a step test", "DATA.csv"): ["data.csv"],
+    ("a step test", "--virtual"): ["--virtual"],
+    ("a step test", "--plant"): ["--plant", "udp://127.0.0.1:9"],
+}
+#: what chooses the mode and its source (their conflicts have their own messages)
+MODE_DESTS = {"show", "static_map", "staircase", "data", "virtual", "plant", "bench"}
+
+
+def test_every_identify_option_is_in_the_table_and_every_mode_is_tried():
+    dests = set(_actions("identify")) - {"func"}
+    placed = set().union(*identify_cli.USES.values()) | identify_cli.COMMON
+    assert dests - MODE_DESTS <= placed, dests - MODE_DESTS - placed
+    assert set(IDENTIFY_MODES) == set(identify_cli.USES)
+
+
+CASES = [(mode, dest) for mode in IDENTIFY_MODES
+         for dest in sorted(set(_actions("identify")) - MODE_DESTS - {"func"})
+         if dest not in identify_cli.USES[mode] | identify_cli.COMMON]
+
+
+@pytest.mark.parametrize("mode, dest", CASES, ids=[f"{m[0]} {m[1]} {d}" for m, d in CASES])
+def test_an_option_a_mode_does_not_use_is_refused_naming_it(mode, dest, capsys, tmp_path,
+                                                            monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    a = _actions("identify")[dest]
+    assert main(["identify", *IDENTIFY_MODES[mode], *_give(a)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{a.option_strings[-1]}: no effect with {mode[0]}" in err and "\n" not in err, err
+    assert not list(tmp_path.iterdir())  # refused before anything was written
+
+
+def test_the_issue_examples(capsys):
+    for argv, words in (
+            (["--virtual", "--static-map", "0.1", "--save", "sm.toml"],
+             "--save: no effect with --static-map from --virtual"),
+            (["d.csv", "--staircase", "--save-data", "copy.csv"],
+             "--save-data: no effect with --staircase from DATA.csv")):
+        assert main(["identify", *argv]) == 2
+        assert words in capsys.readouterr().err
+
+
+from pfcdob.cli import analyze as analyze_cli  # noqa: E402
+
+ANALYZE_DESIGN = {"--design": ["--design", "d.toml"],
+                  "--model": ["--model", "m.toml", "--tclrt", "0.1"]}
+ANALYZE_PLANT = {"the virtual finger": [], "--plant-model": ["--plant-model", "p.toml"],
+                 "--plant-frf": ["--plant-frf", "f.csv"]}
+ANALYZE_MODE_DESTS = {"design", "model", "plant", "plant_model", "plant_frf"}
+
+
+def test_every_analyze_option_is_in_the_table():
+    dests = set(_actions("analyze")) - {"func"} - ANALYZE_MODE_DESTS
+    placed = (set().union(*analyze_cli.DESIGN_USES.values(), *analyze_cli.PLANT_USES.values())
+              | analyze_cli.COMMON)
+    assert dests <= placed, dests - placed
+    assert set(ANALYZE_DESIGN) == set(analyze_cli.DESIGN_USES)
+    assert set(ANALYZE_PLANT) == set(analyze_cli.PLANT_USES)
+
+
+A_CASES = [(d, p, dest) for d in ANALYZE_DESIGN for p in ANALYZE_PLANT
+           for dest in sorted(set(_actions("analyze")) - {"func", "out"} - ANALYZE_MODE_DESTS)
+           if dest not in analyze_cli.DESIGN_USES[d] | analyze_cli.PLANT_USES[p]
+           | analyze_cli.COMMON]
+
+
+@pytest.mark.parametrize("design, plant, dest", A_CASES,
+                         ids=[f"{d} {p} {x}" for d, p, x in A_CASES])
+def test_an_analyze_option_its_sources_do_not_use_is_refused(design, plant, dest, capsys,
+                                                             tmp_path):
+    a = _actions("analyze")[dest]
+    given = _give(a)
+    if dest == "tclrt":
+        given = ["--tclrt", "0.2"]
+    argv = ["analyze", *ANALYZE_DESIGN[design], *ANALYZE_PLANT[plant], *given, "--out",
+            str(tmp_path / "o")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{a.option_strings[-1]}: no effect with {design} on {plant}" in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_analyze_force_picks_the_measured_operating_points(tmp_path, capsys):
+    """--force with --plant-frf: the file's forces it names, or a one-line refusal."""
+    import json
+
+    import numpy as np
+
+    import pfcdob
+    from pfcdob.modelio import save_model
+    from pfcdob.robustness import discrete_response
+
+    m = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    save_model(tmp_path / "m.toml", m)
+    f = np.geomspace(0.2, 100.0, 40)
+    g = discrete_response(m.rounded(0.002), 0.002, f)
+    (tmp_path / "f.csv").write_text("force,freq_hz,re,im\n" + "".join(
+        f"{force},{a!r},{v.real!r},{v.imag!r}\n" for force in (1, 2)
+        for a, v in zip(f.tolist(), g.tolist(), strict=True)))
+    base = ["analyze", "--model", str(tmp_path / "m.toml"), "--tclrt", "0.1", "--plant-frf",
+            str(tmp_path / "f.csv")]
+    assert main([*base, "--force", "5", "--out", str(tmp_path / "a")]) == 2
+    assert "has operating points 1, 2 N (not 5)" in capsys.readouterr().err
+    assert main([*base, "--force", "2", "--out", str(tmp_path / "b")]) == 0
+    doc = json.loads((tmp_path / "b" / "analysis.json").read_text())
+    assert set(doc["designs"]["pfc_dob"]) == {"2"}
+    assert main([*base, "--out", str(tmp_path / "c")]) == 0  # no --force: all the file's
+    doc = json.loads((tmp_path / "c" / "analysis.json").read_text())
+    assert set(doc["designs"]["pfc_dob"]) == {"1", "2"}
+
+
+def test_a_watchdog_time_longer_than_the_run_is_refused(tmp_path, capsys):
+    """run --watch-grace 100 on a 4 s run would leave the watchdog nothing to judge."""
+    for opt in ("--watch-grace", "--watch-window"):
+        assert main(["run", "--plant", "virtual", "--duration", "4", opt, "100",
+                     "--no-baseline", "--quiet", "--log", str(tmp_path / "r.csv")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert f"{opt} 100 s: the run lasts 4 s" in err and "\n" not in err, err
+    assert not (tmp_path / "r.csv").exists()
