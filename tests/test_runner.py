@@ -559,3 +559,39 @@ def test_a_run_that_starts_loaded_has_one_verdict_in_the_report_and_in_plot(tmp_
     assert m["settling_time"] == v["settling_time"] and m["overshoot_pct"] == v["overshoot_pct"]
     assert m["rise_time"] == v["rise_time"]
     assert v["overshoot_pct"] < 20  # of the 0.7 N step down (34 % was 0.69 N of 2 N)
+
+
+@pytest.mark.parametrize("where", ["close", "write"])
+def test_a_ctrl_c_while_the_run_concludes_never_cuts_the_report_out_of_the_log(tmp_path,
+                                                                             where):
+    """A SIGINT that lands while the run writes its safe command (``write`` after the loop)
+    or closes its backend (``close``), as a second Ctrl-C or a supervisor's signal after a
+    safe stop does: the log still ends with the report, then the interrupt is raised."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():  # pragma: no cover
+        pytest.skip("signals reach the main thread only")
+    f = pfcdob.BalloonFinger(seed=0)
+
+    class Late(VirtualBackend):
+        done = False
+
+        def write(self, u, safe=False):
+            super().write(u, safe)
+            if where == "write" and safe and not self.done:
+                self.done = True
+                os.kill(os.getpid(), signal.SIGINT)
+
+        def close(self):
+            if where == "close":
+                os.kill(os.getpid(), signal.SIGINT)
+            super().close()
+
+    ctl = pfcdob.PFCDOB(MODEL, f.ts, 0.1, u_min=f.u_min, u_max=f.u_max)
+    log = tmp_path / "run.csv"
+    with pytest.raises(KeyboardInterrupt):
+        rt.run_realtime(ctl, Late(f), pfcdob.Step(1.0), rt.RunConfig(
+            ts=f.ts, duration=0.2, u_min=f.u_min, u_max=f.u_max), log=log, paced=False)
+    last = log.read_text().splitlines()[-1]
+    assert last.startswith("# report: "), last
+    assert json.loads(last.removeprefix("# report: "))["stop_reason"] == "completed"

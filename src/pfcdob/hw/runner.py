@@ -311,24 +311,41 @@ def _verdict_line(v: dict[str, Any]) -> str:
 
 
 class _Signals:
-    """SIGINT/SIGTERM -> a flag, while a run is active (main thread only)."""
+    """SIGINT/SIGTERM -> a flag, while a run is active (main thread only).
+
+    Nested uses share the outermost one: the whole run (its start, the loop, the
+    safe command, the report and the log's close) turns a Ctrl-C into the flag,
+    so a second Ctrl-C (or a SIGINT after the loop ended) cannot cut the report
+    out of the log; :func:`run_realtime` raises ``KeyboardInterrupt`` after it.
+    """
+
+    _active: _Signals | None = None
 
     def __init__(self) -> None:
         self.received: str | None = None
         self._old: dict[int, Any] = {}
+        self._outer: _Signals | None = None
 
     def __enter__(self) -> _Signals:
+        if _Signals._active is not None:  # inside a run's guard: its flag
+            self._outer = _Signals._active
+            return self._outer
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old[sig] = signal.signal(sig, self._handler)
+            _Signals._active = self
         return self
 
     def _handler(self, signum: int, frame: Any) -> None:
         self.received = signal.Signals(signum).name
 
     def __exit__(self, *exc: Any) -> None:
+        if self._outer is not None:
+            return
         for sig, old in self._old.items():
             signal.signal(sig, old)
+        if _Signals._active is self:
+            _Signals._active = None
 
 
 def run_realtime(
@@ -402,15 +419,19 @@ def run_realtime(
     run = _Run(controller, backend, config, reference_signal(reference, config.n_samples, ts),
                runlog, clock)
     run.on_watchdog = on_watchdog
-    base = _start_baseline(config, run.warnings) if (paced and baseline) else None
-    error = _loop_watched(run, Pacer(ts, config.spin, clock=clock, sleep=sleep), paced, base,
-                          progress, control, status, status_interval)
-    try:
-        return _conclude(run, base, paced, error)
-    finally:
-        run.stopped.set()
-        if control is not None:
-            control.close(run.stop_reason)
+    with _Signals() as signals:  # from here to the report: Ctrl-C is a flag (_Signals)
+        base = _start_baseline(config, run.warnings) if (paced and baseline) else None
+        error = _loop_watched(run, Pacer(ts, config.spin, clock=clock, sleep=sleep), paced,
+                              base, progress, control, status, status_interval)
+        try:
+            result = _conclude(run, base, paced, error)
+        finally:
+            run.stopped.set()
+            if control is not None:
+                control.close(run.stop_reason)
+    if signals.received and run.stop_reason != signals.received:
+        raise KeyboardInterrupt  # it came after the loop: the report is written, then this
+    return result
 
 
 def _loop_watched(run: _Run, pacer: Pacer, paced: bool, base: Any,

@@ -56,6 +56,7 @@ class Live:
         self.ended: dict[str, Any] | None = None
         self.path: str | None = None
         self.process: subprocess.Popen | None = None
+        self._stopping: subprocess.Popen | None = None  # the run a close() stopped
         self.workdir: Path | None = None
         self.started_path: str | None = None
         self._attach_lock = threading.Lock()
@@ -247,6 +248,7 @@ class Live:
         if u_limits is not None:  # the plant's, over the design file's
             cmd += [f"--u-min={u_limits[0]!r}", f"--u-max={u_limits[1]!r}"]
         out = open(work / "run.out", "wb")
+        self._stopping = None
         self.process = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
                                         stdin=subprocess.DEVNULL, start_new_session=True)
         out.close()
@@ -295,9 +297,18 @@ class Live:
     def close(self) -> None:
         """Detach; a run started here and still running is stopped on its safe command.
 
-        A run the studio only attached to goes on (it is not the studio's).
+        A run the studio only attached to goes on (it is not the studio's). A second
+        close (the server's shutdown, then the command's) waits for the run stopped
+        by the first to end on its own: no second signal, which would land in the
+        run's report writing.
         """
+        if self._stopping is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self._stopping.wait(15)
+            self.detach()
+            return
         if self.process is not None and self.process.poll() is None:
+            self._stopping = self.process
             stopped = False
             if self.path is not None and self.path == self.started_path:
                 try:
