@@ -419,10 +419,19 @@ def run_realtime(
     run = _Run(controller, backend, config, reference_signal(reference, config.n_samples, ts),
                runlog, clock)
     run.on_watchdog = on_watchdog
-    with _Signals() as signals:  # from here to the report: Ctrl-C is a flag (_Signals)
-        base = _start_baseline(config, run.warnings) if (paced and baseline) else None
-        error = _loop_watched(run, Pacer(ts, config.spin, clock=clock, sleep=sleep), paced,
-                              base, progress, control, status, status_interval)
+    return _guarded(run, Pacer(ts, config.spin, clock=clock, sleep=sleep), paced, baseline,
+                    progress, control, status, status_interval)
+
+
+def _guarded(run: _Run, pacer: Pacer, paced: bool, baseline: bool,
+             progress: Callable[[int], None] | None, control: Any, status: Status | None,
+             status_interval: float) -> RunResult:
+    """The run from its baseline to its report, SIGINT/SIGTERM a flag throughout
+    (:class:`_Signals`); an interrupt that came after the loop is raised after the report."""
+    with _Signals() as signals:
+        base = _start_baseline(run.config, run.warnings) if (paced and baseline) else None
+        error = _loop_watched(run, pacer, paced, base, progress, control, status,
+                              status_interval)
         try:
             result = _conclude(run, base, paced, error)
         finally:
