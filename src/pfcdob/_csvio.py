@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CSVError", "Table", "read_columns", "sample_time"]
+__all__ = ["CSVError", "Table", "read_columns", "sample_time", "time_resolution"]
 
 
 class CSVError(ValueError):
@@ -206,8 +206,14 @@ def sample_time(t: np.ndarray) -> float:
     """
     t = np.asarray(t, dtype=float)
     ts = float(np.median(np.diff(t)))
-    res = float(np.spacing(np.max(np.abs(t))))
+    res = time_resolution(t)
     if not (math.isfinite(ts) and ts > 0 and res > 0):
         return ts
-    digits = -math.ceil(math.log10(8.0 * res))
+    digits = -math.ceil(math.log10(res))
     return float(round(ts, digits)) if digits < 15 else ts
+
+
+def time_resolution(t: np.ndarray) -> float:
+    """What a record's intervals can be trusted to: eight units in the last place of its
+    largest timestamp (an interval is a difference of two rounded times)."""
+    return 8.0 * float(np.spacing(np.max(np.abs(np.asarray(t, dtype=float)))))

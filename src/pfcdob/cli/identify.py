@@ -146,11 +146,11 @@ def load_model_arg(path: str | Path) -> FOPDT:
 # output
 # ---------------------------------------------------------------------------
 def _sample_time(t: np.ndarray) -> float | None:
-    from pfcdob._csvio import sample_time
+    from pfcdob._csvio import sample_time, time_resolution
 
     ts = sample_time(t)
-    res = 8.0 * float(np.spacing(np.max(np.abs(t))))  # the timestamps' own resolution
-    return ts if np.allclose(np.diff(t), ts, rtol=1e-6, atol=max(1e-12, res)) else None
+    atol = max(1e-12, time_resolution(t))
+    return ts if np.allclose(np.diff(t), ts, rtol=1e-6, atol=atol) else None
 
 
 def _report(fit: FitResult, source: str) -> dict[str, Any]:

@@ -297,9 +297,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     _check_reference_range(args, reference)
     given = getattr(args, "given", {})
     for dest, opt in (("watch_grace", "--watch-grace"), ("watch_window", "--watch-window")):
-        v = getattr(args, dest)
-        if not v >= 0:
-            raise CLIError(f"{opt} must be >= 0 s, got {v!r}")
+        v = getattr(args, dest)  # (its domain: WatchdogConfig's)
         if dest in given and v >= args.duration:  # an option that would do nothing
             raise CLIError(f"{opt} {v:g} s: the run lasts {args.duration:g} s, so the "
                            "watchdog would never judge its tracking (give less than the "
