@@ -555,6 +555,46 @@ def test_an_interrupt_python_cannot_raise_is_delivered_again_quietly(capsys, mon
     assert one_line_error(capsys, ["simulate"], status=130) == "pfcdob simulate: interrupted"
 
 
+def test_a_finalizer_the_interrupt_left_half_built_fails_quietly_at_exit(capsys, monkeypatch):
+    """Ctrl-C in the middle of a library's constructor (llvmlite's, in numba's compiler: CI
+    saw ``AttributeError: ... no attribute '_as_parameter_'`` after the one line) leaves an
+    object whose finalizer fails when the interpreter exits: the console script stays at
+    its one line; a main() called in-process gets its unraisable hook back."""
+    import gc
+
+    import pfcdob.cli as cli
+
+    class HalfBuilt:
+        def __init__(self):
+            self.cycle = self  # finalized by the collector, after main() returned
+            signal.raise_signal(signal.SIGINT)  # the CLI's handler raises here
+            self.handle = 1
+
+        def __del__(self):
+            del self.handle  # AttributeError: __init__ never got here
+
+    def command(args):
+        HalfBuilt()
+        return 0
+
+    _simulate_runs(monkeypatch, command)
+    monkeypatch.setattr(sys, "unraisablehook", sys.unraisablehook)  # restored after the test
+    for ending in (False, True):
+        seen = []
+
+        def hook(info, seen=seen):
+            seen.append(info)
+
+        monkeypatch.setattr(sys, "unraisablehook", hook)
+        monkeypatch.setattr(cli, "_is_the_command", lambda ending=ending: ending)
+        assert one_line_error(capsys, ["simulate"], status=130) == "pfcdob simulate: interrupted"
+        gc.collect()
+        # in-process: the caller's hook is back and hears of the failing finalizer
+        assert (sys.unraisablehook is hook) is (not ending)
+        assert [type(u.exc_value) for u in seen] == ([] if ending else [AttributeError])
+        assert capsys.readouterr().err == ""
+
+
 def test_a_ctrl_c_that_python_wraps_in_another_exception_is_still_an_interrupt(
         monkeypatch, capsys):
     """A SIGINT that lands in a class body's ``__set_name__`` (numba's import does this:

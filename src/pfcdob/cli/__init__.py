@@ -374,7 +374,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 130
         raise
     finally:
-        interrupts.restore()
+        interrupts.restore(ending=_is_the_command())
+
+
+def _is_the_command() -> bool:
+    from pfcdob import _is_the_command as is_command
+
+    return is_command()
 
 
 def _from_interrupt(exc: BaseException) -> bool:
@@ -423,13 +429,28 @@ class _InterruptFlag:
             return
         (self._old_hook or sys.__unraisablehook__)(info)
 
-    def restore(self) -> None:
+    def restore(self, ending: bool = False) -> None:
+        """Put back the SIGINT handler and the unraisable hook.
+
+        Parameters
+        ----------
+        ending : bool
+            The process ends when :func:`main` returns (the console script). After an
+            interrupt, the hook then stays quiet: a Ctrl-C can leave a library's object
+            half built (llvmlite's, in the middle of numba's compiler), and its finalizer
+            fails when the interpreter exits, a traceback after the one line the
+            interrupt promised.
+        """
         if self._old is not None:
             signal.signal(signal.SIGINT, self._old)
             self._old = None
         if self._old_hook is not None:
-            sys.unraisablehook = self._old_hook
+            sys.unraisablehook = _quiet if (ending and self.received) else self._old_hook
             self._old_hook = None
+
+
+def _quiet(info: Any) -> None:
+    """An unraisable hook that says nothing (the process is ending after an interrupt)."""
 
 
 if __name__ == "__main__":  # pragma: no cover
