@@ -218,9 +218,9 @@ def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path):
     f = pfcdob.BalloonFinger()  # the served plant's range, given as a bench user would
     rc = main(["tune", "--plant", f"udp://127.0.0.1:{serve_plant[1]}", "--reset-plant",
                f"--u-min={f.u_min!r}", f"--u-max={f.u_max!r}", "--force", "2", "--freqs",
-               "2,10", "--sine-settle", "0.2", "--sine-window", "0.5", "--tclrts", "0.2,0.1",
+               "5,10", "--sine-settle", "0.2", "--sine-window", "0.5", "--tclrts", "0.1",
                "--cutoffs", "3", "--rest", "0.3", "--trial-duration", "2", "--out", str(out),
-               "--no-progress"])
+               "--no-progress"])  # one T_CLRT: the search's order is test_tune_virtual's
     assert rc == 0
     summary = json.loads((out / "tune.json").read_text())
     m = summary["model"]
@@ -228,12 +228,12 @@ def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path):
     local = pfcdob.identify.fit_fopdt(*pfcdob.step_test(pfcdob.BalloonFinger(seed=0), 0.05))
     assert m["gain"] == pytest.approx(local.gain, rel=0.05)
     assert m["delay"] == pytest.approx(local.delay, abs=0.01)
-    assert [t["tclrt"] for t in summary["tclrt"]["trials"]] == [0.2, 0.1]
+    assert [t["tclrt"] for t in summary["tclrt"]["trials"]] == [0.1]
     design = load_design(out / "design.toml")
     chosen = summary["verification"]["chosen"]
     assert chosen["verified"] and (design.tclrt, design.dob) == (chosen["tclrt"],
                                                                   chosen["dob"])
-    assert design.tclrt in (0.1, 0.2)
+    assert design.tclrt == 0.1
     assert summary["cutoff"]["candidates_hz"] == [3.0]  # --cutoffs
     assert not design.dob or design.cutoff_hz <= summary["cutoff"]["chosen_hz"]
 

@@ -949,6 +949,7 @@ def compile_engine() -> float:
     t0 = time.perf_counter()
     ctl = PFCDOB(FOPDT(30.0, 0.15, 0.02), 0.002, 0.1, u_min=-0.4, u_max=0.2)
     S, P = controller_vectors(ctl)
+    kernels.base_length(P)  # called from Python too (_set_limits), not only by the engine
     FP = fk.finger_params(FingerParams())[None, :]
     ref = np.ones(4)
     win = metric_windows(ref, 0.002, None, 0.0, None)
