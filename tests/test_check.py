@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -73,6 +74,7 @@ def test_the_virtual_finger_passes_with_its_own_gain_and_delay():
     assert res.noise_std == pytest.approx(f.params.noise_std, rel=0.15)
     # in process nothing is dropped or late on a fake clock; the safe state is held
     assert res.misses == 0 and res.unreadable == 0 and res.suggested_hold_samples == 3
+    assert res.warnings == []
     assert res.safe_reached and res.details["safe"]["back_at_rest"]
 
 
@@ -241,6 +243,46 @@ def test_the_round_trip_is_the_time_from_a_write_to_its_read():
     assert res.verdict == "ok", res.reasons
     for q in ("p50", "p99"):
         assert 0.4 < res.latency_ms[q] < 0.4 + 0.01, res.latency_ms
+
+
+def test_a_loop_that_misses_deadlines_is_a_warning_with_the_count(monkeypatch):
+    """Every 20th read of the paced loop takes 1.5 periods (a busy machine, on the fake
+    clock): each of those samples ends after the next deadline, a miss, and the one after
+    catches up; 25 of 500 (5 %), above MISS_WARN_PCT: a warning naming them; the bench
+    itself is sound, so the verdict stays ok."""
+    from pfcdob.hw.pacing import MISS_WARN_PCT
+
+    clock = FakeClock()
+
+    class Busy(VirtualBackend):
+        n = 0
+        loop = False
+
+        def read(self, timeout: float = 0.0) -> float:
+            Busy.n += 1
+            if Busy.loop and Busy.n % 20 == 0:
+                clock.sleep(1.5 * TS)
+            return super().read(timeout)
+
+    import pfcdob.hw.check as chk
+
+    real = chk._loop
+
+    def loop(*a, **kw):  # the slow reads are the paced loop's alone
+        Busy.loop = True
+        real(*a, **kw)
+        Busy.loop = False
+
+    monkeypatch.setattr(chk, "_loop", loop)
+    f = pfcdob.BalloonFinger(seed=0)
+    res = commission(Busy(f), TS, finger_limits(f), clock=clock, sleep=clock.sleep,
+                     loop_seconds=1.0)
+    assert res.misses == 25 and 100 * 25 / 500 > MISS_WARN_PCT
+    assert res.verdict == "ok" and len(res.warnings) == 1, res.warnings
+    assert "25 deadline misses (5.00 %)" in res.warnings[0] and "ts 2 ms" in res.warnings[0]
+    assert res.to_dict()["warnings"] == res.warnings
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "hardware.md").read_text()
+    assert f"missing more than {MISS_WARN_PCT:g} % of its deadlines" in doc
 
 
 def test_a_dead_link_is_a_failure_in_words_not_a_crash():

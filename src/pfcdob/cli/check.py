@@ -132,6 +132,8 @@ def _print(args: argparse.Namespace, d: dict[str, Any], ts: float,
               f", force {_num(safe['force_n'], '.3g', ' N')} "
               f"({'back at rest' if safe['back_at_rest'] else 'NOT back at rest'})")
     print(f"  suggested --hold-samples {d['suggested_hold_samples']}")
+    for w in d["warnings"]:
+        print(f"  WARNING: {w}")
     if d["verdict"] == "ok":
         print("verdict: ok")
     else:

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from pfcdob.hw.backends import Backend, BackendError
-from pfcdob.hw.pacing import Pacer, timing_stats
+from pfcdob.hw.pacing import Pacer, miss_warning, timing_stats
 from pfcdob.hw.steptest import PacedPlant, wait_for_rest
 
 __all__ = ["CheckResult", "commission", "planned_seconds"]
@@ -82,6 +82,11 @@ class CheckResult:
         ``"ok"`` or ``"fail"``.
     reasons : list of str
         Why it failed, in words (empty when ok).
+    warnings : list of str
+        What holds for this machine now rather than for the bench: the paced loop
+        missing more than :data:`pfcdob.hw.pacing.MISS_WARN_PCT` % of its deadlines
+        (the verdict stays ``"ok"``: the wiring and the safe state are sound, but a run
+        at this ``ts`` would hold or skip samples while the machine is this busy).
     details : dict
         The rest wait, the pulse, the loop's timing statistics, the safe state.
     """
@@ -98,6 +103,7 @@ class CheckResult:
     suggested_hold_samples: int = 3
     verdict: str = "fail"
     reasons: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
     details: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -313,6 +319,11 @@ def _loop(res: CheckResult, backend: Backend, ts: float, safe: float, seconds: f
         dones.append(done)
     stats = timing_stats(deadlines, wakes, dones, ts, pacer.skipped)
     res.misses = int(stats["deadline_misses"])
+    miss = miss_warning(stats)
+    if miss is not None:
+        res.warnings.append(f"the paced loop at ts {ts * 1e3:g} ms: {miss}: a run would hold "
+                            "or skip samples on this machine as busy as now (close other "
+                            "programs, or a longer --ts)")
     res.unreadable = unreadable
     if trips:
         p50, p99 = np.percentile(np.asarray(trips) * 1e3, [50, 99])

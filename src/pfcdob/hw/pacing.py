@@ -131,6 +131,21 @@ def _pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if a.size else math.nan
 
 
+#: a paced loop that misses more than this percentage of its deadlines is flagged (run's
+#: and check's warnings): a late sample or two is a busy machine, more is a loop that holds
+#: or skips samples
+MISS_WARN_PCT = 0.1
+
+
+def miss_warning(stats: dict[str, Any]) -> str | None:
+    """The warning of a loop's :func:`timing_stats` when it missed more than
+    :data:`MISS_WARN_PCT` % of its deadlines, else None."""
+    if not stats.get("n") or not stats["miss_pct"] > MISS_WARN_PCT:
+        return None
+    return (f"{stats['deadline_misses']} deadline misses ({stats['miss_pct']:.2f} %), "
+            f"{stats['skipped']} skipped periods")
+
+
 def timing_stats(deadlines: Sequence[float], wakes: Sequence[float], dones: Sequence[float],
                  period: float, skipped: int = 0) -> dict[str, Any]:
     """Timing statistics of a paced loop (all times in s).

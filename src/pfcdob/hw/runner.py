@@ -68,7 +68,14 @@ from pfcdob.hw.backends import (
     sync_backend,
 )
 from pfcdob.hw.faults import FaultDetector, HoldThenSafe
-from pfcdob.hw.pacing import Pacer, calibrate, empty_loop, empty_loop_baseline, timing_stats
+from pfcdob.hw.pacing import (
+    Pacer,
+    calibrate,
+    empty_loop,
+    empty_loop_baseline,
+    miss_warning,
+    timing_stats,
+)
 from pfcdob.hw.runlog import LOG_COLUMNS, LOG_FORMAT, LogWriteError, RunLog, read_log_header
 from pfcdob.hw.watchdog import Watchdog, WatchdogConfig, WatchdogEvent, verdict
 from pfcdob.loop import LoopRecorder, reference_signal, run_samples
@@ -813,9 +820,8 @@ def _timing_warnings(tm: dict[str, Any], bl: dict[str, Any] | None, ts: float,
     if tm["compute_p99"] > 0.5 * ts:
         warnings.append(f"compute p99 {tm['compute_p99'] * 1e3:.3f} ms is above half the "
                         f"period ({ts * 1e3:g} ms): this machine cannot keep up reliably")
-    if tm["miss_pct"] > 0.1:
-        msg = (f"{tm['deadline_misses']} deadline misses ({tm['miss_pct']:.2f} %), "
-               f"{tm['skipped']} skipped periods")
+    msg = miss_warning(tm)
+    if msg is not None:
         if bl is not None:
             msg += (f"; the empty loop had {bl['deadline_misses']} over the same time "
                     f"(the difference is the controller's)")
