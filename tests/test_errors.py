@@ -261,6 +261,8 @@ API_CASES = {
     "simulate too long": (
         lambda: pfcdob.simulate(pfcdob.PFCDOB(MODEL, 0.002, 0.1), pfcdob.BalloonFinger(), 2.0,
                                 duration=1e6), ValueError, "samples per run"),
+    "finger ts too small": (lambda: pfcdob.BalloonFinger(ts=1e-9), ValueError,
+                            "delay line's memory budget"),
     "RunConfig too long": (lambda: rt.RunConfig(ts=0.002, duration=1e6), ValueError,
                            "samples per run"),
 }
@@ -462,7 +464,9 @@ def test_main_maps_oserror_to_one_line(capsys, monkeypatch):
 # -- inputs beyond a memory budget, absurd values, wrong shapes (issue: hostile input) ----
 @pytest.mark.parametrize("argv, text", [
     (["identify", "--virtual", "--duration", "1e9"], "samples per run"),
-    (["identify", "--virtual", "--ts", "1e-9"], "samples per run"),
+    (["identify", "--virtual", "--ts", "1e-9"], "delay line's memory budget"),
+    (["identify", "--virtual", "--ts", "1e-6", "--duration", "1e3"], "samples per run"),
+    (["serve-plant", "--port", "0", "--ts", "1e-9"], "delay line's memory budget"),
     (["simulate", "--delay", "1e7"], "delay line's memory budget"),
     (["run", "--ts", "1e-6", "--duration", "1"], "cannot be paced below 0.0001 s"),
     (["run", "--reference", "1e6", "--duration", "1"], "outside the valid measurement range"),

@@ -84,7 +84,7 @@ from typing import Any
 import numpy as np
 
 from pfcdob import _finger_kernel as _fk
-from pfcdob.models import check_finite, check_positive
+from pfcdob.models import MAX_DELAY_SAMPLES, check_finite, check_positive
 
 _finger_step = _fk.finger_step
 
@@ -280,6 +280,12 @@ class FingerParams:
         if isinstance(n_sub, bool) or not isinstance(n_sub, int | np.integer) or n_sub < 1:
             raise ValueError(f"n_sub must be an integer >= 1, got {n_sub!r}")
         object.__setattr__(self, "n_sub", int(n_sub))
+        substeps = self.transport_delay / (self.ts / self.n_sub)
+        if substeps > MAX_DELAY_SAMPLES:  # the tube's delay line, one entry a sub-step
+            raise ValueError(
+                f"transport_delay {self.transport_delay:g} s is {substeps:.3g} sub-steps of "
+                f"ts/n_sub = {self.ts / self.n_sub:g} s, above the limit of "
+                f"{MAX_DELAY_SAMPLES:,} (the delay line's memory budget): a larger ts")
         if self.balloon_force(self.p_max) <= self.spring_force_at_contact:
             raise ValueError(
                 "p_max is too low: the balloon force at p_max "
