@@ -170,8 +170,8 @@ def test_the_install_time_warm_up_leaves_nothing_to_compile_in_the_first_run(tmp
     warm = overloads("warm-up")
     first_run = overloads("reproduce", "--quick", "--population", "10", "--out",
                           str(tmp_path / "out"))
-    # the premise: the listing sees the kernels a run calls (the controller's among them)
-    assert any(".pfcdob1_step(" in k for k in first_run), first_run
+    # the premise: the listing sees the kernels a run calls (the closed loop's among them)
+    assert any("_fused.finger_loop(" in k for k in first_run), first_run
     assert first_run - warm == set()
 
 

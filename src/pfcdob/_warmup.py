@@ -19,6 +19,7 @@ def warm_up() -> float:
     from pfcdob import batch
     from pfcdob.dob import DisturbanceObserver
     from pfcdob.finger import BalloonFinger
+    from pfcdob.loop import simulate
     from pfcdob.models import FOPDT, ModelMap
     from pfcdob.pfc import PFC
     from pfcdob.pfc_dob import PFCDOB
@@ -42,6 +43,7 @@ def warm_up() -> float:
     f = BalloonFinger(seed=0)
     f.step(0.01)
     f.reset()
+    simulate(PFCDOB(m, 0.002, 0.1), f, 1.0, 0.01)  # the compiled loop (pfcdob._fused)
     batch.compile_engine()
     return time.perf_counter() - t0
 

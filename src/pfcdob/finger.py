@@ -662,14 +662,25 @@ class BalloonFinger:
             raise ValueError(f"u must be a real number, got {u!r}") from None
         if not math.isfinite(u):
             raise ValueError(f"u must be finite, got {u!r}")
+        if self._zi == NOISE_BLOCK:
+            self._refill_noise()
         zi = self._zi
-        if zi == NOISE_BLOCK:
-            self._rng.standard_normal(NOISE_BLOCK, out=self._z)
-            zi = 0
         self._zi = zi + 1
         y = _finger_step(self._s, self._kp, u, self._z[zi])
         self._y = y
         return y
+
+    def _fused_finger(self) -> tuple[BalloonFinger, float, float, bool, None] | None:
+        """This finger for :mod:`pfcdob._fused` (no input limits but the regulator's, a
+        non-finite measurement not held), or None for a subclass."""
+        if type(self) is BalloonFinger:
+            return self, -math.inf, math.inf, False, None
+        return None
+
+    def _refill_noise(self) -> None:
+        """The next block of noise samples, as :meth:`step` draws it at a block's end."""
+        self._rng.standard_normal(NOISE_BLOCK, out=self._z)
+        self._zi = 0
 
     # -- analysis access ---------------------------------------------------------
     @property

@@ -251,6 +251,17 @@ class PFCDOB:
         self.u = u
         return u
 
+    def _fused_vectors(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The compiled state and parameters that :mod:`pfcdob._fused` steps in place of
+        :meth:`step`, or None (a scheduled or uncompiled design, a subclass)."""
+        if type(self) is PFCDOB and type(self._impl) is _CompiledPFCDOB:
+            return self._impl.s, self._impl.params
+        return None
+
+    def _fused_done(self, y: float, u: float, d_hat: float, prediction: float) -> None:
+        """What :meth:`step` keeps of its last sample, after :mod:`pfcdob._fused` ran it."""
+        self._y, self.u, self.d_hat, self.prediction = y, u, d_hat, prediction
+
     @property
     def model_output(self) -> float:
         """yM(k-d) of the last step: the PFC's parallel model aligned with y(k).

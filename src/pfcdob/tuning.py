@@ -366,6 +366,21 @@ class _SafePlant:
             self.missing += 1
         return self.output
 
+    def _fused_finger(self) -> tuple[Any, float, float, bool, Any] | None:
+        """The virtual finger behind the limits for :mod:`pfcdob._fused` (inputs clipped,
+        a missing sample held as :meth:`step` does), or None for another plant."""
+        hand = getattr(self.plant, "_fused_finger", None)
+        inner = hand() if hand is not None else None
+        if inner is None or inner[1:4] != (-math.inf, math.inf, False):
+            return None
+        return inner[0], self.lo, self.hi, True, self._fused_done
+
+    def _fused_done(self, stepped: int, missing: int, y: float) -> None:
+        self.samples += stepped
+        self.missing += missing
+        if stepped:
+            self.output = y
+
     def hold(self, u: float, seconds: float) -> np.ndarray:
         """Hold ``u`` for ``seconds``; the measurements."""
         return np.array([self.step(u) for _ in range(max(1, int(round(seconds / self.ts))))])
