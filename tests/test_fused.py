@@ -136,6 +136,18 @@ def test_what_it_does_not_know_runs_the_python_loop():
     assert _SafePlant(Mine(seed=0), 0.0, 0.1)._fused_finger() is None
     plain = pfcdob.PFCDOB(MODEL, 0.002, 0.1)
     assert plain._fused_vectors() is not None and f._fused_finger() is not None
+    # a step wrapped on the instance (to count or record the samples) is called each sample
+    seen = []
+    step = f.step
+    f.step = lambda u: seen.append(u) or step(u)
+    pfcdob.simulate(plain, f, 1.0, 0.1)
+    assert len(seen) == 50 and f._fused_finger() is None
+    calls = []
+    ctl_step = plain.step
+    plain.step = lambda *a: calls.append(a) or ctl_step(*a)
+    assert plain._fused_vectors() is None
+    pfcdob.simulate(plain, pfcdob.BalloonFinger(seed=0), 1.0, 0.1)
+    assert len(calls) == 50
 
 
 @pytest.mark.parametrize("poison", ["measurement", "controller state"])

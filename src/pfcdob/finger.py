@@ -672,8 +672,9 @@ class BalloonFinger:
 
     def _fused_finger(self) -> tuple[BalloonFinger, float, float, bool, None] | None:
         """This finger for :mod:`pfcdob._fused` (no input limits but the regulator's, a
-        non-finite measurement not held), or None for a subclass."""
-        if type(self) is BalloonFinger:
+        non-finite measurement not held), or None for a subclass or a finger whose
+        ``step`` was replaced on the instance (a wrapper that counts or records)."""
+        if type(self) is BalloonFinger and "step" not in self.__dict__:
             return self, -math.inf, math.inf, False, None
         return None
 

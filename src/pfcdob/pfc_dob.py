@@ -253,8 +253,10 @@ class PFCDOB:
 
     def _fused_vectors(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The compiled state and parameters that :mod:`pfcdob._fused` steps in place of
-        :meth:`step`, or None (a scheduled or uncompiled design, a subclass)."""
-        if type(self) is PFCDOB and type(self._impl) is _CompiledPFCDOB:
+        :meth:`step`, or None (a scheduled or uncompiled design, a subclass, a ``step``
+        replaced on the instance)."""
+        if type(self) is PFCDOB and type(self._impl) is _CompiledPFCDOB \
+                and "step" not in self.__dict__:
             return self._impl.s, self._impl.params
         return None
 

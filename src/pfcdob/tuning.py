@@ -369,6 +369,8 @@ class _SafePlant:
     def _fused_finger(self) -> tuple[Any, float, float, bool, Any] | None:
         """The virtual finger behind the limits for :mod:`pfcdob._fused` (inputs clipped,
         a missing sample held as :meth:`step` does), or None for another plant."""
+        if "step" in self.__dict__:
+            return None
         hand = getattr(self.plant, "_fused_finger", None)
         inner = hand() if hand is not None else None
         if inner is None or inner[1:4] != (-math.inf, math.inf, False):
