@@ -17,6 +17,7 @@ cutoff heat-maps).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import sys
@@ -198,6 +199,16 @@ def _check_config(cfg: SweepConfig) -> None:
                        f"prediction horizon, above the limit of {MAX_HORIZON_SAMPLES:,}")
 
 
+def _stop_workers(cluster: Any) -> None:
+    """Ctrl-C: end the local cluster's worker processes now. A graceful close waits for
+    each worker's running chunk (seconds) before its nanny kills it; the interrupted
+    sweep's results are not wanted."""
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        proc = getattr(getattr(nanny, "process", None), "process", None)
+        with contextlib.suppress(Exception):  # already gone, or another kind of worker
+            proc.terminate()
+
+
 def run(args: Any) -> int:
     from pfcdob.sweep import Design, SweepConfig, grid_designs
 
@@ -232,6 +243,10 @@ def run(args: Any) -> int:
     client, cluster = _client(args)
     try:
         res = _run_with_progress(cfg, args, client)
+    except KeyboardInterrupt:
+        if cluster is not None:
+            _stop_workers(cluster)
+        raise
     finally:
         if client is not None:
             client.close()
