@@ -173,3 +173,52 @@ def test_where_the_python_loop_raises_the_fused_one_raises_the_same(poison):
     (msg, got), (want_msg, want) = attempt(True), attempt(False)
     assert msg == want_msg and ("finite" in msg)
     assert all(_same(g, w) for g, w in zip(got, want, strict=True))
+
+
+def _python_drive(plant, u, true_force):
+    y = np.array([plant.step(float(v)) for v in u]) if not true_force else None
+    if true_force:
+        ys, ts = [], []
+        for v in u:
+            ys.append(plant.step(float(v)))
+            ts.append(plant.true_force)
+        return np.array(ys), np.array(ts)
+    return y, None
+
+
+@pytest.mark.parametrize("safe", [False, True])
+def test_driving_the_finger_open_loop_is_its_step_bit_for_bit(safe):
+    """:func:`pfcdob._fused.drive` (the step tests, the sine tests, the tuner's holds): a
+    sine and steps over 2.5 blocks of noise, twice in a row, through the finger or the
+    tuner's safe plant clipping it: measurements, noise-free forces, the state after."""
+    rng = np.random.default_rng(2)
+    u = np.concatenate([0.05 + 0.04 * np.sin(np.arange(1500) * 0.02),
+                        np.repeat(rng.uniform(-0.1, 0.15, 12), 100)])
+
+    def make():
+        f = pfcdob.BalloonFinger(seed=9)
+        return _SafePlant(f, -0.05, 0.1) if safe else f
+
+    def state(p):
+        f = p.plant if safe else p
+        out = [f._s.copy(), f._z.copy(), f._zi, f.output]
+        return out + ([p.samples, p.missing, p.output] if safe else [])
+
+    got, want = make(), make()
+    for part in (u[:1700], u[1700:]):
+        gy, gt = _fused.drive(got, part, true_force=not safe)
+        wy, wt = _python_drive(want, part, true_force=not safe)
+        assert np.array_equal(gy, wy) and (gt is None) == safe
+        assert safe or np.array_equal(gt, wt)
+        assert all(_same(a, b) for a, b in zip(state(got), state(want), strict=True))
+
+
+def test_a_non_finite_input_in_a_drive_raises_as_the_step_does():
+    f, g = pfcdob.BalloonFinger(seed=0), pfcdob.BalloonFinger(seed=0)
+    u = np.array([0.01, 0.02, math.nan, 0.03])
+    with pytest.raises(ValueError) as got:
+        _fused.drive(f, u)
+    with pytest.raises(ValueError) as want:
+        _python_drive(g, u, False)
+    assert str(got.value) == str(want.value)
+    assert np.array_equal(f._s, g._s) and f._zi == g._zi

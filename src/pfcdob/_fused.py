@@ -122,3 +122,74 @@ def run(controller: Any, plant: Any, rec: Any, r_ext: np.ndarray, n: int, horizo
         plant.step(float(rec.u[k]))  # raises, as the Python loop's step would
         raise AssertionError("unreachable: the plant took a non-finite input")  # pragma: no cover
     return k, float(y)
+
+
+@numba.njit(cache=True)
+def finger_drive(k, fs, fp, z, zi, u, lo, hi, hold, y, Y, T):
+    """The finger driven open loop by ``u[k:]``; ``(k, zi, y, y_plant, missing)``.
+
+    ``Y[k]`` the measurement after ``u[k]`` (the last finite one with ``hold``), ``T[k]``
+    the noise-free force then; stops at the end of the noise block and before a
+    non-finite input, as :func:`finger_loop`.
+    """
+    missing = 0
+    y_plant = y
+    while k < u.shape[0]:
+        if zi == z.shape[0] or not np.isfinite(u[k]):
+            return k, zi, y, y_plant, missing
+        v = u[k]
+        if v < lo:
+            v = lo
+        if v > hi:
+            v = hi
+        y_plant = fk.finger_step(fs, fp, v, z[zi])
+        zi += 1
+        if np.isfinite(y_plant) or not hold:
+            y = y_plant
+        else:
+            missing += 1
+        Y[k] = y
+        T[k] = fs[fk.X_FORCE]
+        k += 1
+    return k, zi, y, y_plant, missing
+
+
+def drive(plant: Any, u: np.ndarray, true_force: bool = False
+          ) -> tuple[np.ndarray, np.ndarray | None]:
+    """``plant.step(u[k])`` for each k: the measurements, and the noise-free forces.
+
+    Compiled when the plant hands over a virtual finger (:func:`run`'s condition), bit
+    for bit the Python loop's; otherwise that loop. ``true_force``: also the plant's
+    ``true_force`` after each step (None when it has none).
+    """
+    u = np.ascontiguousarray(u, dtype=float)
+    n = u.shape[0]
+    Y = np.empty(n)
+    has_true = true_force and hasattr(plant, "true_force")
+    T = np.empty(n) if has_true else None
+    hand = plant._fused_finger() if hasattr(plant, "_fused_finger") else None
+    k = 0
+    if hand is not None:
+        finger, lo, hi, hold, done = hand
+        y = float(plant.output)
+        scratch = T if T is not None else np.empty(n)
+        while k < n:
+            k, zi, y, y_plant, missing = finger_drive(
+                k, finger._s, finger._kp, finger._z, finger._zi, u, float(lo), float(hi),
+                bool(hold), float(y), Y, scratch)
+            stepped = zi - finger._zi
+            finger._zi = zi
+            if stepped:
+                finger._y = float(y_plant)
+            if done is not None:
+                done(stepped, missing, y)
+            if k < n and zi == finger._z.shape[0]:
+                finger._refill_noise()
+            elif k < n:
+                break  # a non-finite input: the Python loop's step raises for it
+    step = plant.step
+    for j in range(k, n):
+        Y[j] = step(float(u[j]))
+        if T is not None:
+            T[j] = float(plant.true_force)
+    return Y, T

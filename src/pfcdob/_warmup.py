@@ -17,6 +17,7 @@ def warm_up() -> float:
     import numpy as np
 
     from pfcdob import batch
+    from pfcdob._fused import drive
     from pfcdob.dob import DisturbanceObserver
     from pfcdob.finger import BalloonFinger
     from pfcdob.loop import simulate
@@ -44,6 +45,7 @@ def warm_up() -> float:
     f.step(0.01)
     f.reset()
     simulate(PFCDOB(m, 0.002, 0.1), f, 1.0, 0.01)  # the compiled loop (pfcdob._fused)
+    drive(f, np.full(2, 0.01))  # and the finger driven open loop
     batch.compile_engine()
     return time.perf_counter() - t0
 

@@ -1206,8 +1206,9 @@ def step_test(
         run_samples(settle, ts)
     if reset:
         plant.reset()
-    for _ in range(int(round(settle / ts))):
-        plant.step(u0)
+    from pfcdob._fused import drive
+
+    drive(plant, np.full(int(round(settle / ts)), u0))
     t = np.arange(n) * ts
     return record_input(plant, np.where(t >= t_step - 1e-9 * ts, u0 + amplitude, u0), ts)
 
@@ -1236,9 +1237,10 @@ def record_input(plant: Any, u: np.ndarray, ts: float) -> StepTestData:
     y[0] = float(plant.output)
     if y_true is not None:
         y_true[0] = float(plant.true_force)
-    step = plant.step
-    for k in range(n - 1):
-        y[k + 1] = step(float(u[k]))
-        if y_true is not None:
-            y_true[k + 1] = float(plant.true_force)
+    from pfcdob._fused import drive  # compiled for the virtual finger
+
+    ys, ts_true = drive(plant, np.asarray(u, dtype=float)[:n - 1], true_force=has_true)
+    y[1:] = ys
+    if y_true is not None:
+        y_true[1:] = ts_true
     return StepTestData(t=np.arange(n) * ts, u=u, y=y, ts=ts, y_true=y_true)

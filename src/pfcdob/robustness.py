@@ -102,6 +102,8 @@ def frequency_response(
         raise ValueError(f"settle must be >= 0, got {settle!r}")
     if int(periods) != periods or periods < 1:
         raise ValueError(f"periods must be an integer >= 1, got {periods!r}")
+    from pfcdob._fused import drive  # compiled for the virtual finger
+
     out = np.empty(len(freqs_hz), dtype=complex)
     for i, f in enumerate(freqs_hz):
         plant = make_plant()
@@ -109,18 +111,15 @@ def frequency_response(
         f = check_positive("frequency", f)
         if f >= 0.5 / ts:
             raise ValueError(f"frequency {f!r} Hz is not below the Nyquist frequency")
-        for _ in range(int(round(settle / ts))):
-            plant.step(u0)
+        drive(plant, np.full(int(round(settle / ts)), u0))
         fit_time = max(periods / f, min_duration)
         n_skip = int(math.ceil(max(1.0 / f, transient) / ts))
         n = n_skip + int(math.ceil(fit_time / ts))
         k = np.arange(n)
         w = 2.0 * math.pi * f * ts
         u = u0 + amplitude * np.sin(w * k)
-        y = np.empty(n)
-        for j in range(n):
-            # u(k) applied over [k, k+1): the measurement after it is y(k+1)
-            y[j] = plant.step(float(u[j]))
+        # u(k) applied over [k, k+1): the measurement after it is y(k+1)
+        y, _ = drive(plant, u)
         kk = k[n_skip:] + 1.0
         yy = y[n_skip:]
         X = np.column_stack([np.sin(w * kk), np.cos(w * kk), np.ones_like(kk),
@@ -155,6 +154,7 @@ def discrete_response(model: Any, ts: float, freqs_hz: Sequence[float],
     """
     dm = model if isinstance(model, DiscreteModel) else discretize(model, ts, delay)
     n = dm.order
+
     out = np.empty(len(freqs_hz), dtype=complex)
     for i, f in enumerate(freqs_hz):
         z = np.exp(1j * 2.0 * math.pi * f * dm.ts)

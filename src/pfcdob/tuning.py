@@ -385,7 +385,9 @@ class _SafePlant:
 
     def hold(self, u: float, seconds: float) -> np.ndarray:
         """Hold ``u`` for ``seconds``; the measurements."""
-        return np.array([self.step(u) for _ in range(max(1, int(round(seconds / self.ts))))])
+        from pfcdob._fused import drive  # compiled for the virtual finger
+
+        return drive(self, np.full(max(1, int(round(seconds / self.ts))), float(u)))[0]
 
 
 class _Clock:
