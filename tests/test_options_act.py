@@ -158,3 +158,89 @@ def test_a_watchdog_time_longer_than_the_run_is_refused(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert f"{opt} 100 s: the run lasts 4 s" in err and "\n" not in err, err
     assert not (tmp_path / "r.csv").exists()
+
+
+# -- the plant's options: taken by the plant's backend, or refused ----------------------------
+PLANTS = ("virtual", "udp://127.0.0.1:9", "serial:/dev/pfcdob-test-none")
+#: each command's line up to the plant (limits given: a real plant requires them)
+PLANT_COMMANDS = {"run": ["--duration", "0.1"], "tune": ["--force", "1"], "check": [],
+                  "identify": []}
+
+
+def _plant_cases():
+    from pfcdob.cli.run import PLANT_CONTEXT
+    from pfcdob.hw.registry import context_taken
+
+    for command in PLANT_COMMANDS:
+        acts = _actions(command)
+        for dest, key in PLANT_CONTEXT.items():
+            if dest not in acts:
+                continue
+            for plant in PLANTS:
+                yield command, dest, plant, key in context_taken(plant, [key])
+
+
+@pytest.mark.parametrize("command, dest, plant, taken", list(_plant_cases()))
+def test_a_plant_option_its_backend_does_not_take_is_refused(command, dest, plant, taken,
+                                                             capsys, tmp_path, monkeypatch):
+    """--seed, --baud and --reset-plant in every command that has them, against each
+    built-in backend: the one that takes it opens as usual; another is one line and exit
+    2 naming the option and the plant, before anything is opened (the virtual finger: its
+    seed; UDP: the reset; serial: the baud rate)."""
+    monkeypatch.chdir(tmp_path)
+    opened = []
+    import pfcdob.hw.registry as registry
+
+    monkeypatch.setattr(registry, "open_plant", lambda *a, **kw: opened.append(a) or 1 / 0)
+    argv = [command, "--plant", plant, "--u-min", "0", "--u-max", "0.1",
+            *PLANT_COMMANDS[command], *_give(_actions(command)[dest])]
+    if command == "tune":
+        argv += ["--out", str(tmp_path / "t")]
+    try:
+        rc = main(argv)
+    except ZeroDivisionError:  # it reached the backend: the option was not refused
+        rc = None
+    err = capsys.readouterr().err
+    if taken:
+        assert "no effect" not in err and opened, err
+    else:
+        opt = _actions(command)[dest].option_strings[-1]
+        assert rc == 2 and not opened, err
+        assert err.strip() == (f"pfcdob {command}: error: {opt}: no effect with --plant "
+                               f"{plant} (leave it out)")
+
+
+def test_the_table_of_plant_options_covers_what_each_built_in_backend_takes():
+    """The premise of the test above: each built-in backend takes exactly its own."""
+    from pfcdob.hw.registry import context_taken
+
+    keys = ("seed", "baudrate", "reset")
+    assert [context_taken(p, keys) for p in PLANTS] == [{"seed"}, {"reset"}, {"baudrate"}]
+    assert context_taken("virtual?seed=3", keys) == set()  # the URL's own option wins
+
+
+@pytest.mark.parametrize("argv, inert, source", [
+    (["--design", "DESIGN", "--tclrt", "0.05"], "--tclrt", "--design"),
+    (["--design", "DESIGN", "--cutoff-hz", "3", "--no-dob"], "--cutoff-hz, --no-dob",
+     "--design"),
+    (["--design", "DESIGN", "--step-amplitude", "0.03"], "--step-amplitude", "--design"),
+    (["--gain", "30", "--time-constant", "0.2", "--delay", "0.02", "--step-amplitude",
+      "0.03"], "--step-amplitude", "a model given"),
+    (["--model", "m.toml", "--force-model"], "--force-model", "a model given"),
+])
+def test_run_refuses_what_the_design_source_makes_inert(argv, inert, source, tmp_path,
+                                                        capsys, monkeypatch):
+    """The design file holds T_CLRT, the cutoff and the DOB flag (they were silently
+    replaced by the file's); a model given runs no step test (its options did nothing)."""
+    import pfcdob
+    from pfcdob.modelio import Design, save_design
+
+    monkeypatch.chdir(tmp_path)
+    design = tmp_path / "d.toml"
+    save_design(design, Design(pfcdob.FOPDT(30.0, 0.2, 0.02), tclrt=0.1, dob=True,
+                               cutoff_hz=3.0, u_min=-0.4, u_max=0.18))
+    argv = [str(design) if a == "DESIGN" else a for a in argv]
+    assert main(["run", "--duration", "0.1", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"pfcdob run: error: {inert}: no effect with {source}"), err
+    assert not list(tmp_path.glob("run-*.csv"))  # nothing ran

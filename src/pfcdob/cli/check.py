@@ -75,11 +75,13 @@ def run(args: argparse.Namespace) -> int:
     loop_s = _positive("--loop-seconds", args.loop_seconds)
     rest_s = _positive("--rest-timeout", args.rest_timeout)
     if in_process(args.plant):  # the finger knows its own limits
-        backend, finger = open_backend(args.plant, ts, seed=args.seed, bench=bench)
+        backend, finger = open_backend(args.plant, ts, seed=args.seed, bench=bench,
+                                       given=getattr(args, "given", None))
         lo, hi = plant_limits(args, finger)
     else:  # refused before the link is opened
         lo, hi = plant_limits(args, None)
-        backend, _ = open_backend(args.plant, ts, seed=args.seed, baud=args.baud, bench=bench)
+        backend, _ = open_backend(args.plant, ts, seed=args.seed, baud=args.baud, bench=bench,
+                                  given=getattr(args, "given", None))
     try:
         with plant_progress("check", planned_seconds(loop_s),
                             enabled=not (args.no_progress or args.json)) as tick:

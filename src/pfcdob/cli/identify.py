@@ -340,7 +340,8 @@ def _static_map(args: argparse.Namespace) -> int:
             check_levels([args.static_map], plant_limits(args, None, "--static-map on --plant"))
             from pfcdob.cli._plant_progress import plant_progress
 
-            backend, _ = open_backend(args.plant, args.ts, bench=args.bench_obj)
+            backend, _ = open_backend(args.plant, args.ts, seed=args.seed, bench=args.bench_obj,
+                                   given=getattr(args, "given", None))
             planned = 0.5 + 2 * args.ramp_time  # static_map_test's rest, then both ramps
             try:
                 with plant_progress("identify", planned, enabled=not args.no_progress) as tick:
@@ -398,7 +399,8 @@ def _staircase_hw(args: argparse.Namespace, levels: list[float]
 
     steps = len(staircase_inputs(levels))
     planned = 0.5 + hold * steps  # staircase_test_realtime's t_first, then each hold
-    backend, _ = open_backend(args.plant, args.ts, bench=args.bench_obj)
+    backend, _ = open_backend(args.plant, args.ts, seed=args.seed, bench=args.bench_obj,
+                                   given=getattr(args, "given", None))
     try:
         with plant_progress("identify", planned, enabled=not args.no_progress) as tick:
             data = staircase_test_realtime(
@@ -469,7 +471,8 @@ def _plant_data(args: argparse.Namespace) -> _Data:
     timeout = float(args.rest_timeout)
     if not (math.isfinite(timeout) and timeout > 0):
         raise CLIError(f"--rest-timeout must be > 0 s, got {args.rest_timeout!r}")
-    backend, _ = open_backend(args.plant, args.ts, seed=args.seed, bench=args.bench_obj)
+    backend, _ = open_backend(args.plant, args.ts, seed=args.seed, bench=args.bench_obj,
+                              given=getattr(args, "given", None))
     window = 0.5  # wait_for_rest's judged window: the least the wait takes
     planned = window + args.duration
     try:

@@ -162,19 +162,35 @@ def plant_limits(args: argparse.Namespace, plant: Any, what: str = "--plant") ->
     return lo, hi
 
 
+#: the options every command passes to the plant's backend: dest -> the backend's keyword
+PLANT_CONTEXT = {"seed": "seed", "baud": "baudrate", "reset_plant": "reset"}
+
+
 def open_backend(spec: str, ts: float, seed: int = 0, baud: int = 115200,
-                 reset: bool = False, bench: Any = None) -> tuple[Any, Any]:
+                 reset: bool = False, bench: Any = None,
+                 given: dict[str, str] | None = None) -> tuple[Any, Any]:
     """``(backend, plant_or_None)`` for a ``--plant`` URL (:mod:`pfcdob.hw.registry`).
 
     The plant is the in-process plant of a virtual backend (its limits are its own),
     else None. With a bench file (:class:`pfcdob.hw.bench.Bench`), the backend speaks
     N and MPa through its conversions. Every failure to find, build or open the
-    backend is a one-line CLIError naming the URL.
+    backend is a one-line CLIError naming the URL. ``given`` (the options the user gave,
+    :func:`pfcdob.cli.given_options`): ``--seed``, ``--baud`` or ``--reset-plant`` given
+    for a backend that does not take it (``--baud`` for a UDP plant, ``--seed`` for a real
+    one) is refused in one line before the plant is opened.
     """
     from pfcdob.hw.backends import VirtualBackend
-    from pfcdob.hw.registry import PlantURLError, open_plant
+    from pfcdob.hw.registry import PlantURLError, context_taken, open_plant
 
     try:
+        wanted = {PLANT_CONTEXT[d]: opt for d, opt in (given or {}).items()
+                  if d in PLANT_CONTEXT}
+        if wanted:
+            unused = [opt for key, opt in wanted.items()
+                      if key not in context_taken(spec, wanted)]
+            if unused:
+                raise CLIError(f"{', '.join(unused)}: no effect with --plant {spec} (leave "
+                               f"{'it' if len(unused) == 1 else 'them'} out)")
         backend = open_plant(spec, ts=ts, seed=seed, baudrate=baud, reset=reset)
     except PlantURLError as exc:
         raise CLIError(f"--plant: {exc}") from None
@@ -321,9 +337,35 @@ def cmd_run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, old_term)
 
 
+#: run's options that only a source of the design uses: with --design the file holds the
+#: design; the step test's options act only when no model is given
+DESIGN_HOLDS = ("tclrt", "cutoff_hz", "no_dob")
+STEP_TEST_ONLY = ("step_amplitude", "force_model")
+
+
+def _refuse_unused_design_options(args: argparse.Namespace) -> None:
+    """Options the design's source makes inert, refused in one line (never ignored)."""
+    given = getattr(args, "given", {})
+    model_given = args.model or any(v is not None for v in (args.gain, args.time_constant,
+                                                             args.delay))
+    if args.design is not None:
+        inert = [given[d] for d in (*DESIGN_HOLDS, *STEP_TEST_ONLY) if d in given]
+        if inert:
+            raise CLIError(f"{', '.join(inert)}: no effect with --design (the design file "
+                           f"holds the design and its model; leave "
+                           f"{'it' if len(inert) == 1 else 'them'} out)")
+    elif model_given:
+        inert = [given[d] for d in STEP_TEST_ONLY if d in given]
+        if inert:
+            raise CLIError(f"{', '.join(inert)}: no effect with a model given (--model or "
+                           f"--gain/--time-constant/--delay: no step test is run; leave "
+                           f"{'it' if len(inert) == 1 else 'them'} out)")
+
+
 def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say: Any) -> int:
     if args.design is not None and args.schedule is not None:
         raise CLIError("--schedule: not with --design (the design file holds its schedule)")
+    _refuse_unused_design_options(args)
     _apply_design(args)
     if args.schedule is None:
         args.schedule = "setpoint"
@@ -358,7 +400,7 @@ def _run_with(args: argparse.Namespace, reference: Any, log: Path, faults: list,
     if not in_process(args.plant):  # before anything is opened or moved
         plant_limits(args, None)
     backend, plant = open_backend(args.plant, args.ts, args.seed, args.baud, args.reset_plant,
-                                  bench=args.bench_obj)
+                                  bench=args.bench_obj, given=getattr(args, "given", None))
     ran = False
     try:
         u_min, u_max = plant_limits(args, plant)

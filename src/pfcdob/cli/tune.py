@@ -192,7 +192,7 @@ def _online(args: argparse.Namespace, forces: list[float], progress: Any) -> Any
     if not in_process(args.plant):  # before anything is opened or moved
         _limits(args, None)
     backend, plant = open_backend(args.plant, args.ts, args.seed, args.baud, args.reset_plant,
-                                  bench=args.bench_obj)
+                                  bench=args.bench_obj, given=getattr(args, "given", None))
     try:
         sine = SineTest(**kw)
         if not args.no_progress:

@@ -34,13 +34,13 @@ from __future__ import annotations
 import importlib
 import inspect
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from importlib import metadata
 from typing import Any
 from urllib.parse import parse_qsl
 
-__all__ = ["ENTRY_POINT_GROUP", "PlantURLError", "load_backend_class", "open_plant",
-           "parse_plant_url", "schemes"]
+__all__ = ["ENTRY_POINT_GROUP", "PlantURLError", "context_taken", "load_backend_class",
+           "open_plant", "parse_plant_url", "schemes"]
 
 #: the entry-point group of backend classes (scheme name -> class)
 ENTRY_POINT_GROUP = "pfcdob.backends"
@@ -154,6 +154,35 @@ def _accepted(fn: Any, context: Mapping[str, Any]) -> dict[str, Any]:
                                                   params[k].KEYWORD_ONLY)}
 
 
+def _builder(url: str) -> tuple[Any, str, dict[str, Any], Any, Any]:
+    """``(class, address, options, from_url or None, what builds it)`` of a plant URL."""
+    scheme, address, options = parse_plant_url(url)
+    cls, address = load_backend_class(scheme, address, url)
+    # a from_url of the class itself (not inherited: a subclass with its own constructor
+    # is built by that constructor)
+    factory = cls.__dict__.get("from_url") if isinstance(cls, type) else None
+    factory = cls.from_url if factory is not None else None
+    build = factory if factory is not None else cls
+    if not callable(build):
+        raise PlantURLError(f"plant URL {url!r}: {cls!r} is not a class")
+    return cls, address, options, factory, build
+
+
+def context_taken(url: str, keys: Iterable[str]) -> set[str]:
+    """Which of the context ``keys`` (``seed``, ``baudrate``, ``reset``) the URL's backend
+    takes (:func:`open_plant` passes it only those, or an option of the URL sets them):
+    a command option behind a key it does not take has no effect.
+
+    Raises
+    ------
+    PlantURLError
+        As :func:`open_plant`, for a URL whose backend cannot be found.
+    """
+    _, _, options, _, build = _builder(url)
+    keys = set(keys)
+    return {k for k in _accepted(build, dict.fromkeys(keys))} - set(options)
+
+
 def open_plant(url: str, **context: Any) -> Any:
     """Open the backend a plant URL names (module docstring).
 
@@ -176,18 +205,10 @@ def open_plant(url: str, **context: Any) -> Any:
     """
     from pfcdob.hw.backends import BackendError
 
-    scheme, address, options = parse_plant_url(url)
+    cls, address, options, factory, build = _builder(url)
     if "ts" in options and "ts" in context and options["ts"] != context["ts"]:
         raise PlantURLError(f"plant URL {url!r}: the sample time is the command's --ts "
                             f"({context['ts']:g} s), not an option of the URL")
-    cls, address = load_backend_class(scheme, address, url)
-    # a from_url of the class itself (not inherited: a subclass with its own constructor
-    # is built by that constructor)
-    factory = cls.__dict__.get("from_url") if isinstance(cls, type) else None
-    factory = cls.from_url if factory is not None else None
-    build = factory if factory is not None else cls
-    if not callable(build):
-        raise PlantURLError(f"plant URL {url!r}: {cls!r} is not a class")
     kwargs = {**_accepted(build, context), **options}
     name = getattr(cls, "__qualname__", repr(cls))
     try:
