@@ -244,3 +244,33 @@ def test_run_refuses_what_the_design_source_makes_inert(argv, inert, source, tmp
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"pfcdob run: error: {inert}: no effect with {source}"), err
     assert not list(tmp_path.glob("run-*.csv"))  # nothing ran
+
+
+# -- tune: offline (--step-csv/--freq-csv) or on a plant ------------------------------------
+def test_every_tune_option_is_in_a_mode():
+    from pfcdob.cli import tune as tune_cli
+
+    assert set(_actions("tune")) - {"func"} == tune_cli.OFFLINE | tune_cli.ONLINE
+
+
+def _tune_cases():
+    from pfcdob.cli import tune as tune_cli
+
+    for mode, uses, argv in (("offline", tune_cli.OFFLINE, ["--step-csv", "s.csv",
+                                                              "--freq-csv", "f.csv"]),
+                             ("plant", tune_cli.ONLINE, [])):
+        # (--step-csv and --freq-csv choose the mode: given, it is offline)
+        for dest in sorted(set(_actions("tune")) - {"func", "step_csv", "freq_csv"} - uses):
+            yield mode, argv, dest
+
+
+@pytest.mark.parametrize("mode, argv, dest", list(_tune_cases()))
+def test_a_tune_option_its_mode_does_not_use_is_refused(mode, argv, dest, capsys, tmp_path):
+    """--tclrt on a plant (it tries --tclrts there) was ignored; --plant, --seed, the sine
+    tests' options offline were ignored: each is one line naming it, before anything runs
+    (the files named are not even read)."""
+    a = _actions("tune")[dest]
+    assert main(["tune", *argv, *_give(a), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{a.option_strings[-1]}: no effect with" in err and "\n" not in err, err
+    assert not (tmp_path / "o").exists()

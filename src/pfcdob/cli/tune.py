@@ -230,9 +230,25 @@ def _population(args: argparse.Namespace, plant: Any) -> list[Any]:
             for i in range(args.population)]
 
 
+#: the options each mode of tune uses (the rest are refused: refuse_unused); an option
+#: added to the parser must be placed here (tests/test_options_act.py)
+COMMON = {"force", "margin", "out", "overwrite", "ts", "u_min", "u_max", "bench", "cutoffs",
+          "force_model", "no_progress"}
+OFFLINE = COMMON | {"step_csv", "freq_csv", "tclrt"}
+ONLINE = COMMON | {"plant", "safe_command", "step_amplitude", "freqs", "sine_amplitude",
+                   "sine_settle", "sine_window", "tclrts", "trial_duration", "max_trials",
+                   "rest", "rest_timeout", "population", "population_spread", "seed", "baud",
+                   "reset_plant", "spin_us"}
+
+
 def cmd_tune(args: argparse.Namespace) -> int:
+    from pfcdob.cli import refuse_unused
     from pfcdob.cli._bench import apply_bench
 
+    if args.step_csv or args.freq_csv:
+        refuse_unused(args, OFFLINE, "offline tuning (--step-csv/--freq-csv)")
+    else:
+        refuse_unused(args, ONLINE, "tuning on a plant (--plant)")
     apply_bench(args, plant="virtual", safe_command=0.0)  # --ts: the record's offline
     forces = comma_floats(args.force, "--force")
     args.ts_given = args.ts is not None
