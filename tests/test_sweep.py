@@ -186,7 +186,8 @@ def test_ctrl_c_on_a_local_dask_sweep_is_one_line_and_130(tmp_path, delay, machi
     # Python's import-time report), not from the spawn: a Ctrl-C while the local cluster
     # starts is ignored (its workers must inherit an ignored SIGINT) and so lost, a known
     # limit (docs/performance.md), not what this test is about
-    p = start_when_imported(["sweep", "--scenarios", "200000", "--workers", "2",
+    # one worker: the local cluster's path whatever their number, for one process less
+    p = start_when_imported(["sweep", "--scenarios", "200000", "--workers", "1",
                              "--no-progress"], ready=("pfcdob.sweep", 2),
                             stdout=subprocess.DEVNULL, cwd=tmp_path, start_new_session=True)
     time.sleep(delay)

@@ -143,7 +143,7 @@ def test_the_runner_trips_on_an_inverted_model_and_an_oscillating_design():
 
 @pytest.mark.slow
 def test_cli_verdict_sets_the_exit_status(tmp_path, capsys):
-    base = ["run", "--plant", "virtual", "--duration", "5", "--no-baseline", "--quiet",
+    base = ["run", "--plant", "virtual", "--duration", "3", "--no-baseline", "--quiet",
             "--no-status"]
     # a good design: the exit status is the verdict's (ok on a machine that keeps time; a
     # paced run on a machine too busy to keep its periods may fail it, and says so)
