@@ -31,6 +31,22 @@ from pfcdob import _kernels as kernels
 DONE, NOISE, BAD_Y, BAD_U = range(4)
 
 
+@numba.njit(cache=True, inline="always")
+def _plant_step(fs, fp, u, z, lo, hi, hold, y):
+    """One sample of the plant: ``u`` clipped to ``[lo, hi]``, the finger stepped with the
+    noise sample ``z``; ``(y, y_plant, held)``: the measurement the loop goes on with
+    (with ``hold``, the last finite ``y`` in place of a non-finite one, ``held`` 1)."""
+    v = u
+    if v < lo:
+        v = lo
+    if v > hi:
+        v = hi
+    y_plant = fk.finger_step(fs, fp, v, z)
+    if np.isfinite(y_plant) or not hold:
+        return y_plant, y_plant, 0
+    return y, y_plant, 1
+
+
 @numba.njit(cache=True)
 def finger_loop(k, n, cs, cp, fs, fp, z, zi, r, h, y, lo, hi, hold, Y, U, DH, PRED, MO, d):
     """Samples ``k`` .. ``n - 1`` of the loop; ``(status, k, zi, y, y_plant, missing, pred)``.
@@ -63,19 +79,23 @@ def finger_loop(k, n, cs, cp, fs, fp, z, zi, r, h, y, lo, hi, hold, Y, U, DH, PR
             PRED[k + d] = pred
         if not np.isfinite(u):
             return BAD_U, k, zi, y, y_plant, missing, pred
-        v = u
-        if v < lo:
-            v = lo
-        if v > hi:
-            v = hi
-        y_plant = fk.finger_step(fs, fp, v, z[zi])
+        y, y_plant, held = _plant_step(fs, fp, u, z[zi], lo, hi, hold, y)
         zi += 1
-        if np.isfinite(y_plant) or not hold:
-            y = y_plant
-        else:
-            missing += 1
+        missing += held
         k += 1
     return DONE, k, zi, y, y_plant, missing, pred
+
+
+def _account(finger: Any, done: Any, zi: int, y_plant: float, missing: int, y: float
+             ) -> None:
+    """What the compiled samples did, given back to the finger (its noise index, its last
+    measurement) and to the plant around it (``done``: samples, held ones, output)."""
+    stepped = zi - finger._zi
+    finger._zi = zi
+    if stepped:
+        finger._y = float(y_plant)
+    if done is not None:
+        done(stepped, missing, y)
 
 
 def run(controller: Any, plant: Any, rec: Any, r_ext: np.ndarray, n: int, horizon: int,
@@ -104,12 +124,7 @@ def run(controller: Any, plant: Any, rec: Any, r_ext: np.ndarray, n: int, horizo
             rec.prediction, rec.model_output, int(rec.d))
         if zi > finger._zi or status == BAD_U:  # the controller stepped in this call
             last_pred = float(pred)
-        stepped = zi - finger._zi
-        finger._zi = zi
-        if stepped:
-            finger._y = float(y_plant)
-        if done is not None:
-            done(stepped, missing, y)
+        _account(finger, done, zi, y_plant, missing, y)
         if status == NOISE:
             finger._refill_noise()
             continue
@@ -137,17 +152,9 @@ def finger_drive(k, fs, fp, z, zi, u, lo, hi, hold, y, Y, T):
     while k < u.shape[0]:
         if zi == z.shape[0] or not np.isfinite(u[k]):
             return k, zi, y, y_plant, missing
-        v = u[k]
-        if v < lo:
-            v = lo
-        if v > hi:
-            v = hi
-        y_plant = fk.finger_step(fs, fp, v, z[zi])
+        y, y_plant, held = _plant_step(fs, fp, u[k], z[zi], lo, hi, hold, y)
         zi += 1
-        if np.isfinite(y_plant) or not hold:
-            y = y_plant
-        else:
-            missing += 1
+        missing += held
         Y[k] = y
         T[k] = fs[fk.X_FORCE]
         k += 1
@@ -177,12 +184,7 @@ def drive(plant: Any, u: np.ndarray, true_force: bool = False
             k, zi, y, y_plant, missing = finger_drive(
                 k, finger._s, finger._kp, finger._z, finger._zi, u, float(lo), float(hi),
                 bool(hold), float(y), Y, scratch)
-            stepped = zi - finger._zi
-            finger._zi = zi
-            if stepped:
-                finger._y = float(y_plant)
-            if done is not None:
-                done(stepped, missing, y)
+            _account(finger, done, zi, y_plant, missing, y)
             if k < n and zi == finger._z.shape[0]:
                 finger._refill_noise()
             elif k < n:
