@@ -274,3 +274,40 @@ def test_a_tune_option_its_mode_does_not_use_is_refused(mode, argv, dest, capsys
     err = capsys.readouterr().err.strip()
     assert f"{a.option_strings[-1]}: no effect with" in err and "\n" not in err, err
     assert not (tmp_path / "o").exists()
+
+
+# -- sweep: one design or --grid; --timeout beside --scheduler, --overwrite beside --out -----
+def test_every_sweep_option_is_in_a_mode():
+    from pfcdob.cli import sweep as sweep_cli
+
+    assert set(_actions("sweep")) - {"func"} == set().union(*sweep_cli.USES.values())
+
+
+def _sweep_cases():
+    from pfcdob.cli import sweep as sweep_cli
+
+    for mode, argv in (("--grid", ["--grid"]), ("one design (no --grid)", [])):
+        for dest in sorted(set(_actions("sweep")) - {"func", "grid"} - sweep_cli.USES[mode]):
+            yield mode, argv, dest
+
+
+@pytest.mark.parametrize("mode, argv, dest", list(_sweep_cases()))
+def test_a_sweep_option_its_mode_does_not_use_is_refused(mode, argv, dest, capsys):
+    """--tclrt with --grid (it sweeps --tclrt-values) and --tclrt-values without it were
+    ignored: one line naming the option and the mode, before anything runs."""
+    a = _actions("sweep")[dest]
+    assert main(["sweep", *argv, *_give(a), "--scenarios", "2", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"pfcdob sweep: error: {a.option_strings[-1]}: no effect with {mode} "
+                   "(leave it out)"), err
+
+
+@pytest.mark.parametrize("dest", ["timeout", "overwrite"])
+def test_a_sweep_option_that_needs_another_is_refused_alone(dest, capsys, tmp_path):
+    from pfcdob.cli import sweep as sweep_cli
+
+    a = _actions("sweep")[dest]
+    assert main(["sweep", *_give(a), "--scenarios", "2", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"pfcdob sweep: error: {a.option_strings[-1]}: no effect without "
+                   f"{sweep_cli.NEEDS[dest][1]} (leave it out)"), err

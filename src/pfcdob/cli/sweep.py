@@ -209,9 +209,31 @@ def _stop_workers(cluster: Any) -> None:
             proc.terminate()
 
 
+#: the options each mode of sweep uses (the rest are refused: refuse_unused); an option
+#: added to the parser must be placed here (tests/test_options_act.py)
+COMMON = {"scenarios", "duration", "out", "overwrite", "json", "seed", "ts", "step", "range",
+          "chunk", "scheduler", "workers", "timeout", "no_progress"}
+USES = {"--grid": COMMON | {"grid", "tclrt_values", "cutoff_values"},
+        "one design (no --grid)": COMMON | {"tclrt", "cutoff"}}
+#: options that act only beside another: dest -> (the other's dest, its option)
+NEEDS = {"timeout": ("scheduler", "--scheduler"), "overwrite": ("out", "--out")}
+
+
+def _refuse_unused(args: Any) -> None:
+    from pfcdob.cli import refuse_unused
+
+    refuse_unused(args, USES["--grid" if args.grid else "one design (no --grid)"],
+                  "--grid" if args.grid else "one design (no --grid)")
+    given = getattr(args, "given", {})
+    for dest, (other, opt) in NEEDS.items():
+        if dest in given and getattr(args, other) in (None, ""):
+            raise CLIError(f"{given[dest]}: no effect without {opt} (leave it out)")
+
+
 def run(args: Any) -> int:
     from pfcdob.sweep import Design, SweepConfig, grid_designs
 
+    _refuse_unused(args)
     _check_bounds(args)
     ranges = _ranges(args.range)
     if args.grid:
