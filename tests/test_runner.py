@@ -595,3 +595,38 @@ def test_a_ctrl_c_while_the_run_concludes_never_cuts_the_report_out_of_the_log(t
     last = log.read_text().splitlines()[-1]
     assert last.startswith("# report: "), last
     assert json.loads(last.removeprefix("# report: "))["stop_reason"] == "completed"
+
+
+def test_the_calibration_counts_the_steps_cpu_not_a_busy_machine():
+    """``run`` refuses a ``--ts`` under 4x the controller's p99 step cost. Timed on the wall
+    clock, a preemption by a busy PC (milliseconds) was counted as the step's cost, and a
+    loaded run refused --ts 2 ms at random (CI, beside two busy processes): the cost is
+    CPU time. A step that sleeps 5 ms every 50th call (as a preemption takes the CPU) costs
+    its CPU only; a step that burns 0.2 ms of CPU costs that."""
+    import time as _time
+
+    from pfcdob.hw.pacing import calibrate
+
+    class Preempted:
+        n = 0
+
+        def step(self, setpoint, y):
+            self.n += 1
+            if self.n % 50 == 0:
+                _time.sleep(0.005)
+            return 0.0
+
+        def reset(self):
+            pass
+
+    class Busy(Preempted):
+        def step(self, setpoint, y):
+            t = _time.thread_time()
+            while _time.thread_time() - t < 2e-4:
+                pass
+            return 0.0
+
+    assert calibrate(Preempted())["step_p99"] < 1e-4
+    assert calibrate(Busy(), n=20)["step_p50"] >= 2e-4
+    # the premise: on the wall clock the sleeps are a p99 of milliseconds
+    assert calibrate(Preempted(), clock=_time.perf_counter, batch=1)["step_p99"] > 1e-3

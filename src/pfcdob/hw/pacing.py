@@ -312,9 +312,16 @@ def empty_loop_baseline(period: float, duration: float, spin: float = 0.0003) ->
     return _Baseline(period, duration, spin)
 
 
-def calibrate(controller: Any, n: int = 300, clock: Callable[[], float] = time.perf_counter
-              ) -> dict[str, float]:
+def calibrate(controller: Any, n: int = 300, clock: Callable[[], float] = time.thread_time,
+              batch: int = 10) -> dict[str, float]:
     """Cost of ``controller.step`` over ``n`` un-paced steps; resets the controller after.
+
+    The cost is CPU time (this thread's, by default), timed over batches of ``batch``
+    steps: a busy machine that preempts the process mid-step (milliseconds) is the
+    machine's load, which the run's timing report counts, not the step's cost; a
+    wall-clock p99 of 300 steps on a loaded PC was such a preemption, and ``run`` refused
+    ``--ts 2 ms`` at random. The batch also shares out the clock's own call (a system
+    call for the thread's CPU time).
 
     Parameters
     ----------
@@ -322,21 +329,30 @@ def calibrate(controller: Any, n: int = 300, clock: Callable[[], float] = time.p
         Controller protocol object (``step(setpoint, y)``, ``reset()``); stepped
         with setpoint 1 and measurement 0.
     n : int
-        Steps timed, >= 1 (the first ones include any warm-up).
+        Steps timed, >= 1, after one untimed step (compiled kernels compile or load from
+        their cache at their first call: the run makes that call before its first
+        deadline too).
     clock : callable
-        Clock in s (default ``time.perf_counter``).
+        Clock in s (default ``time.thread_time``).
+    batch : int
+        Steps per timing, >= 1.
 
     Returns
     -------
     dict
-        ``step_p50``, ``step_p99`` and ``step_max``: per-step cost in s.
+        ``step_p50``, ``step_p99`` and ``step_max``: per-step cost in s (each batch's
+        time over its steps).
     """
     times = []
     y = 0.0
-    for _ in range(n):
+    batch = max(1, int(batch))
+    controller.step(1.0, y)
+    for start in range(0, n, batch):
+        m = min(batch, n - start)
         t = clock()
-        controller.step(1.0, y)
-        times.append(clock() - t)
+        for _ in range(m):
+            controller.step(1.0, y)
+        times.append((clock() - t) / m)
     controller.reset()
     a = np.asarray(times)
     return {"step_p50": _pct(a, 50), "step_p99": _pct(a, 99), "step_max": float(a.max())}
