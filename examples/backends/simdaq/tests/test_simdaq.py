@@ -75,11 +75,18 @@ def test_check_through_the_bench_file_sees_the_finger(capsys):
 
 
 def test_run_through_the_bench_file_logs_newtons(tmp_path, capsys):
+    """The closed loop through the DAQ's volts: the log in newtons, tracking the setpoint.
+
+    The model is given (the virtual finger's, as ``pfcdob identify --virtual`` fits it):
+    a step test first would be a real-time identification on the stand-in's wall clock,
+    which on a busy machine may be refused as not at rest (its repeated samples); that
+    is the step test's subject, not this one's."""
     log = tmp_path / "run.csv"
     rc = main(["run", "--bench", str(BENCH), "--duration", "1.5", "--reference", "1.0",
+               "--gain", "52.8", "--time-constant", "0.385", "--delay", "0.068",
                "--log", str(log), "--no-baseline", "--quiet", "--no-status"])
-    out = capsys.readouterr().out
-    assert rc == 0, out
+    cap = capsys.readouterr()
+    assert rc == 0, cap.out + cap.err
     res = pfcdob.ClosedLoopResult.from_csv(log)
     tail = res.y[-100:]
     assert np.all(np.isfinite(tail)) and abs(np.mean(tail) - 1.0) < 0.1
