@@ -525,13 +525,13 @@ def simulate(
     yk = float(plant.output)
     control = rec.control
     pstep = plant.step
-    r_list = r_ext.tolist()
     k0 = 0
     if callback is None and hasattr(controller, "_fused_vectors") \
             and hasattr(plant, "_fused_finger"):
         from pfcdob import _fused  # the same kernels from one compiled loop
 
         k0, yk = _fused.run(controller, plant, rec, r_ext, n, horizon if preview else 0, yk)
+    r_list = r_ext.tolist() if k0 < n else []  # the Python loop's setpoints, if it runs
     for k in range(k0, n):
         # a view of the (already validated) reference: the controller converts nothing
         uk = control(k, r_list[k], yk, r_ext[k : k + horizon] if preview else None)

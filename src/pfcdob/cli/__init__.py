@@ -95,10 +95,16 @@ def given_options(parser: argparse.ArgumentParser, args: argparse.Namespace
 def refuse_unused(args: argparse.Namespace, uses: set[str], mode: str) -> None:
     """A one-line :class:`CLIError` naming every option given that ``mode`` does not use
     (an option either acts or is refused: it never silently does nothing)."""
-    unused = [opt for dest, opt in getattr(args, "given", {}).items() if dest not in uses]
-    if unused:
-        raise CLIError(f"{', '.join(unused)}: no effect with {mode} (leave "
-                       f"{'it' if len(unused) == 1 else 'them'} out)")
+    refuse_inert([opt for dest, opt in getattr(args, "given", {}).items() if dest not in uses],
+                 f"with {mode}")
+
+
+def refuse_inert(options: Sequence[str], why: str) -> None:
+    """The one-line :class:`CLIError` of options that would have no effect ``why`` (``"with
+    --design (...)"``, ``"without --out"``); nothing when ``options`` is empty."""
+    if options:
+        raise CLIError(f"{', '.join(options)}: no effect {why} (leave "
+                       f"{'it' if len(options) == 1 else 'them'} out)")
 
 
 def finite_float(text: str) -> float:

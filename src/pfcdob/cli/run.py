@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from pfcdob._jsonio import write_json
-from pfcdob.cli import CLIError, RunFailed, check_outputs, launch_time
+from pfcdob.cli import CLIError, RunFailed, check_outputs, launch_time, refuse_inert
 from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 from pfcdob.dob import PAPER_CUTOFF_HZ
 
@@ -186,11 +186,9 @@ def open_backend(spec: str, ts: float, seed: int = 0, baud: int = 115200,
         wanted = {PLANT_CONTEXT[d]: opt for d, opt in (given or {}).items()
                   if d in PLANT_CONTEXT}
         if wanted:
-            unused = [opt for key, opt in wanted.items()
-                      if key not in context_taken(spec, wanted)]
-            if unused:
-                raise CLIError(f"{', '.join(unused)}: no effect with --plant {spec} (leave "
-                               f"{'it' if len(unused) == 1 else 'them'} out)")
+            taken = context_taken(spec, wanted)
+            refuse_inert([opt for key, opt in wanted.items() if key not in taken],
+                         f"with --plant {spec}")
         backend = open_plant(spec, ts=ts, seed=seed, baudrate=baud, reset=reset)
     except PlantURLError as exc:
         raise CLIError(f"--plant: {exc}") from None
@@ -349,17 +347,12 @@ def _refuse_unused_design_options(args: argparse.Namespace) -> None:
     model_given = args.model or any(v is not None for v in (args.gain, args.time_constant,
                                                              args.delay))
     if args.design is not None:
-        inert = [given[d] for d in (*DESIGN_HOLDS, *STEP_TEST_ONLY) if d in given]
-        if inert:
-            raise CLIError(f"{', '.join(inert)}: no effect with --design (the design file "
-                           f"holds the design and its model; leave "
-                           f"{'it' if len(inert) == 1 else 'them'} out)")
+        refuse_inert([given[d] for d in (*DESIGN_HOLDS, *STEP_TEST_ONLY) if d in given],
+                     "with --design (the design file holds the design and its model)")
     elif model_given:
-        inert = [given[d] for d in STEP_TEST_ONLY if d in given]
-        if inert:
-            raise CLIError(f"{', '.join(inert)}: no effect with a model given (--model or "
-                           f"--gain/--time-constant/--delay: no step test is run; leave "
-                           f"{'it' if len(inert) == 1 else 'them'} out)")
+        refuse_inert([given[d] for d in STEP_TEST_ONLY if d in given],
+                     "with a model given (--model or --gain/--time-constant/--delay: no "
+                     "step test is run)")
 
 
 def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say: Any) -> int:

@@ -220,14 +220,14 @@ NEEDS = {"timeout": ("scheduler", "--scheduler"), "overwrite": ("out", "--out")}
 
 
 def _refuse_unused(args: Any) -> None:
-    from pfcdob.cli import refuse_unused
+    from pfcdob.cli import refuse_inert, refuse_unused
 
-    refuse_unused(args, USES["--grid" if args.grid else "one design (no --grid)"],
-                  "--grid" if args.grid else "one design (no --grid)")
+    mode = "--grid" if args.grid else "one design (no --grid)"
+    refuse_unused(args, USES[mode], mode)
     given = getattr(args, "given", {})
     for dest, (other, opt) in NEEDS.items():
         if dest in given and getattr(args, other) in (None, ""):
-            raise CLIError(f"{given[dest]}: no effect without {opt} (leave it out)")
+            refuse_inert([given[dest]], f"without {opt}")
 
 
 def run(args: Any) -> int:

@@ -179,8 +179,7 @@ def context_taken(url: str, keys: Iterable[str]) -> set[str]:
         As :func:`open_plant`, for a URL whose backend cannot be found.
     """
     _, _, options, _, build = _builder(url)
-    keys = set(keys)
-    return {k for k in _accepted(build, dict.fromkeys(keys))} - set(options)
+    return set(_accepted(build, dict.fromkeys(keys))) - set(options)
 
 
 def open_plant(url: str, **context: Any) -> Any:
