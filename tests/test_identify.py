@@ -16,6 +16,7 @@ from pfcdob.identify import (
     FitResult,
     IdentificationError,
     StepTestData,
+    _noise_sigma,
     fit_fopdt,
     identify_fopdt,
     step_test,
@@ -523,3 +524,53 @@ def test_finger_step_beyond_the_regulator_range_is_a_finding():
     r = fit_fopdt(*step_test(finger, 5.0), u_limits=(finger.u_min, finger.u_max))
     assert r.gain < 2.0  # premise: the model is useless (the regulator clipped u at p0)
     assert any(w.startswith("input beyond the actuator's upper limit") for w in r.warnings)
+
+
+def _reread(y, fraction, rng):
+    """``y`` as a late loop reads a sample-and-hold input: a ``fraction`` of its samples
+    repeat the one before (the loop read the input again within one of its periods)."""
+    again = rng.random(y.size) < fraction
+    again[0] = False
+    src = np.arange(y.size)
+    for i in np.flatnonzero(again):
+        src[i] = src[i - 1]
+    return y[src]
+
+
+# The noise level's error: a MAD-based scale of n Gaussian differences has a relative
+# standard error of about 1.17 / sqrt(n) (its efficiency is 37 %), the first differences
+# of independent samples are correlated by -1/2 between neighbours (x ~1.2), and the
+# lattice fit of a quantised record is no worse (measured 0.02-0.05 over 200 seeds for
+# the records below). With ~1000 non-zero differences that is ~0.045; 0.15 is over three
+# standard errors. The estimate that counted the repeats' zeros gave 0.51-0.74: outside.
+NOISE_REL = 0.15
+
+
+@pytest.mark.parametrize("quantum", [0.0, 0.002, 0.0049, 0.01, 0.02])
+@pytest.mark.parametrize("fraction", [0.0, 0.3, 0.5])
+def test_noise_level_is_the_sensors_when_samples_are_read_twice(quantum, fraction):
+    """Repeated samples (a busy PC reading a DAQ twice) and the quantiser's own zero
+    differences leave the noise level at the sensor's."""
+    rng = np.random.default_rng(7)
+    sigma = 0.01
+    x = 0.37 + sigma * rng.standard_normal(1500)
+    if quantum:
+        x = np.round(x / quantum) * quantum
+    y = _reread(x, fraction, rng)
+    assert np.mean(np.diff(y) == 0.0) >= fraction * 0.9  # premise: the repeats are there
+    assert _noise_sigma(y) == pytest.approx(sigma, rel=NOISE_REL)
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.3])
+def test_a_record_read_twice_at_rest_is_at_rest(fraction):
+    """The step test beside a busy PC: a quantised record at rest before its step, with
+    samples read twice, is at rest, and its noise level is the sensor's."""
+    rng = np.random.default_rng(11)
+    K, T, L, sigma, q = 52.8, 0.385, 0.068, 0.01, 0.0049
+    t, u = record(4.0, t_step=1.0, du=0.04)
+    y = simulate(K, T, L, t, u, noise=sigma, y0=0.5, seed=3)
+    y = _reread(np.round(y / q) * q, fraction, rng)
+    r = fit_fopdt(t, u, y)
+    assert not any(w.startswith("output not at rest") for w in r.warnings), r.warnings
+    assert r.checks["noise"] == pytest.approx(sigma, rel=NOISE_REL)
+    assert r.gain == pytest.approx(K, rel=0.03)

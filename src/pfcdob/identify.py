@@ -176,22 +176,83 @@ def check_data(t: Any, u: Any, y: Any) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 def _noise_sigma(y: np.ndarray, keep: np.ndarray | None = None) -> float:
-    """Robust noise level from the first differences (MAD), in units of y.
+    """Robust noise level from the non-zero first differences, in units of y.
 
     ``keep`` (boolean, per sample) restricts it to differences of kept samples
     (e.g. without a clipped flat top, whose zero differences would hide the
-    noise). When more than half the differences are zero (a coarsely quantised
-    record) the MAD is zero and the RMS of the differences is used instead.
+    noise).
+
+    Zero differences are left out: a sample read twice (a late loop reading a
+    sample-and-hold input again within one of its periods) repeats its
+    predecessor exactly, its zero difference says nothing about the noise, and
+    the difference after it is again one between two independent samples. A
+    busy PC gave 29 % zero differences where the quantiser alone explains 11 %,
+    and the median of all differences then halved the noise level. Where the
+    record is not quantised, the scale is the MAD of the non-zero differences;
+    where it is (a step ``q`` of the order of the noise), some zeros are the
+    quantiser's, and the scale is the maximum-likelihood fit of the non-zero
+    differences' distribution on the lattice of ``q`` (:func:`_lattice_sigma`),
+    which repeated samples leave unchanged.
     """
     d = np.diff(y)
     if keep is not None:
         d = d[keep[1:] & keep[:-1]]
+    d = d[d != 0.0]
     if d.size < 2:
         return 0.0
-    mad = float(np.median(np.abs(d - np.median(d))))
-    if mad > 0.0:
-        return 1.4826 * mad / math.sqrt(2.0)
-    return float(np.sqrt(np.mean(d * d) / 2.0))
+    # the scale of one difference (of two samples, so sqrt(2) sigma), by its MAD
+    scale = 1.4826 * float(np.median(np.abs(d - np.median(d))))
+    q = _quantum(y)
+    if q == 0.0 or scale > LATTICE_NEGLIGIBLE * q:
+        return scale / math.sqrt(2.0)
+    return _lattice_sigma(d / q, max(scale, q) / q) * q
+
+
+#: where a difference's scale exceeds this many quantisation steps, the quantiser's
+#: zero differences are under 1.5 % of them (``P(0) ~ q / (2 sqrt(pi) sigma)``) and leaving
+#: them out raises the MAD by under 1 %: the lattice fit is not needed
+LATTICE_NEGLIGIBLE = 20.0
+
+
+def _lattice_sigma(k: np.ndarray, scale: float) -> float:
+    """Noise level, in quantisation steps, from non-zero differences ``k`` of quantised samples.
+
+    Model: two samples ``x + n`` (``n`` normal, standard deviation sigma) quantised
+    to the lattice of step 1 at an offset that the moving signal makes uniform;
+    their difference is ``j`` with probability ``(Lambda * f)(j)``, the
+    triangle kernel ``Lambda`` (the two rounding errors' difference) convolved
+    with the normal density ``f`` of standard deviation ``tau = sqrt(2) sigma``,
+    in closed form ``F(j + 1) - 2 F(j) + F(j - 1)`` with
+    ``F(x) = x Phi(x / tau) + tau phi(x / tau)`` (the normal CDF's integral).
+    The fit maximises the likelihood of the observed ``|j|`` given ``0 < |j| <= J``:
+    zeros are left out (a repeated sample is one), and ``J``, six times the
+    differences' robust scale, keeps the few differences of a fast transient out.
+    """
+    from scipy.optimize import minimize_scalar
+    from scipy.special import ndtr
+
+    limit = max(3.0, math.ceil(6.0 * scale))
+    j = np.abs(np.rint(k))
+    j = j[j <= limit]
+    values, counts = np.unique(j, return_counts=True)
+    lattice = np.arange(1.0, limit + 1.0)
+
+    def ramp(x: np.ndarray, tau: float) -> np.ndarray:
+        z = x / tau
+        return x * ndtr(z) + tau * np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
+
+    def p(x: np.ndarray, tau: float) -> np.ndarray:
+        return ramp(x + 1.0, tau) - 2.0 * ramp(x, tau) + ramp(x - 1.0, tau)
+
+    def nll(log_tau: float) -> float:
+        tau = math.exp(log_tau)
+        total = float(np.sum(p(lattice, tau)))
+        return -(float(counts @ np.log(np.maximum(p(values, tau), 1e-300)))
+                 - float(counts.sum()) * math.log(total))
+
+    best = minimize_scalar(nll, bounds=(math.log(0.05), math.log(10.0 * limit)),
+                           method="bounded", options={"xatol": 1e-6})
+    return math.exp(float(best.x)) / math.sqrt(2.0)
 
 
 def _quantum(y: np.ndarray) -> float:
