@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import types
 
 import control
 import numpy as np
@@ -84,8 +85,11 @@ def test_tclrt_search_matches_the_python_control_closed_loop():
                for tc in DEFAULT_TCLRTS}
     first_bad = next(i for i, tc in enumerate(DEFAULT_TCLRTS) if verdict[tc])
     assert 1 <= first_bad < len(DEFAULT_TCLRTS) - 1  # premise: the threshold is inside
-    assert res.tclrt == DEFAULT_TCLRTS[first_bad - 1]
-    assert [tr.tclrt for tr in res.trials] == list(DEFAULT_TCLRTS[:first_bad + 1])
+    assert res.tclrt == DEFAULT_TCLRTS[first_bad - 1]  # the edge the descent would find
+    tried = [tr.tclrt for tr in res.trials]
+    assert tried[0] == DEFAULT_TCLRTS[0]  # the slowest first
+    assert {DEFAULT_TCLRTS[first_bad - 1], DEFAULT_TCLRTS[first_bad]} <= set(tried)
+    assert len(tried) <= 1 + math.ceil(math.log2(len(DEFAULT_TCLRTS)))
     for tr in res.trials:  # every trial is the linear loop python-control computes
         ref = linear_closed_loop(res.model, true, 0.044, tr.tclrt, 1.0, 2.0)
         np.testing.assert_allclose(tr.result.y, ref, atol=1e-7)
@@ -97,8 +101,36 @@ def test_tclrt_search_is_bounded_by_max_trials():
     true = control.tf([38.0 * wn * wn], np.polymul([0.42, 1.0], [1.0, 2 * 0.15 * wn, wn * wn]))
     res = tune(pfcdob.LTIPlant(true, TS, delay=0.044), [1.0], u_limits=(-100.0, 100.0),
                sine=SHORT_SINE, strict=False, rest=0.2, trial_duration=2.0, max_trials=2)
-    assert len(res.trials) == 2 and res.tclrt == DEFAULT_TCLRTS[1]
-    assert "max_trials" in res.tclrt_note
+    # two trials: the slowest, then the middle of the nine; the rule's T_CLRT is the
+    # fastest of them that did not oscillate
+    assert [t.tclrt for t in res.trials] == [DEFAULT_TCLRTS[0], DEFAULT_TCLRTS[4]]
+    calm = [t.tclrt for t in res.trials if not t.oscillatory]
+    assert res.tclrt == min(calm) and "max_trials" in res.tclrt_note
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 9, 12])
+def test_the_tclrt_bisection_finds_the_descents_edge_wherever_it_is(monkeypatch, n):
+    """Whatever candidate first oscillates (none, or any but the slowest), the bisection
+    gives the T_CLRT the paper's descent from the slowest gives, within its planned
+    number of trials, each force tried at each T_CLRT it tries."""
+    from pfcdob import tuning
+
+    tcs = tuple(sorted(np.geomspace(0.02, 0.5, n), reverse=True))
+    forces = (1.0, 2.0)
+    for edge in range(1, n + 1):  # tcs[edge:] oscillate; edge == n: none does
+        def trial(safe, model, tclrt, force, *a, edge=edge):
+            return tuning.TclrtTrial(tclrt=tclrt, force=force, oscillatory=tclrt < tcs[edge - 1],
+                                     reversals=0, overshoot_pct=0.0, settling_time=0.1,
+                                     result=None)
+        monkeypatch.setattr(tuning, "_trial", trial)
+        clock = tuning._Clock(None, types.SimpleNamespace(samples=0, ts=1.0), {"tclrt": 0.0})
+        tclrt, note, trials = tuning._search_tclrt(None, None, forces, tcs, 0.0, 0.0, 1.0, 30,
+                                                   clock)
+        descent = next((tcs[i - 1] for i, tc in enumerate(tcs) if tc < tcs[edge - 1]), tcs[-1])
+        assert tclrt == descent, (edge, note)
+        assert len(trials) <= tuning.trials_planned(n, len(forces), 30)
+        assert all({t.force for t in trials if t.tclrt == tc} == set(forces)
+                   for tc in {t.tclrt for t in trials})
 
 
 # -- bad inputs -----------------------------------------------------------------------
@@ -318,10 +350,7 @@ def _search(monkeypatch, cost, tcs=(0.02, 0.03, 0.05, 0.07, 0.1, 0.15, 0.2)):
     monkeypatch.setattr(tuning, "verify", fake)
     choice = CutoffChoice(candidates=np.array([2.0, 3.0]), max_q_delta=np.array([0.3, 0.4]),
                           per_point=np.array([[0.3, 0.4]]), margin=0.5, cutoff_hz=3.0)
-    trials = [tuning.TclrtTrial(tclrt=t, force=1.0, oscillatory=False, reversals=0,
-                                overshoot_pct=0.0, settling_time=0.1, result=None)
-              for t in tcs]
-    cands = tuning.candidates(choice, trials, min(tcs))
+    cands = tuning.candidates(choice, tcs, min(tcs))
     f = pfcdob.BalloonFinger(seed=0)
     safe = tuning._SafePlant(f, f.u_min, f.u_max)
     seen = []

@@ -14,9 +14,11 @@ experiment". :func:`tune` automates both on any plant (``ts``, ``output``,
 3. the Q cutoff: the largest candidate whose measured ``max |Q_d Delta|`` is
    at most the margin over every operating point
    (:func:`pfcdob.robustness.choose_cutoff`);
-4. T_CLRT: closed-loop steps with PFC alone from a slow T_CLRT downwards,
-   stopping at the first oscillatory one (:func:`pfcdob.metrics.oscillation`,
-   the definition the reproduction uses); the smallest non-oscillatory one is
+4. T_CLRT: closed-loop steps with PFC alone, the slowest candidate first, then
+   a bisection for the edge between the candidates that oscillate and those
+   that do not (:func:`pfcdob.metrics.oscillation`, the definition the
+   reproduction uses; oscillation taken as monotone in T_CLRT, as the paper's
+   descent "until it vibrates" takes it); the smallest non-oscillatory one is
    the rule's T_CLRT. The number of trials is bounded.
 5. Verification (:mod:`pfcdob.verification`): the candidate designs about
    the rule's choice (a line search over the rule's T_CLRT and slower
@@ -485,7 +487,7 @@ def planned_plant_time(forces: Sequence[float], *, ts: float = 0.002, rest: floa
     sine = SineTest() if sine is None else sine
     n = len(tuple(forces))
     hold = max(rest, 2.0) if settle is None else settle
-    trials = min(int(max_trials) // max(n, 1) * n, len(tuple(tclrts)) * n)
+    trials = trials_planned(len(set(tclrts)), n, max_trials)
     plan = {"step": rest + step_duration,
             "sines": n * (3 * hold + sine.duration(ts)),
             "tclrt": trials * (rest + trial_duration + min(rest, 0.1)),
@@ -615,41 +617,69 @@ def _trial(safe: _SafePlant, model: FOPDT, tclrt: float, force: float, u_safe: f
 def _search_tclrt(safe: _SafePlant, model: FOPDT, forces: tuple[float, ...],
                   tclrts: Sequence[float], u_safe: float, rest: float, duration: float,
                   max_trials: int, clock: _Clock) -> tuple[float, str, tuple[TclrtTrial, ...]]:
-    """Step 4: from the slowest T_CLRT down, stop at the first oscillatory one."""
+    """Step 4: the smallest T_CLRT at which PFC alone does not oscillate, by bisection.
+
+    The paper lowers T_CLRT until the response oscillates. A smaller T_CLRT is a
+    more aggressive loop, so whether PFC alone oscillates is taken to be monotone
+    in T_CLRT (the premise the paper's descent makes too: it stops at the first
+    oscillation); on it the same edge is found by bisection over the sorted
+    candidates. The slowest is tried first (it must not oscillate), then the middle
+    of those between the fastest known not to oscillate and the slowest known to:
+    ``1 + ceil(log2(n))`` trials per force for ``n`` candidates (5 for the default 9,
+    against 9 for the descent when none oscillates). A candidate slower than one that
+    did not oscillate is not oscillatory by the same premise, untried or not.
+    """
     order = sorted({check_positive("tclrt", t) for t in tclrts}, reverse=True)
     if not order:
         raise ValueError("tclrts must not be empty")
     trials: list[TclrtTrial] = []
-    chosen = None
-    for tc in order:
+
+    def oscillates(i: int) -> bool:
+        batch = [_trial(safe, model, order[i], f, u_safe, rest, duration) for f in forces]
+        trials.extend(batch)
+        clock.tick(f"T_CLRT {order[i]:g} s")
+        return any(t.oscillatory for t in batch)
+
+    if len(forces) > max_trials:
+        return order[0], "no trial (max_trials): the slowest candidate", ()
+    if oscillates(0):
+        raise ValueError(f"the slowest T_CLRT candidate, {order[0]:g} s, already oscillates "
+                         "with PFC alone: give slower candidates (tclrts)")
+    good, bad = 0, len(order)  # order[good] does not oscillate; order[bad] does (or none)
+    while bad - good > 1:
         if len(trials) + len(forces) > max_trials:
-            return chosen or order[0], (f"stopped after {len(trials)} trials (max_trials); "
-                                        "smaller T_CLRT not tried"), tuple(trials)
-        batch = [_trial(safe, model, tc, f, u_safe, rest, duration) for f in forces]
-        trials += batch
-        clock.tick(f"T_CLRT {tc:g} s")
-        if any(t.oscillatory for t in batch):
-            if chosen is None:
-                raise ValueError(f"the slowest T_CLRT candidate, {tc:g} s, already oscillates "
-                                 "with PFC alone: give slower candidates (tclrts)")
-            return chosen, f"{tc:g} s oscillates: {chosen:g} s is the smallest that does not", \
-                tuple(trials)
-        chosen = tc
-    return order[-1], f"no candidate oscillated: {order[-1]:g} s is the smallest tried", \
-        tuple(trials)
+            edge = f"{order[bad]:g} s" if bad < len(order) else "the fastest"
+            return order[good], (f"stopped after {len(trials)} trials (max_trials): "
+                                 f"{order[good]:g} s is the smallest known not to oscillate; "
+                                 f"those between it and {edge} not tried"), tuple(trials)
+        mid = (good + bad) // 2
+        if oscillates(mid):
+            bad = mid
+        else:
+            good = mid
+    if bad == len(order):
+        return order[-1], f"no candidate oscillated: {order[-1]:g} s is the smallest tried", \
+            tuple(trials)
+    return order[good], (f"{order[bad]:g} s oscillates: {order[good]:g} s is the smallest "
+                         "that does not"), tuple(trials)
 
 
-def candidates(choice: CutoffChoice, trials: Sequence[TclrtTrial], tclrt: float,
+def trials_planned(n_tclrts: int, n_forces: int, max_trials: int) -> int:
+    """At most this many trials in :func:`_search_tclrt`'s bisection (one per force each)."""
+    batches = 1 + math.ceil(math.log2(n_tclrts)) if n_tclrts > 1 else 1
+    return min(int(max_trials) // max(n_forces, 1), batches) * n_forces
+
+
+def candidates(choice: CutoffChoice, tclrts: Sequence[float], tclrt: float,
                n_cutoff: int = 2) -> tuple[Candidate, ...]:
     """The designs step 5 may verify, about the rules' choice, fastest T_CLRT first.
 
-    T_CLRT: the rule's and every slower candidate whose trials did not
-    oscillate; cutoffs: the rule's and the next ``n_cutoff - 1`` lower
-    candidates that passed the margin. For each T_CLRT: every cutoff
-    (PFC+DOB), then the DOB off.
+    T_CLRT: the rule's ``tclrt`` and every slower one of the candidates ``tclrts``
+    (not oscillatory, by step 4's premise: tried or not); cutoffs: the rule's and the
+    next ``n_cutoff - 1`` lower candidates that passed the margin. For each T_CLRT:
+    every cutoff (PFC+DOB), then the DOB off.
     """
-    safe = sorted({t.tclrt for t in trials} - {t.tclrt for t in trials if t.oscillatory})
-    tcs = [t for t in safe if t >= tclrt] or [tclrt]
+    tcs = sorted({float(t) for t in tclrts if t >= tclrt} | {float(tclrt)})
     passing = sorted((float(fc) for fc, q in zip(choice.candidates, choice.max_q_delta,
                                                  strict=True)
                       if q <= choice.margin and fc <= choice.cutoff_hz), reverse=True)
@@ -860,7 +890,7 @@ def tune(
         clock.begin("tclrt")
         tclrt, note, trials = _search_tclrt(safe, model, forces, tclrts, u_safe, rest,
                                             trial_duration, int(max_trials), clock)
-        cands = candidates(choice, trials, tclrt)
+        cands = candidates(choice, tclrts, tclrt)
         clock.begin("verify")  # re-planned by the line search
         chosen, verdicts = _verify_all(cands, model, ts, safe, forces, population, u_safe,
                                        rest, trial_duration, criteria, clock)
@@ -878,7 +908,7 @@ def tune(
                       cutoff=choice, trials=trials, tclrt=tclrt, tclrt_note=note,
                       u_min=lo, u_max=hi, verdicts=verdicts, chosen=chosen,
                       verification_note=_note(len(verdicts), forces, len(population))
-                      + _edge(chosen, [v.candidate for v in verdicts], trials),
+                      + _edge(chosen, [v.candidate for v in verdicts], cands),
                       margins=margins, margins_note=mnote, margins_measured=measured,
                       plant_time=clock.summary())
 
@@ -946,15 +976,15 @@ def _check_margins(chosen: Verdict | None, verdicts: tuple[Verdict, ...], model:
                                   f"unstable or has Ms > {max_ms:g}"), {}
 
 
-def _edge(chosen: Verdict | None, cands: Sequence[Candidate],
-          trials: Sequence[TclrtTrial]) -> str:
-    """A remark when the design's T_CLRT is the slowest candidate and slower ones exist."""
+def _edge(chosen: Verdict | None, verified: Sequence[Candidate],
+          cands: Sequence[Candidate]) -> str:
+    """A remark when the design's T_CLRT is the slowest verified and slower ones exist."""
     if chosen is None:
         return ""
-    slowest = max(c.tclrt for c in cands)
-    if chosen.candidate.tclrt == slowest and any(t.tclrt > slowest for t in trials):
-        return (f"; the design's T_CLRT, {slowest:g} s, is the slowest candidate: slower "
-                "ones (trialled, not verified) might cost less")
+    slowest = max(c.tclrt for c in verified)
+    if chosen.candidate.tclrt == slowest and any(c.tclrt > slowest for c in cands):
+        return (f"; the design's T_CLRT, {slowest:g} s, is the slowest verified: slower "
+                "candidates (not oscillatory with PFC alone, not verified) might cost less")
     return ""
 
 
