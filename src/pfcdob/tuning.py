@@ -80,7 +80,7 @@ LOW_GM_DB = 6.0
 #: 30 deg of phase margin)
 HIGH_MS = 2.0
 
-#: T_CLRT candidates in s, tried from the slowest downwards.
+#: T_CLRT candidates in s: the slowest tried first, then a bisection (:func:`_search_tclrt`).
 DEFAULT_TCLRTS = (0.5, 0.3, 0.2, 0.15, 0.1, 0.07, 0.05, 0.03, 0.02)
 
 #: Progress callback: ``progress(phase, done, total)`` in seconds of plant time.
