@@ -8,12 +8,21 @@ OUT    ?= pfcdob-report
 
 .PHONY: demo test test-quick lint bench clean venv studio screenshots
 
+# The packages are installed by uv (a fast installer: about 15 s here against pip's
+# 70 s) when it can be had, else by pip; INSTALLER=pip forces pip (uv reads no
+# pip.conf: a lab whose packages come from a mirror set there wants pip).
+INSTALLER ?= uv
+
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
+	if [ "$(INSTALLER)" = uv ]; then $(BIN)/python -m pip install --quiet uv || true; \
+	else $(BIN)/python -m pip install --quiet --upgrade pip; fi
 
 $(VENV)/.installed: $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	if [ "$(INSTALLER)" = uv ] && $(BIN)/python -m uv --version >/dev/null 2>&1; then \
+	    $(BIN)/python -m uv pip install --quiet --python $(BIN)/python -e '.[test]' \
+	    || $(BIN)/python -m pip install --quiet -e '.[test]'; \
+	else $(BIN)/python -m pip install --quiet -e '.[test]'; fi
 	$(BIN)/python -m pfcdob._warmup  # compile the numba kernels now, not in the first run
 	touch $@
 
