@@ -311,3 +311,28 @@ def test_a_sweep_option_that_needs_another_is_refused_alone(dest, capsys, tmp_pa
     err = capsys.readouterr().err.strip()
     assert err == (f"pfcdob sweep: error: {a.option_strings[-1]}: no effect without "
                    f"{sweep_cli.NEEDS[dest][1]} (leave it out)"), err
+
+
+# -- reproduce: what the described experiment does not use -----------------------------------
+@pytest.mark.parametrize("argv, config, inert, why", [
+    (["--no-dob", "--cutoff-hz", "5"], None, "--cutoff-hz", "without the DOB (--no-dob"),
+    (["--no-dob", "--population", "10"], None, "--population", "without the DOB (--no-dob"),
+    (["--cutoff-hz", "5", "--population", "0"], "[controller]\ndob = false\n",
+     "--cutoff-hz, --population", "without the DOB (dob = false in"),
+    (["--force-model"], "[model]\ngain = 40.0\ntime_constant = 0.4\ndelay = 0.05\n",
+     "--force-model", "with the model given in"),
+])
+def test_reproduce_refuses_what_its_experiment_does_not_use(argv, config, inert, why,
+                                                           tmp_path, capsys):
+    """No PFC+DOB runs (the DOB off) use no Q cutoff and no plant-variation population
+    (both study the DOB); a model given in the config has no identification to force.
+    Each was silently ignored; now one line and nothing written."""
+    if config is not None:
+        (tmp_path / "c.toml").write_text(config)
+        argv = [*argv, "--config", str(tmp_path / "c.toml")]
+    out = tmp_path / "out"
+    assert main(["reproduce", "--quick", "--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"pfcdob reproduce: error: {inert}: no effect {why}"), err
+    assert "\n" not in err and not out.exists()
+

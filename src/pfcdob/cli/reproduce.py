@@ -10,7 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError, check_output_dir
+from pfcdob.cli import CLIError, check_output_dir, refuse_inert
 
 _ALIASES = {"1": "step_1", "2": "step_2", "3": "step_3", "sin": "sinusoid",
             "steps": "step_1,step_2,step_3"}
@@ -70,6 +70,24 @@ def _experiments(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
+def _refuse_inert(args: argparse.Namespace, cfg: Any) -> None:
+    """Options the described experiment would not use: one line, exit 2.
+
+    Without the DOB (``--no-dob``, or ``dob = false`` in ``--config``) there are no
+    PFC+DOB runs, so no Q cutoff and no plant-variation population (both study the DOB);
+    with the model given in ``--config`` there is no identification to force.
+    """
+    if not cfg.dob:
+        refuse_inert([o for o, v in (("--cutoff-hz", args.cutoff_hz),
+                                     ("--population", args.population)) if v is not None],
+                     "without the DOB (" + ("--no-dob" if args.no_dob else
+                                            f"dob = false in {args.config}")
+                     + ": no PFC+DOB runs)")
+    if cfg.model is not None and args.force_model:
+        refuse_inert(["--force-model"], f"with the model given in {args.config} (no "
+                     "identification)")
+
+
 def run(args: argparse.Namespace) -> int:
     from pfcdob.paper.experiments import ExperimentConfig, load_config
 
@@ -95,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
         if args.no_variation:
             over["experiment_plant"] = {}
         cfg = replace(cfg, **over)
+        _refuse_inert(args, cfg)
         if quick:
             _say_quick(args, cfg)
             cfg = cfg.quick()
