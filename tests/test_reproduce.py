@@ -382,3 +382,36 @@ def test_scheduled_rows_are_the_map_controllers_rerun(report_dir):
     assert _close(sch["step"]["2"]["pfc_dob"]["overshoot_pct"], st["overshoot_pct"])
     page = (report_dir / "report.html").read_text()
     assert "Operating-point models" in page and "scheduled map" in page
+
+
+@pytest.mark.parametrize("over", [{}, {"dob": False},
+                                  {"model": {"gain": 40.0, "time_constant": 0.4, "delay": 0.05}},
+                                  {"experiment_plant": {}}],
+                         ids=["default", "no-dob", "model-given", "no-variation"])
+def test_the_progress_goes_phase_by_phase_and_reaches_one_at_the_end(over, tmp_path):
+    """Every phase the configuration plans is announced, in order, with its number; the
+    fraction never falls and reaches 1 only when everything is done (no bar at 100 %
+    while the figures or the analyses run)."""
+    from dataclasses import replace
+
+    from pfcdob.paper.experiments import ExperimentConfig, _plan_phases, run_reproduce
+
+    cfg = replace(ExperimentConfig(experiments=("step_1",)), **over).quick()
+    figures = not over
+    seen = []
+    run_reproduce(cfg, tmp_path, progress=lambda label, f: seen.append((label, f)),
+                  figures=figures)
+    fractions = [f for _, f in seen]
+    assert fractions == sorted(fractions)
+    assert seen[-1] == ("done", 1.0) and all(f < 1.0 for f in fractions[:-1])
+    planned = _plan_phases(cfg, figures)
+    shown = list(dict.fromkeys(label.rsplit(" (", 1)[0].split(": ")[0]
+                               for label, _ in seen[:-1]))
+    assert shown == planned
+    n = len(planned)
+    for i, name in enumerate(planned):  # each phase starts at its own share, numbered
+        first = next((label, f) for label, f in seen if label.startswith(name))
+        assert first[1] == pytest.approx(i / n) and first[0].endswith(f"({i + 1}/{n})")
+    if figures:  # the figures report their own progress within their phase
+        parts = [f for label, f in seen if label.startswith("figures and report: figures")]
+        assert len(parts) >= 3 and parts[-1] > parts[0]

@@ -403,13 +403,14 @@ def _plan(cfg: ExperimentConfig) -> list[tuple[str, Any, float]]:
 
 def _run_plan(cfg: ExperimentConfig, plant: BalloonFinger, ctls: dict[str, Any],
               plan: list[tuple[str, Any, float]], runs_dir: Path, files: list[Path],
-              say: Callable[[str, float], None],
+              say: _Phases,
               runs: dict[str, dict[str, ClosedLoopResult]]) -> None:
     """Every (experiment, controller) run into ``runs``; each CSV written as its run ends.
 
     ``runs`` is filled in place, so an interrupt keeps the finished runs.
     """
     total = max(1, len(plan) * len(ctls))
+    say.begin("experiments")
     for exp, ref, duration in plan:
         for name, ctl in ctls.items():
             res = simulate(ctl, plant, ref, duration,
@@ -417,7 +418,7 @@ def _run_plan(cfg: ExperimentConfig, plant: BalloonFinger, ctls: dict[str, Any],
                            label=CONTROLLER_LABELS[name])
             files.append(res.to_csv(runs_dir / f"{exp}_{name}.csv"))
             runs.setdefault(exp, {})[name] = res
-            say(f"{exp} {CONTROLLER_LABELS[name]}", sum(map(len, runs.values())) / total)
+            say.within(sum(map(len, runs.values())) / total, f"{exp} {CONTROLLER_LABELS[name]}")
 
 
 def _observations(plant: BalloonFinger, cfg: ExperimentConfig) -> tuple[list[dict[str, Any]],
@@ -433,13 +434,14 @@ def _observations(plant: BalloonFinger, cfg: ExperimentConfig) -> tuple[list[dic
 
 def _predictions_and_observations(cfg: ExperimentConfig, model: FOPDT, plant: BalloonFinger,
                                   met: dict[str, Any], out: Path, files: list[Path],
-                                  say: Callable[[str, float], None]) -> None:
+                                  say: _Phases) -> None:
     """The calibrated observations O0-O4 and the plant-variation study, into ``met``."""
     if cfg.observations and cfg.model is None:
-        say("PFC-alone observations O0-O4", 1.0)
+        say.begin("PFC-alone observations O0-O4")
         met["observations"], met["o3"] = _observations(plant, cfg)
     if cfg.dob and cfg.population > 0:
-        say(f"plant variation ({cfg.population} fingers)", 1.0)
+        say.begin("plant variation")
+        say.within(0.0, f"{cfg.population} fingers")
         files.append(_variation(cfg, model, met, out))
 
 
@@ -563,21 +565,21 @@ def scheduled_runs(cfg: ExperimentConfig, plan: list[tuple[str, Any, float]]
 
 
 def _run_supplementary(cfg: ExperimentConfig, model: FOPDT, exp_plant: BalloonFinger,
-                       plan: list[tuple[str, Any, float]], say: Callable[[str, float], None],
+                       plan: list[tuple[str, Any, float]], say: _Phases,
                        extra: dict[str, Any]) -> None:
     """The Q-cutoff sensitivity, max |Q_d Delta| and the nominal finger's runs into ``extra``."""
     if cfg.dob and cfg.cutoff_sensitivity:
-        say("Q-cutoff sensitivity", 1.0)
+        say.begin("Q-cutoff sensitivity")
         extra["sens"] = cutoff_sensitivity(cfg, model, exp_plant, plan)
         extra["robust"] = dob_robustness_analysis(cfg, model, exp_plant.params)
     if cfg.dob and cfg.cutoff_sensitivity:
-        say("loop margins", 1.0)
+        say.begin("loop margins")
         extra["margins"] = loop_margins(cfg, model)
     if cfg.variation():
-        say("the same experiments on the nominal finger", 1.0)
+        say.begin("the same experiments on the nominal finger")
         extra["nominal"] = _nominal_runs(cfg, model, plan)
     if cfg.model is None:  # the staircase runs on the finger itself
-        say("operating-point models (a staircase, scheduled controllers)", 1.0)
+        say.begin("operating-point models (a staircase, scheduled controllers)")
         extra["scheduled"] = scheduled_runs(cfg, plan)
 
 
@@ -591,6 +593,60 @@ def _plant_metrics(cfg: ExperimentConfig, met: dict[str, Any],
             cfg, step_tests["experiment"], exp_plant)
     if nominal is not None:
         met["nominal_plant"] = nominal
+
+
+class _Phases:
+    """The reproduction's progress, phase by phase: ``progress(label, fraction)``.
+
+    The phases are planned up front from the configuration (:func:`_plan_phases`); each
+    helper announces its phase with :meth:`begin` before its work and, where it has
+    parts, :meth:`within` as they finish. ``label`` names the phase, its number and the
+    part (``"loop margins (6/9)"``); ``fraction`` is the whole reproduction's, each
+    phase one equal share, so the bar stands at a phase's start while it works and
+    reaches 1 only when everything is done.
+    """
+
+    def __init__(self, names: list[str], progress: Callable[[str, float], None] | None):
+        self.names, self.progress = names, progress
+        self.i = -1
+        self.begun: list[str] = []
+
+    def begin(self, name: str) -> None:
+        self.i = self.names.index(name)
+        self.begun.append(name)
+        self.within(0.0)
+
+    def within(self, fraction: float, part: str | None = None) -> None:
+        if self.progress is None or self.i < 0:
+            return
+        n = len(self.names)
+        what = self.names[self.i] + (f": {part}" if part else "")
+        self.progress(f"{what} ({self.i + 1}/{n})", (self.i + min(max(fraction, 0.0), 1.0)) / n)
+
+    def done(self) -> None:
+        if self.progress is not None:
+            self.progress("done", 1.0)
+
+
+def _plan_phases(cfg: ExperimentConfig, figures: bool) -> list[str]:
+    """The phases :func:`run_reproduce` goes through for ``cfg``, in order."""
+    names = []
+    if cfg.model is None:
+        names.append("identification")
+    names.append("experiments")
+    if cfg.dob and cfg.cutoff_sensitivity:
+        names += ["Q-cutoff sensitivity", "loop margins"]
+    if cfg.variation():
+        names.append("the same experiments on the nominal finger")
+    if cfg.model is None:
+        names.append("operating-point models (a staircase, scheduled controllers)")
+    if cfg.observations and cfg.model is None:
+        names.append("PFC-alone observations O0-O4")
+    if cfg.dob and cfg.population > 0:
+        names.append("plant variation")
+    if figures:
+        names.append("figures and report")
+    return names
 
 
 def run_reproduce(
@@ -610,7 +666,9 @@ def run_reproduce(
     out : path
         Output directory (created; unrelated files are kept).
     progress : callable, optional
-        ``progress(label, fraction)``, called as runs finish.
+        ``progress(label, fraction)``: the phase (named, numbered) and the fraction of
+        the whole done, at each phase's start and as its parts finish (the runs, the
+        figures); ``"done", 1.0`` at the end.
     figures : bool
         Also draw the figures and write ``report.html`` (default).
     force_model : bool
@@ -633,9 +691,10 @@ def run_reproduce(
     runs_dir.mkdir(parents=True, exist_ok=True)
     plant = cfg.make_plant()
     exp_plant = cfg.make_experiment_plant()
-    say = progress or (lambda label, frac: None)
+    say = _Phases(_plan_phases(cfg, figures), progress)
+    if cfg.model is None:
+        say.begin("identification")
     model, fit, files, step_tests = _identify(cfg, plant, runs_dir, force_model)
-    say("identification", 0.0)
     ctls = _controllers(cfg, model, exp_plant)
     plan = _plan(cfg)
     runs: dict[str, dict[str, ClosedLoopResult]] = {}
@@ -666,9 +725,12 @@ def run_reproduce(
     if figures:
         from pfcdob.paper import report
 
-        say("figures and report", 1.0)
-        files.extend(report.write_figures(result))
+        say.begin("figures and report")
+        share = len(report.FIGURES) / (len(report.FIGURES) + 1)  # the page is one part more
+        files.extend(report.write_figures(result,
+                                          progress=lambda f: say.within(f * share, "figures")))
         result.wall_time = time.perf_counter() - t_start
         files.append(report.write_html(result))
     result.wall_time = time.perf_counter() - t_start
+    say.done()
     return result

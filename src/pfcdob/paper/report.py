@@ -10,6 +10,7 @@ from __future__ import annotations
 import base64
 import html
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -53,24 +54,33 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
-def write_figures(res: ReproduceResult) -> list[Path]:
+def write_figures(res: ReproduceResult,
+                  progress: Callable[[float], None] | None = None) -> list[Path]:
     """Write the PNG figures into ``res.out``; returns their paths.
 
     Parameters
     ----------
     res : ReproduceResult
         What the reproduction produced.
+    progress : callable, optional
+        ``progress(fraction)`` after each figure (of at most ``len(FIGURES)``).
     """
     plt = _plt()
     out = res.out
-    paths = []
+    paths: list[Path] = []
+
+    def add(path: Path) -> None:
+        paths.append(path)
+        if progress is not None:
+            progress(len(paths) / len(FIGURES))
+
     if res.fit is not None:
         fig = res.fit.plot()
         fig.axes[0].set_ylabel("contact force [N]")
         fig.axes[0].set_title("Identification: pressure step on the virtual finger")
-        paths.append(_save(fig, out / FIGURES["identification"]))
+        add(_save(fig, out / FIGURES["identification"]))
     if "experiment" in res.step_tests:
-        paths.append(_fig_steptests(res, plt))
+        add(_fig_steptests(res, plt))
     steps = [e for e in STEP_EXPERIMENTS if e in res.runs]
     if steps:
         fig, axes = plt.subplots(1, len(steps), figsize=(4.2 * len(steps), 3.6), squeeze=False)
@@ -86,10 +96,10 @@ def write_figures(res: ReproduceResult) -> list[Path]:
             ax.grid(True, alpha=0.3)
         axes[0][0].legend(fontsize=8)
         fig.suptitle("Fig. 7: step responses")
-        paths.append(_save(fig, out / FIGURES["step"]))
+        add(_save(fig, out / FIGURES["step"]))
     pexp = res.metrics.get("prediction_experiment")
     if pexp:
-        paths.append(_fig8(res, pexp, plt))
+        add(_fig8(res, pexp, plt))
     if "sinusoid" in res.runs:
         runs = res.runs["sinusoid"]
         fig, (a, b) = plt.subplots(2, 1, figsize=(8, 5.6), sharex=True)
@@ -109,9 +119,9 @@ def write_figures(res: ReproduceResult) -> list[Path]:
         b.set_xlabel("time [s]")
         b.set_title("(b) tracking error")
         fig.suptitle("Fig. 9: sinusoidal tracking")
-        paths.append(_save(fig, out / FIGURES["sinusoid"]))
+        add(_save(fig, out / FIGURES["sinusoid"]))
     if res.metrics.get("population") and (res.out / "population.csv").exists():
-        paths.append(_fig_population(res, plt))
+        add(_fig_population(res, plt))
     rob = res.robustness
     if rob:
         fig, ax = plt.subplots(figsize=(7.5, 4.0))
@@ -126,7 +136,7 @@ def write_figures(res: ReproduceResult) -> list[Path]:
                      "model")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-        paths.append(_save(fig, out / FIGURES["robustness"]))
+        add(_save(fig, out / FIGURES["robustness"]))
     return paths
 
 
