@@ -26,7 +26,8 @@ PUBLIC = {
     "step_test",
 }
 PUBLIC_ADDED = {"Controller", "Plant", "PAPER_CUTOFF_HZ", "TuneResult", "tune", "ModelMap",
-                "identify_staircase", "staircase_test", "InputLinearized"}
+                "identify_staircase", "staircase_test", "InputLinearized",
+                "Hand", "SupplyParams", "ControllerBank"}
 
 
 def _modules() -> list[str]:

@@ -46,6 +46,12 @@ def warm_up() -> float:
     f.reset()
     simulate(PFCDOB(m, 0.002, 0.1), f, 1.0, 0.01)  # the compiled loop (pfcdob._fused)
     drive(f, np.full(2, 0.01))  # and the finger driven open loop
+    from pfcdob.bank import ControllerBank
+    from pfcdob.hand import Hand
+
+    Hand(2, seed=0).step(np.full(2, 0.01))  # the hand's sample (fingers and supply)
+    Hand(2, seed=0, coupled=False).step(np.full(2, 0.01))
+    ControllerBank([PFCDOB(m, 0.002, 0.1), s]).step(np.ones(2), np.zeros(2))
     batch.compile_engine()
     return time.perf_counter() - t0
 

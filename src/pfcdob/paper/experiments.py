@@ -649,6 +649,19 @@ def _plan_phases(cfg: ExperimentConfig, figures: bool) -> list[str]:
     return names
 
 
+def _write_report(result: ReproduceResult, files: list[Path], say: _Phases,
+                  t_start: float) -> None:
+    """The figures and report.html (the last phase), into ``files``."""
+    from pfcdob.paper import report
+
+    say.begin("figures and report")
+    share = len(report.FIGURES) / (len(report.FIGURES) + 1)  # the page is one part more
+    files.extend(report.write_figures(result,
+                                      progress=lambda f: say.within(f * share, "figures")))
+    result.wall_time = time.perf_counter() - t_start
+    files.append(report.write_html(result))
+
+
 def run_reproduce(
     cfg: ExperimentConfig,
     out: str | Path,
@@ -723,14 +736,7 @@ def run_reproduce(
     if interrupted:
         raise KeyboardInterrupt
     if figures:
-        from pfcdob.paper import report
-
-        say.begin("figures and report")
-        share = len(report.FIGURES) / (len(report.FIGURES) + 1)  # the page is one part more
-        files.extend(report.write_figures(result,
-                                          progress=lambda f: say.within(f * share, "figures")))
-        result.wall_time = time.perf_counter() - t_start
-        files.append(report.write_html(result))
+        _write_report(result, files, say, t_start)
     result.wall_time = time.perf_counter() - t_start
     say.done()
     return result

@@ -83,20 +83,7 @@ def write_figures(res: ReproduceResult,
         add(_fig_steptests(res, plt))
     steps = [e for e in STEP_EXPERIMENTS if e in res.runs]
     if steps:
-        fig, axes = plt.subplots(1, len(steps), figsize=(4.2 * len(steps), 3.6), squeeze=False)
-        for ax, exp in zip(axes[0], steps, strict=True):
-            runs = res.runs[exp]
-            first = next(iter(runs.values()))
-            ax.plot(first.t, first.r, "k--", lw=1.0, label="desired value")
-            for name, r in runs.items():
-                ax.plot(r.t, r.y, label=CONTROLLER_LABELS[name], **STYLE[name])
-            ax.set_title(f"step {first.r[-1]:g} N")
-            ax.set_xlabel("time [s]")
-            ax.set_ylabel("contact force [N]")
-            ax.grid(True, alpha=0.3)
-        axes[0][0].legend(fontsize=8)
-        fig.suptitle("Fig. 7: step responses")
-        add(_save(fig, out / FIGURES["step"]))
+        add(_fig7(res, steps, plt))
     pexp = res.metrics.get("prediction_experiment")
     if pexp:
         add(_fig8(res, pexp, plt))
@@ -138,6 +125,23 @@ def write_figures(res: ReproduceResult,
         ax.legend(fontsize=8)
         add(_save(fig, out / FIGURES["robustness"]))
     return paths
+
+
+def _fig7(res: ReproduceResult, steps: list[str], plt: Any) -> Path:
+    fig, axes = plt.subplots(1, len(steps), figsize=(4.2 * len(steps), 3.6), squeeze=False)
+    for ax, exp in zip(axes[0], steps, strict=True):
+        runs = res.runs[exp]
+        first = next(iter(runs.values()))
+        ax.plot(first.t, first.r, "k--", lw=1.0, label="desired value")
+        for name, r in runs.items():
+            ax.plot(r.t, r.y, label=CONTROLLER_LABELS[name], **STYLE[name])
+        ax.set_title(f"step {first.r[-1]:g} N")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("contact force [N]")
+        ax.grid(True, alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle("Fig. 7: step responses")
+    return _save(fig, res.out / FIGURES["step"])
 
 
 def _fig_steptests(res: ReproduceResult, plt: Any) -> Path:

@@ -1,0 +1,213 @@
+"""A bank of controllers: N channels stepped in one compiled call (docs/hand.md).
+
+:class:`ControllerBank` holds copies of N :class:`pfcdob.PFCDOB` (PFC alone, PFC+DOB,
+scheduled over a model map; one design or N different ones) and steps them all with
+one call per sample, running the kernels each controller's own ``step`` runs
+(:func:`pfcdob._kernels.pfcdob1_core`, the schedule interpolated by
+:func:`pfcdob._kernels.schedule_row` as the batch engine does), so each channel's
+input equals its controller's, sample by sample.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from typing import Any
+
+import numba
+import numpy as np
+
+from pfcdob import _kernels as kernels
+
+__all__ = ["ControllerBank"]
+
+_F64 = np.dtype(np.float64)
+
+
+@numba.njit(cache=True)
+def _bank_step(CS, CP, sched, r, y, out):
+    """Every channel's :func:`pfcdob._kernels.pfcdob1_core` at its setpoint and measurement.
+
+    ``sched`` (2, N): each row's schedule offset (-1: none) and kind (1: on the
+    measurement); ``out`` (3, N): u, d^ and the prediction. Returns -1, or the first
+    channel whose setpoint or measurement is not finite (then no state has changed).
+    """
+    n = CS.shape[0]
+    for i in range(n):
+        if not (np.isfinite(r[i]) and np.isfinite(y[i])):
+            return i
+    for i in range(n):
+        p = CP[i]
+        if sched[0, i] >= 0:
+            kernels.schedule_row(p, sched[0, i], y[i] if sched[1, i] else r[i])
+        a, b, c = kernels.pfcdob1_core(CS[i], p, r[i], y[i], kernels.NO_PREVIEW)
+        out[0, i] = a
+        out[1, i] = b
+        out[2, i] = c
+    return -1
+
+
+class ControllerBank:
+    """N controllers stepped together: ``u = bank.step(r, y)`` on arrays of N.
+
+    Parameters
+    ----------
+    controllers : sequence of PFCDOB
+        One compiled :class:`pfcdob.PFCDOB` per channel (first-order model, with or
+        without the DOB, plain or scheduled), all at one sample time. The bank
+        keeps copies: stepping it leaves these objects as they were.
+
+    Attributes
+    ----------
+    n : int
+        Number of channels.
+    ts : float
+        Sample time in s.
+    u, d_hat, prediction : numpy.ndarray
+        The last step's inputs, disturbance estimates and predictions yp^(k+d) (copies).
+
+    Examples
+    --------
+    >>> import pfcdob
+    >>> m = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    >>> bank = pfcdob.ControllerBank([pfcdob.PFCDOB(m, 0.002, 0.1) for _ in range(3)])
+    >>> bank.step([1.0, 2.0, 3.0], [0.0, 0.0, 0.0]).shape
+    (3,)
+    """
+
+    def __init__(self, controllers: Sequence[Any]) -> None:
+        from pfcdob.pfc_dob import PFCDOB
+
+        ctls = list(controllers)
+        if not ctls:
+            raise ValueError("a bank needs at least one controller")
+        bad = [i for i, c in enumerate(ctls) if not isinstance(c, PFCDOB)]
+        if bad:
+            raise TypeError(f"controllers must be pfcdob.PFCDOB, not at channel(s) "
+                            f"{', '.join(map(str, bad))}")
+        ts = {c.ts for c in ctls}
+        if len(ts) != 1:
+            raise ValueError(f"every controller must have the same ts, got {sorted(ts)}")
+        self._ts = ctls[0].ts
+        self._ctls = [copy.deepcopy(c) for c in ctls]
+        vectors = []
+        for i, c in enumerate(self._ctls):
+            try:
+                vectors.append(c.kernel_vectors())
+            except ValueError as exc:
+                raise ValueError(f"channel {i}: {exc}") from None
+        n = len(ctls)
+        self._CS = np.zeros((n, max(s.size for s, _ in vectors)))
+        self._CP = np.zeros((n, max(p.size for _, p in vectors)))
+        self._sched = np.zeros((2, n), dtype=np.int64)
+        self._sched[0] = -1
+        for i, (_, p) in enumerate(vectors):
+            self._CP[i, :p.size] = p
+            base = int(kernels.base_length(p))
+            if base < p.size and p[base] == kernels.SCHED_MARK:
+                self._sched[0, i] = base
+                self._sched[1, i] = int(p[base + 1])
+        self._n = n
+        self._shape = (n,)
+        self._out = np.zeros((3, n))
+        self.reset()
+
+    @property
+    def u(self) -> np.ndarray:
+        """The last step's inputs (MPa; a copy)."""
+        return self._out[0].copy()
+
+    @property
+    def d_hat(self) -> np.ndarray:
+        """The last step's disturbance estimates (input units; a copy)."""
+        return self._out[1].copy()
+
+    @property
+    def prediction(self) -> np.ndarray:
+        """The last step's predictions yp^(k+d) (N; a copy)."""
+        return self._out[2].copy()
+
+    @property
+    def n(self) -> int:
+        """Number of channels."""
+        return self._n
+
+    @property
+    def ts(self) -> float:
+        """Sample time in s."""
+        return self._ts
+
+    @property
+    def controllers(self) -> tuple[Any, ...]:
+        """The bank's own copies of the controllers (at their construction's state)."""
+        return tuple(self._ctls)
+
+    def _array(self, v: Any, name: str) -> np.ndarray:
+        try:
+            a = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be real numbers, got {v!r}") from None
+        if a.ndim == 0:
+            a = np.full(self._n, float(a))
+        if a.shape != (self._n,):
+            raise ValueError(f"{name} must have one value per channel ({self._n}), got "
+                             f"shape {a.shape}")
+        return np.ascontiguousarray(a)  # finiteness: checked by the kernel
+
+    def reset(self, u0: Any = 0.0, y0: Any = None) -> None:
+        """Every channel at rest, or at its steady operating point (bumpless start).
+
+        Parameters
+        ----------
+        u0 : float or array_like
+            The inputs the plant has been held at (MPa), one per channel or one for all.
+        y0 : float or array_like, optional
+            The measurements there (N); default each model's steady output. As
+            :meth:`pfcdob.PFCDOB.reset`, channel by channel: ``step(y0, y0)`` returns
+            ``u0``.
+        """
+        u0 = self._array(u0, "u0")
+        y0 = [None] * self._n if y0 is None else self._array(y0, "y0")
+        for i, c in enumerate(self._ctls):
+            try:
+                c.reset(u0=float(u0[i]), y0=None if y0[i] is None else float(y0[i]))
+            except ValueError as exc:
+                raise ValueError(f"channel {i}: {exc}") from None
+            s = c._impl.s
+            self._CS[i, :] = 0.0
+            self._CS[i, :s.size] = s
+            self._out[:, i] = c.u, c.d_hat, c.prediction
+
+    def step(self, r: Any, y: Any) -> np.ndarray:
+        """Setpoints ``r`` and measurements ``y`` in (N each), the plant inputs out.
+
+        Parameters
+        ----------
+        r, y : array_like
+            One setpoint (N) and one measurement (N) per channel (a scalar: the same
+            for all), held constant over the horizon (no preview).
+
+        Returns
+        -------
+        numpy.ndarray
+            The N inputs u(k) (MPa, each clipped to its controller's limits; a new array).
+
+        Raises
+        ------
+        ValueError
+            For a wrong number of values or a non-finite one (no channel's state changes).
+        """
+        shape = self._shape  # the loop's own float arrays go straight to the kernel
+        if not (type(r) is np.ndarray and r.dtype is _F64 and r.shape == shape):
+            r = self._array(r, "r")
+        if not (type(y) is np.ndarray and y.dtype is _F64 and y.shape == shape):
+            y = self._array(y, "y")
+        bad = _bank_step(self._CS, self._CP, self._sched, r, y, self._out)
+        if bad >= 0:
+            what = "r" if not np.isfinite(r[bad]) else "y"
+            v = r[bad] if what == "r" else y[bad]
+            raise ValueError(f"{what} must be finite, got {v!r} at channel {bad}")
+        return self._out[0].copy()
+
+    def __repr__(self) -> str:
+        return f"ControllerBank(n={self._n}, ts={self._ts:g})"
