@@ -18,7 +18,8 @@ GROUPS = [("tune_readme", "tune_doc", "tune_plant_time"), ("finger_o3", "finger_
           ("margins_worked",),
           ("small_signal_gain",), ("input_linearization",), ("analysis_margins",),
           ("embedded_sizes", "readme_c_size"), ("dob_amplifies",), ("identification_transient",),
-          ("identification_residuals",), ("strict_amplitude",), ("finger_table",)]
+          ("identification_residuals",), ("strict_amplitude",), ("finger_table",),
+          ("supply_table", "hand_coupling")]
 
 
 def _generators() -> dict:

@@ -79,6 +79,9 @@ def test_a_finger_that_fills_sags_the_supply_and_moves_the_others():
     assert p_min < SupplyParams().p_set - 0.02
     stiff, p_stiff = _held_deviation(SupplyParams(p_set=0.6, volume=2.0, droop=0.0))
     assert stiff < 1e-9 and p_stiff > 0.6 - 1e-3
+    # docs/hand.md: an accumulator ten times the manifold leaves it under the noise
+    big, _ = _held_deviation(SupplyParams(volume=0.2))
+    assert big < pfcdob.FingerParams().noise_std
 
 
 @pytest.mark.parametrize("n, bleed", [(1, 0.001), (4, 0.002), (16, 0.001)])
@@ -229,3 +232,46 @@ def test_bad_banks_and_samples_are_one_clear_error():
         with pytest.raises(ValueError, match=match):
             bank.step(np.array(r), np.array(y))
     assert np.array_equal(bank._CS, state)  # no channel's state changed
+
+
+# -- the coupling experiment ---------------------------------------------------------------
+def test_the_coupling_experiment_writes_its_contract(tmp_path, capsys):
+    """pfcdob hand: hand.json's keys (one value per finger), the coupled hand's held
+    fingers moved by more than the uncoupled one's with either controller, and the
+    identified models near the calibrated finger's (52.8 N/MPa, 0.385 s, 0.068 s; the
+    fingers are drawn within 10 %)."""
+    import json
+
+    from pfcdob.cli import main
+
+    assert main(["hand", "--channels", "3", "--out", str(tmp_path)]) == 0
+    d = json.loads((tmp_path / "hand.json").read_text())
+    assert d["channels"] == 3
+    for block in (d, d["uncoupled"]):
+        for name in ("pfc", "pfc_dob"):
+            assert len(block["coupling"][name]["max_deviation"]) == 3
+            assert len(block["coupling"][name]["rms_deviation"]) == 3
+            assert len(block["grasp"][name]["settling_time"]) == 3
+    for name in ("pfc", "pfc_dob"):
+        assert min(d["coupling"][name]["max_deviation"]) > \
+            max(d["uncoupled"]["coupling"][name]["max_deviation"])
+    assert d["supply"]["min_pressure"] < d["supply"]["p_set"]
+    for m in d["models"]:
+        assert m["gain"] == pytest.approx(52.8, rel=0.25)
+        assert m["time_constant"] == pytest.approx(0.385, rel=0.25)
+        assert len(m["coupling"]) == 2
+    page = (tmp_path / "hand.html").read_text()
+    assert "data:image/png;base64," in page and "http" not in page.replace("http-equiv", "")
+    assert "held fingers' largest deviation" in capsys.readouterr().out
+    assert main(["hand", "--channels", "3", "--out", str(tmp_path)]) == 2  # no --overwrite
+
+
+@pytest.mark.parametrize("argv, match", [(["--channels", "1"], "--channels must be from 2"),
+                                         (["--channels", "40"], "--channels must be from 2"),
+                                         (["--spread", "1.5"], "--spread must be in")])
+def test_bad_hand_options_are_one_line(argv, match, tmp_path, capsys):
+    from pfcdob.cli import main
+
+    assert main(["hand", "--out", str(tmp_path / "o"), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert match in err and "\n" not in err

@@ -108,6 +108,56 @@ def tune_doc() -> str:
     return "\n".join(lines) + "\n"
 
 
+@functools.cache
+def _hand():
+    """``pfcdob hand --channels 4`` (seed 0, spread 0.1) as the CLI runs it."""
+    from pfcdob.hand.experiment import coupling_experiment
+
+    return coupling_experiment(4)
+
+
+def supply_table() -> str:
+    """docs/hand.md: the supply's parameters, their values and their stories."""
+    from pfcdob.hand.supply import SUPPLY_TABLE, SupplyParams
+
+    sp = SupplyParams()
+    rows = ["| parameter | value | unit | source | why |", "|---|---|---|---|---|"]
+    rows += [f"| `{k}` | {getattr(sp, k):g} | {u} | {src} | {why} |"
+             for k, (u, src, why) in SUPPLY_TABLE.items()]
+    return "\n".join(rows) + "\n"
+
+
+def hand_coupling() -> str:
+    """docs/hand.md: the coupling experiment's figures (``pfcdob hand --channels 4``)."""
+    x = _hand()
+    d = x.to_dict()
+    lines = ["| hand | controller | held fingers' largest deviation [N] (mean of the four) | "
+             "grasp settling, slowest finger [s] |", "|---|---|---|---|"]
+    for where, block in (("coupled", d), ("uncoupled", d["uncoupled"])):
+        for name, label in (("pfc", "PFC"), ("pfc_dob", "PFC+DOB")):
+            dev = block["coupling"][name]["max_deviation"]
+            st = block["grasp"][name]["settling_time"]
+            lines.append(f"| {where} | {label} | {max(dev):.3f} ({sum(dev) / len(dev):.3f}) | "
+                         f"{max(st):.3f} |")
+    c = d["coupling"]
+    ratio = (sum(c["pfc_dob"]["max_deviation"]) / sum(c["pfc"]["max_deviation"]))
+    peaks = [x["peak"] for m in d["models"] for x in m["coupling"]]
+    lines += ["", f"The supply's lowest pressure over the experiment: "
+              f"{d['supply']['min_pressure']:.3f} MPa (set {d['supply']['p_set']:g}). "
+              f"With the DOB the held fingers' largest deviation is {100 * ratio:.0f} % of "
+              f"PFC's. Each finger's step test (a 0.05 MPa pulse from zero force, the others "
+              f"held at 1 N) moved the others by {min(peaks):+.3f} to {max(peaks):+.3f} N "
+              "(smoothed over 50 ms; the sensor noise is 0.01 N). Holding 1 N before the "
+              "first step, the supply stood at "
+              + " and ".join(f"{1000 * (d['supply']['p_set'] - np.mean(s[:900])):.1f} kPa "
+                             f"under its set pressure with {label}"
+                             for label, s in (("PFC", x.traces["coupled"]["pfc_supply"]),
+                                              ("PFC+DOB",
+                                               x.traces["coupled"]["pfc_dob_supply"])))
+              + " (the input's chatter: every upward wiggle of an outlet draws air)."]
+    return "\n".join(lines) + "\n"
+
+
 def finger_table() -> str:
     """docs/finger.md: the shipped finger's parameter table and derived figures."""
     from pfcdob.finger import format_parameter_table
@@ -536,6 +586,8 @@ GENERATORS: dict[str, Callable[[], str]] = {
     "tune_plant_time": tune_plant_time,
     "readme_c_size": readme_c_size,
     "finger_table": finger_table,
+    "supply_table": supply_table,
+    "hand_coupling": hand_coupling,
 }
 
 

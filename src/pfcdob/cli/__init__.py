@@ -41,6 +41,7 @@ COMMANDS = (
     "tune",
     "analyze",
     "studio",
+    "hand",
 )
 
 

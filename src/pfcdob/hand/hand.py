@@ -150,8 +150,16 @@ class Hand:
         """The latest measurements in N (a copy)."""
         return self._S[fk.X_Y].copy()
 
-    def reset(self) -> None:
-        """Every finger at rest at ``u_init``, the supply at its rest, the noise re-seeded."""
+    def reset(self, u_init: Any = None) -> None:
+        """Every finger at rest at ``u_init``, the supply at its rest, the noise re-seeded.
+
+        Parameters
+        ----------
+        u_init : float or array_like, optional
+            New inputs (MPa) to rest at, kept for later resets; default the last ones.
+        """
+        if u_init is not None:
+            self._u_init = self._inputs(u_init, "u_init")
         self._rngs = [np.random.Generator(np.random.PCG64(self._seed + i))
                       for i in range(self._n)]
         self._z = np.empty((NOISE_BLOCK, self._n))
