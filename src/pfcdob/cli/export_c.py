@@ -33,6 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--design", metavar="FILE.toml",
                      help="design file (format pfcdob-design: model, ts, tclrt, dob, limits)")
+    src.add_argument("--bank", nargs="+", metavar="FILE.toml",
+                     help="a bank: one design file per channel; writes pfcdob_c<k>_ctl.h/.c "
+                     "and pfcdob_bank.h/.c with pfcdob_bank_step(b, r[], y[], u[]) "
+                     "(docs/hand.md)")
     src.add_argument("--model", metavar="MODEL.toml",
                      help="model file (pfcdob identify --save), or a model map file "
                      "(identify --staircase --save: the controller is scheduled over it); "
@@ -53,6 +57,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "the measurement")
     g.add_argument("--save-design", metavar="FILE.toml", default=None,
                    help="also write the design as a design file")
+    p.add_argument("--channels", type=int, default=None,
+                   help="a bank of this many channels of the one design (--design or "
+                   "--model), as --bank writes it")
     p.add_argument("--float", dest="single", action="store_true",
                    help="single precision (float) code, for FPUs such as the Cortex-M4F's")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
@@ -99,12 +106,64 @@ def _design(args: argparse.Namespace) -> tuple[Any, dict[str, str]]:
     return design, {"model file": str(args.model)}
 
 
+def _run_bank(args: argparse.Namespace) -> int:
+    """``--bank`` or ``--channels``: N channels' exports and the bank's entry points."""
+    from pathlib import Path
+
+    from pfcdob.cli import check_outputs, refuse_inert
+    from pfcdob.hw.c_bank import MAX_BANK, render_bank_c
+    from pfcdob.hw.c_export import write_export
+    from pfcdob.modelio import ModelFileError, load_design
+
+    if args.bank:
+        refuse_inert([f"--{k.replace('_', '-')}" for k in _DESIGN_OPTIONS
+                      if getattr(args, k) is not None]
+                     + [o for o, v in (("--no-dob", args.no_dob), ("--schedule", args.schedule),
+                                       ("--save-design", args.save_design),
+                                       ("--channels", args.channels)) if v],
+                     "with --bank (each design file holds its channel's design)")
+        designs = []
+        for f in args.bank:
+            try:
+                designs.append(load_design(f))
+            except ModelFileError as exc:
+                raise CLIError(f"{f}: {exc}" if not str(exc).startswith(f) else str(exc)) \
+                    from None
+        inputs = {f"--bank {f}": f for f in args.bank}
+    else:
+        if not 1 <= args.channels <= MAX_BANK:
+            raise CLIError(f"--channels must be from 1 to {MAX_BANK}, got {args.channels}")
+        design, _ = _design(args)
+        designs = [design] * args.channels
+        inputs = {"--design": args.design, "--model": args.model}
+    try:
+        ex = render_bank_c([d.controller() for d in designs], single_precision=args.single)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    out_dir = Path(args.out)
+    if out_dir.is_dir():
+        check_outputs({f"--out {name}": out_dir / name for name in ex.files()}, inputs=inputs,
+                      overwrite=args.overwrite)
+    try:
+        paths = write_export(ex, args.out)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    for k, d in enumerate(designs):
+        print(f"channel {k}: {d.describe()}")
+    print(f"wrote {len(paths)} files into {args.out}: pfcdob_bank.h/.c "
+          f"(pfcdob_bank_step over {ex.channels} channels) and each channel's "
+          f"pfcdob_c<k>_ctl.h/.c; {'float' if args.single else 'double'}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from pfcdob.cli import check_outputs
     from pfcdob.hw.c_export import FILES, render_c, write_export
 
+    if args.bank or args.channels is not None:
+        return _run_bank(args)
     design, provenance = _design(args)
     if args.save_design:
         parent = Path(args.save_design).resolve().parent

@@ -1116,8 +1116,8 @@ def export_c(
     return write_export(ex, out_dir)
 
 
-def write_export(export: CExport, out_dir: str | Path) -> list[Path]:
-    """Write the files of a :class:`CExport` into ``out_dir``, all or nothing.
+def write_export(export: Any, out_dir: str | Path) -> list[Path]:
+    """Write the files of a :class:`CExport` (or a bank's) into ``out_dir``, all or nothing.
 
     The files are written to a temporary directory inside ``out_dir`` and
     moved in place; on failure nothing is left behind (a directory this call
@@ -1135,10 +1135,11 @@ def write_export(export: CExport, out_dir: str | Path) -> list[Path]:
     try:
         out.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=".pfcdob-export-", dir=out))
-        for name, text in export.files().items():
+        files = export.files()
+        for name, text in files.items():
             (tmp / name).write_text(text, encoding="utf-8")
         paths = []
-        for name in FILES:
+        for name in files:
             os.replace(tmp / name, out / name)
             paths.append(out / name)
         tmp.rmdir()

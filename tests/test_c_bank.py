@@ -1,0 +1,183 @@
+"""The bank's C (pfcdob.hw.c_bank): each channel is its design's single export, bit for
+bit; the single export is checked against PFCDOB.step in test_c_export.py. Compiled
+warning-free, calling no library, on the host and for the Cortex-M4F."""
+
+from __future__ import annotations
+
+import ctypes
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+import pfcdob
+from pfcdob.hw import c_export as ce
+from pfcdob.hw.c_bank import render_bank_c
+from pfcdob.models import ModelMap
+
+TS = 0.002
+CC = shutil.which("cc") or shutil.which("gcc")
+ARM = shutil.which("arm-none-eabi-gcc")
+needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler")
+
+
+def _designs():
+    m = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    mm = ModelMap([1.0, 3.0], [m, pfcdob.FOPDT(45.0, 0.3, 0.068)])
+    return [pfcdob.PFCDOB(m, TS, 0.1, u_min=-0.4, u_max=0.18),
+            pfcdob.PFCDOB(m, TS, 0.05, dob=False, u_min=-0.4, u_max=0.18),
+            pfcdob.PFCDOB(mm, TS, 0.1, u_min=-0.4, u_max=0.18),
+            pfcdob.PFCDOB(pfcdob.FOPDT(30.0, 0.2, 0.01), TS, 0.08, cutoff_hz=5.0)]
+
+
+_HARNESS = r"""
+#include "pfcdob_bank.h"
+static struct pfcdob_bank b;
+void h_init(void) { pfcdob_bank_init(&b); }
+void h_reset_at(const pfcdob_bank_real *u0, const pfcdob_bank_real *y0)
+{ pfcdob_bank_reset_at(&b, u0, y0); }
+void h_run(long n, const pfcdob_bank_real *r, const pfcdob_bank_real *y, pfcdob_bank_real *u)
+{
+    long k;
+    for (k = 0; k < n; k++)
+        pfcdob_bank_step(&b, r + k * PFCDOB_BANK_CHANNELS, y + k * PFCDOB_BANK_CHANNELS,
+                         u + k * PFCDOB_BANK_CHANNELS);
+}
+"""
+
+
+def _build_bank(tmp_path, ctls, single):
+    ex = render_bank_c(ctls, single_precision=single, date="2026-01-01")
+    d = tmp_path / "bank"
+    d.mkdir()
+    for name, text in ex.files().items():
+        (d / name).write_text(text)
+    (d / "h.c").write_text(_HARNESS)
+    lib = d / "libbank.so"
+    srcs = [str(d / n) for n in ex.files() if n.endswith(".c")]
+    proc = subprocess.run([CC, *ce.CFLAGS, "-fPIC", "-shared", f"-I{d}", str(d / "h.c"),
+                           *srcs, "-o", str(lib)], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    return ctypes.CDLL(str(lib)), ex
+
+
+@needs_cc
+@pytest.mark.parametrize("single", [False, True])
+def test_each_channel_of_the_bank_is_its_single_export_bit_for_bit(tmp_path, single):
+    """The same statements under prefixed names, compiled with the same flags: the bank's
+    u[k] equals the single export of design k at every sample (random setpoints and
+    measurements, 2000 samples, from a bumpless start)."""
+    ctls = _designs()
+    lib, _ = _build_bank(tmp_path, ctls, single)
+    real = np.float32 if single else np.float64
+    n, m = 2000, len(ctls)
+    rng = np.random.default_rng(5)
+    r = rng.uniform(0.0, 3.0, (n, m)).astype(real)
+    y = rng.uniform(0.0, 3.0, (n, m)).astype(real)
+    u0 = np.array([0.01, 0.02, 0.03, 0.0], dtype=real)
+    y0 = np.array([0.6, 1.1, 1.4, 0.0], dtype=real)
+    ptr = ctypes.c_void_p
+    lib.h_init()
+    lib.h_reset_at(ptr(u0.ctypes.data), ptr(y0.ctypes.data))
+    u = np.zeros((n, m), dtype=real)
+    lib.h_run(ctypes.c_long(n), ptr(r.ctypes.data), ptr(y.ctypes.data), ptr(u.ctypes.data))
+    for k, c in enumerate(ctls):
+        one = tmp_path / f"one{k}"
+        ce.export_c(c, one, single_precision=single)
+        host = ce.HostController(ce.build_host_library(one))
+        host.reset(float(u0[k]), float(y0[k]))
+        want = np.array([host.step(float(a), float(b)) for a, b in zip(r[:, k], y[:, k],
+                                                                        strict=True)])
+        assert np.array_equal(u[:, k].astype(float), want.astype(float)), k
+
+
+@needs_cc
+def test_the_bank_compiles_warning_free_and_calls_no_library(tmp_path):
+    ex = render_bank_c(_designs(), date="2026-01-01")
+    d = tmp_path / "b"
+    d.mkdir()
+    for name, text in ex.files().items():
+        (d / name).write_text(text)
+    nm = shutil.which("nm")
+    for src in [n for n in ex.files() if n.endswith(".c")]:
+        obj = d / (src + ".o")
+        proc = subprocess.run([CC, *ce.CFLAGS, f"-I{d}", "-c", str(d / src), "-o", str(obj)],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+        if nm and src != "pfcdob_bank.c":  # the bank calls its channels, nothing else
+            assert subprocess.run([nm, "-u", str(obj)], capture_output=True,
+                                  text=True).stdout.strip() == ""
+    if nm:
+        undefined = subprocess.run([nm, "-u", str(d / "pfcdob_bank.c.o")], capture_output=True,
+                                   text=True).stdout
+        assert set(re.findall(r"U (\w+)", undefined)) <= {
+            f"pfcdob_c{k}_{f}" for k in range(4) for f in ("init", "step", "reset_at")}
+
+
+@pytest.mark.skipif(ARM is None, reason="no arm-none-eabi-gcc")
+def test_the_float_bank_for_the_cortex_m4_calls_no_library(tmp_path):
+    ex = render_bank_c(_designs(), single_precision=True, date="2026-01-01")
+    d = tmp_path / "m4"
+    d.mkdir()
+    for name, text in ex.files().items():
+        (d / name).write_text(text)
+    objs = []
+    for src in [n for n in ex.files() if n.endswith(".c")]:
+        obj = d / (src + ".o")
+        proc = subprocess.run([ARM, *ce.CFLAGS, *ce.M4_FLAGS, f"-I{d}", "-c", str(d / src),
+                               "-o", str(obj)], capture_output=True, text=True)
+        assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+        objs.append(obj)
+    nm = shutil.which("arm-none-eabi-nm")
+    if nm:
+        own = {f"pfcdob_c{k}_{f}" for k in range(4) for f in ("init", "step", "reset_at")}
+        for obj in objs:
+            names = set(re.findall(r"U (\w+)", subprocess.run(
+                [nm, "-u", str(obj)], capture_output=True, text=True).stdout))
+            assert names <= own, names
+
+
+def test_bad_banks_are_one_clear_error():
+    m = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    with pytest.raises(ValueError, match="1 to 64"):
+        render_bank_c([])
+    with pytest.raises(ValueError, match="same ts"):
+        render_bank_c([pfcdob.PFCDOB(m, TS, 0.1), pfcdob.PFCDOB(m, 0.001, 0.1)])
+
+
+def test_export_c_writes_a_bank_from_design_files_or_one_design_repeated(tmp_path, capsys):
+    from pfcdob.cli import main
+    from pfcdob.modelio import Design, save_design
+
+    m = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    save_design(a, Design(m, tclrt=0.1, dob=True, u_min=-0.4, u_max=0.18))
+    save_design(b, Design(pfcdob.FOPDT(50.0, 0.4, 0.07), tclrt=0.08, dob=False, u_min=-0.4,
+                          u_max=0.18))
+    assert main(["export-c", "--bank", str(a), str(b), "--out", str(tmp_path / "o")]) == 0
+    names = sorted(p.name for p in (tmp_path / "o").iterdir())
+    assert names == ["pfcdob_bank.c", "pfcdob_bank.h", "pfcdob_c0_ctl.c", "pfcdob_c0_ctl.h",
+                     "pfcdob_c1_ctl.c", "pfcdob_c1_ctl.h"]
+    want = render_bank_c([Design.controller(d) for d in (
+        pfcdob.modelio.load_design(a), pfcdob.modelio.load_design(b))])
+    got = (tmp_path / "o" / "pfcdob_c1_ctl.c").read_text()
+    body = lambda t: t.split("*/", 1)[1]  # noqa: E731 - past the dated provenance comment
+    assert body(got) == body(want.files()["pfcdob_c1_ctl.c"])
+    assert main(["export-c", "--design", str(a), "--channels", "3", "--float", "--out",
+                 str(tmp_path / "o3")]) == 0
+    assert "PFCDOB_BANK_CHANNELS 3" in (tmp_path / "o3" / "pfcdob_bank.h").read_text()
+    capsys.readouterr()
+    for argv, match in (
+            (["--bank", str(a), "--tclrt", "0.2"], "--tclrt: no effect with --bank"),
+            (["--bank", str(a), "--channels", "2"], "--channels: no effect with --bank"),
+            (["--design", str(a), "--channels", "0"], "--channels must be from 1 to 64"),
+            (["--bank", str(a), str(tmp_path / "missing.toml")], "missing.toml")):
+        assert main(["export-c", *argv, "--out", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert match in err and "\n" not in err, err
+    # an existing bank is replaced only with --overwrite
+    assert main(["export-c", "--bank", str(a), str(b), "--out", str(tmp_path / "o")]) == 2
+    assert main(["export-c", "--bank", str(a), str(b), "--out", str(tmp_path / "o"),
+                 "--overwrite"]) == 0
