@@ -181,3 +181,90 @@ def test_export_c_writes_a_bank_from_design_files_or_one_design_repeated(tmp_pat
     assert main(["export-c", "--bank", str(a), str(b), "--out", str(tmp_path / "o")]) == 2
     assert main(["export-c", "--bank", str(a), str(b), "--out", str(tmp_path / "o"),
                  "--overwrite"]) == 0
+
+
+_QEMU_MAIN = r"""
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "pfcdob_bank.h"
+#include "vectors.h"
+
+extern void initialise_monitor_handles(void);
+static struct pfcdob_bank b;
+static char outbuf[8192];
+
+int main(void)
+{
+    long k;
+    int i;
+    pfcdob_bank_real r[PFCDOB_BANK_CHANNELS], y[PFCDOB_BANK_CHANNELS], u[PFCDOB_BANK_CHANNELS];
+    initialise_monitor_handles();
+    setvbuf(stdout, outbuf, _IOFBF, sizeof outbuf);
+    pfcdob_bank_init(&b);
+    for (k = 0; k < N_SAMPLES; ++k) {
+        for (i = 0; i < PFCDOB_BANK_CHANNELS; ++i) {
+            r[i] = r_in[k * PFCDOB_BANK_CHANNELS + i];
+            y[i] = y_in[k * PFCDOB_BANK_CHANNELS + i];
+        }
+        pfcdob_bank_step(&b, r, y, u);
+        for (i = 0; i < PFCDOB_BANK_CHANNELS; ++i) {
+            uint32_t w;
+            memcpy(&w, &u[i], 4);
+            printf("%08lx%c", (unsigned long)w, i + 1 < PFCDOB_BANK_CHANNELS ? ' ' : '\n');
+        }
+    }
+    printf("done\n");
+    fflush(stdout);
+    exit(0);
+}
+"""
+
+
+@pytest.mark.skipif(ARM is None or shutil.which("qemu-system-arm") is None,
+                    reason="no arm-none-eabi-gcc or qemu-system-arm")
+def test_the_float_bank_under_qemu_on_the_m4f_equals_the_host(tmp_path):
+    """The float bank cross-compiled for the Cortex-M4F and run under qemu-system-arm
+    (mps2-an386, semihosting) gives the host's inputs bit for bit: the same C on two IEEE
+    machines with contraction off (as one channel's export, test_c_export.py)."""
+    from pathlib import Path
+
+    examples = Path(__file__).resolve().parents[1] / "examples" / "embedded" / "cortex_m"
+    ctls = _designs()
+    m, n = len(ctls), 300
+    rng = np.random.default_rng(9)
+    r = rng.uniform(0.0, 3.0, (n, m)).astype(np.float32)
+    y = rng.uniform(0.0, 3.0, (n, m)).astype(np.float32)
+    lib, ex = _build_bank(tmp_path, ctls, True)
+    ptr = ctypes.c_void_p
+    lib.h_init()
+    host = np.zeros((n, m), dtype=np.float32)
+    lib.h_run(ctypes.c_long(n), ptr(r.ctypes.data), ptr(y.ctypes.data), ptr(host.ctypes.data))
+    d = tmp_path / "m4"
+    d.mkdir()
+    for name, text in ex.files().items():
+        (d / name).write_text(text)
+
+    def arr(a):
+        return ", ".join(f"{float(v).hex()}f" for v in a.ravel())  # exact (C99 hex)
+    (d / "vectors.h").write_text(f"#define N_SAMPLES {n}\nstatic const float r_in[] = "
+                                 f"{{{arr(r)}}};\nstatic const float y_in[] = {{{arr(y)}}};\n")
+    (d / "main.c").write_text(_QEMU_MAIN)
+    elf = d / "bank.elf"
+    srcs = [str(d / s) for s in ex.files() if s.endswith(".c")]
+    proc = subprocess.run([ARM, *ce.M4_FLAGS, *ce.CFLAGS, f"-I{d}", str(d / "main.c"),
+                           str(examples / "startup.c"), *srcs, "-T",
+                           str(examples / "mps2_an386.ld"), "-nostartfiles",
+                           "--specs=nano.specs", "--specs=rdimon.specs", "-o", str(elf)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    run = subprocess.run([shutil.which("qemu-system-arm"), "-M", "mps2-an386", "-nographic",
+                          "-monitor", "none", "-serial", "none", "-semihosting-config",
+                          "enable=on,target=native", "-kernel", str(elf)],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.splitlines()
+    assert lines[-1] == "done" and len(lines) == n + 1
+    bits = np.array([[int(w, 16) for w in ln.split()] for ln in lines[:-1]], dtype=np.uint32)
+    np.testing.assert_array_equal(bits.view(np.float32), host)
