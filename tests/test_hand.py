@@ -275,3 +275,68 @@ def test_bad_hand_options_are_one_line(argv, match, tmp_path, capsys):
     assert main(["hand", "--out", str(tmp_path / "o"), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert match in err and "\n" not in err
+
+
+# -- identify --channels and the model bank --------------------------------------------------
+def test_identify_channels_writes_a_model_bank_that_reads_back(tmp_path, capsys):
+    """identify --virtual --channels 3: one model per finger near the calibrated finger's,
+    each pulse's coupling on the others (more than five noise deviations: a supply sag),
+    and the bank file reads back to the same numbers."""
+    import json
+
+    from pfcdob.cli import main
+    from pfcdob.modelio import load_model_bank
+
+    bank = tmp_path / "bank.toml"
+    assert main(["identify", "--virtual", "--channels", "3", "--duration", "5.5",
+                 "--save", str(bank), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    models, coupling = load_model_bank(bank)
+    assert len(models) == 3 and len(out["channels"]) == 3
+    for m, c, row in zip(models, coupling, out["channels"], strict=True):
+        assert (m.gain, m.time_constant, m.delay) == (row["gain"], row["time_constant"],
+                                                      row["delay"])
+        assert m.gain == pytest.approx(52.8, rel=0.25)
+        assert c == row["coupling"] and len(c) == 2
+        assert all(abs(e["peak"]) > 5 * 0.01 for e in c)
+
+
+@pytest.mark.parametrize("text, match", [
+    ('format = "pfcdob-model"\nversion = 1\n', "format"),
+    ('format = "pfcdob-model-bank"\nversion = 1\n', "channel: missing"),
+    ('format = "pfcdob-model-bank"\nversion = 1\n[[channel]]\ngain = 1.0\n'
+     'time_constant = 0.1\n', "channel\\[0\\].delay: missing"),
+    ('format = "pfcdob-model-bank"\nversion = 1\n[[channel]]\ngain = 1.0\n'
+     'time_constant = 0.1\ndelay = 0.0\ncolour = 1\n', "channel\\[0\\].colour: unknown"),
+    ('format = "pfcdob-model-bank"\nversion = 1\n[[channel]]\ngain = 1.0\n'
+     'time_constant = -0.1\ndelay = 0.0\n', "channel\\[0\\]"),
+    ('format = "pfcdob-model-bank"\nversion = 1\n[[channel]]\ngain = 1.0\n'
+     'time_constant = 0.1\ndelay = 0.0\n[[channel.coupling]]\nchannel = 0\npeak = 0.1\n'
+     'time = 1.0\n', "must be another channel"),
+    ('format = "pfcdob-model-bank"\nversion = 1\nextra = 2\n', "extra: unknown"),
+])
+def test_a_bad_model_bank_is_one_clear_error(tmp_path, text, match):
+    from pfcdob.modelio import ModelFileError, load_model_bank
+
+    p = tmp_path / "b.toml"
+    p.write_text(text)
+    with pytest.raises(ModelFileError, match=match):
+        load_model_bank(p)
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--virtual", "--channels", "1"], "--channels must be from 2"),
+    (["--virtual", "--channels", "3", "--plot", "x.png"], "--plot: no effect with --channels"),
+    (["--virtual", "--channels", "3", "--ts", "0.001"], "--ts: no effect with --channels"),
+    (["--plant", "udp://127.0.0.1:9", "--u-min", "-0.1", "--u-max", "0.1", "--channels", "3"],
+     "--channels: no effect with a step test from --plant"),
+    (["--virtual", "--staircase", "0.02,0.04", "--channels", "2"],
+     "--channels: no effect with --staircase"),
+])
+def test_identify_channels_refusals_are_one_line(argv, match, capsys, tmp_path, monkeypatch):
+    from pfcdob.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["identify", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert match in err and "\n" not in err, err

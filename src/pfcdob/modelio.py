@@ -59,7 +59,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -71,6 +71,8 @@ if TYPE_CHECKING:
     from pfcdob.pfc_dob import PFCDOB
 
 __all__ = [
+    "BANK_FORMAT",
+    "BANK_VERSION",
     "DESIGN_FORMAT",
     "DESIGN_VERSION",
     "FORMAT",
@@ -81,12 +83,15 @@ __all__ = [
     "ModelFileError",
     "dumps_design",
     "dumps_model",
+    "dumps_model_bank",
     "dumps_model_map",
     "load_design",
     "load_model",
+    "load_model_bank",
     "load_model_map",
     "save_design",
     "save_model",
+    "save_model_bank",
     "save_model_map",
 ]
 
@@ -96,6 +101,8 @@ MAP_FORMAT = "pfcdob-model-map"
 MAP_VERSION = 1
 DESIGN_FORMAT = "pfcdob-design"
 DESIGN_VERSION = 1
+BANK_FORMAT = "pfcdob-model-bank"
+BANK_VERSION = 1
 
 
 class ModelFileError(ValueError):
@@ -691,3 +698,133 @@ def _parse_levels(doc: Mapping[str, Any]) -> ModelMap:
         return ModelMap(forces, models)
     except ValueError as exc:
         raise ModelFileError(f"level: {exc}") from None
+
+
+# -- a bank of models: one per channel of a hand -------------------------------------------
+def dumps_model_bank(models: Sequence[FOPDT],
+                     coupling: Sequence[Sequence[Mapping[str, float]]] | None = None, *,
+                     source: Mapping[str, str] | None = None) -> str:
+    """One FOPDT per channel as TOML (format ``pfcdob-model-bank``, version 1)::
+
+        format = "pfcdob-model-bank"
+        version = 1
+
+        [[channel]]
+        gain = 53.03            # N/MPa
+        time_constant = 0.434   # s
+        delay = 0.074           # s
+
+        [[channel.coupling]]    # what this channel's step test did to channel 1
+        channel = 1
+        peak = -0.09            # N, its largest (smoothed) deviation, signed
+        time = 2.9              # s after the step began
+
+    one ``[[channel]]`` per channel, in order (docs/hand.md).
+
+    Parameters
+    ----------
+    models : sequence of FOPDT
+        The channels' models.
+    coupling : sequence of sequence of mapping, optional
+        Per channel, its step test's effect on each other channel (``channel``,
+        ``peak``, ``time``), as :func:`pfcdob.hand.experiment.identify_channels` gives.
+    source : mapping of str to str, optional
+        Notes on its origin (a ``[source]`` table).
+    """
+    models = list(models)
+    if not models or not all(isinstance(m, FOPDT) for m in models):
+        raise TypeError("models must be a non-empty sequence of pfcdob.FOPDT")
+    coupling = [[] for _ in models] if coupling is None else [list(c) for c in coupling]
+    if len(coupling) != len(models):
+        raise ValueError(f"coupling has {len(coupling)} entries for {len(models)} models")
+    lines = [f'format = "{BANK_FORMAT}"', f"version = {BANK_VERSION}"]
+    for m, c in zip(models, coupling, strict=True):
+        lines += ["", "[[channel]]", *_model_table(m)[2:]]  # without [model] and its type
+        for e in c:
+            lines += ["", "[[channel.coupling]]", f"channel = {int(e['channel'])}",
+                      f"peak = {_toml_value('coupling.peak', float(e['peak']))}  # N",
+                      f"time = {_toml_value('coupling.time', float(e['time']))}  # s"]
+    if source:
+        lines += ["", "[source]", *(f"{k} = {json.dumps(str(v))}" for k, v in source.items())]
+    return "\n".join(lines) + "\n"
+
+
+def save_model_bank(path: str | Path, models: Sequence[FOPDT],
+                    coupling: Sequence[Sequence[Mapping[str, float]]] | None = None, *,
+                    source: Mapping[str, str] | None = None) -> None:
+    """Write a model bank to ``path`` (see :func:`dumps_model_bank`), replacing it.
+
+    Parameters
+    ----------
+    path : str or Path
+        The bank file (TOML).
+    models, coupling, source
+        As :func:`dumps_model_bank`.
+    """
+    from pfcdob._jsonio import atomic_open
+
+    text = dumps_model_bank(models, coupling, source=source)
+    with atomic_open(path, "w", encoding="utf-8") as fh:
+        fh.write(text)
+
+
+def load_model_bank(path: str | Path) -> tuple[list[FOPDT], list[list[dict[str, float]]]]:
+    """Read and validate a model bank: ``(models, coupling)``, one entry per channel.
+
+    Parameters
+    ----------
+    path : str or Path
+        A file written by :func:`save_model_bank`.
+
+    Returns
+    -------
+    tuple of (list of FOPDT, list of list of dict)
+
+    Raises
+    ------
+    ModelFileError
+        For a missing file, bad TOML, or a missing or invalid field (its name first).
+    """
+    doc = _read_toml(path, "model bank", BANK_FORMAT, BANK_VERSION)
+    unknown = sorted(set(doc) - {"format", "version", "channel", "source"})
+    if unknown:
+        raise ModelFileError(f"{unknown[0]}: unknown field (a bank file has format, version, "
+                             "[[channel]] tables and optionally [source])")
+    chans = doc.get("channel")
+    if not isinstance(chans, list) or not chans:
+        raise ModelFileError("channel: missing [[channel]] tables")
+    models, coupling = [], []
+    for i, ch in enumerate(chans):
+        name = f"channel[{i}]"
+        if not isinstance(ch, dict):
+            raise ModelFileError(f"{name}: must be a table")
+        bad = sorted(set(ch) - {"gain", "time_constant", "delay", "coupling"})
+        if bad:
+            raise ModelFileError(f"{name}.{bad[0]}: unknown field")
+        try:
+            models.append(FOPDT(_number(ch, name, "gain"), _number(ch, name, "time_constant"),
+                                _number(ch, name, "delay")))
+        except ValueError as exc:
+            if isinstance(exc, ModelFileError):
+                raise
+            raise ModelFileError(f"{name}: {exc}") from None
+        entries = ch.get("coupling", [])
+        if not isinstance(entries, list):
+            raise ModelFileError(f"{name}.coupling: must be [[channel.coupling]] tables")
+        rows = []
+        for j, e in enumerate(entries):
+            ename = f"{name}.coupling[{j}]"
+            if not isinstance(e, dict):
+                raise ModelFileError(f"{ename}: must be a table")
+            bad = sorted(set(e) - {"channel", "peak", "time"})
+            if bad:
+                raise ModelFileError(f"{ename}.{bad[0]}: unknown field")
+            other = e.get("channel")
+            if isinstance(other, bool) or not isinstance(other, int) \
+                    or not 0 <= other < len(chans) or other == i:
+                raise ModelFileError(f"{ename}.channel: must be another channel's index "
+                                     f"(0 to {len(chans) - 1}), got {other!r}")
+            rows.append({"channel": other, "peak": _number(e, ename, "peak"),
+                         "time": _number(e, ename, "time")})
+        coupling.append(rows)
+    return models, coupling

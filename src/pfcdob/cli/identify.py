@@ -56,6 +56,9 @@ def register(subparsers: Any) -> None:
     g.add_argument("--duration", type=float, default=3.0, help="recorded length, s")
     g.add_argument("--t-step", type=float, default=0.5, help="step time, s")
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    g.add_argument("--channels", type=int, default=None, help="with --virtual: a hand of "
+                   "N fingers on one supply, a pulse of --amplitude per channel, the others "
+                   "held at 1 N; --save writes a model bank (docs/hand.md)")
     g.add_argument("--ts", type=float, default=None, help="sample time, s (default 0.002)")
     g.add_argument("--save-data", metavar="FILE.csv", help="write the recorded step test")
     g.add_argument("--rest-timeout", type=float, default=10.0,
@@ -178,7 +181,7 @@ USES: dict[tuple[str, str], set[str]] = {
                                    "u_max", "save_data", "strict"} | _OUT,
     ("--staircase", "--plant"): {"staircase", "hold", "save_data", "strict"} | _PLANT | _OUT,
     ("a step test", "DATA.csv"): _CSV | _FIT | _OUT,
-    ("a step test", "--virtual"): {"virtual", "seed"} | _STEP | _FIT | _OUT,
+    ("a step test", "--virtual"): {"virtual", "seed", "channels"} | _STEP | _FIT | _OUT,
     ("a step test", "--plant"): {"seed", "rest_timeout"} | _PLANT | _STEP | _FIT | _OUT,
 }
 COMMON = {"json"}
@@ -219,6 +222,8 @@ def run(args: argparse.Namespace) -> int:
                        "(a step test on the plant)")
     check_outputs({"--save": args.save, "--save-data": args.save_data, "--plot": args.plot},
                   inputs={"DATA.csv": args.data}, overwrite=args.overwrite)
+    if args.channels is not None:
+        return _channels(args)
     if args.plant:
         t, u, y, u_limits, source = _plant_data(args)
     else:
@@ -242,6 +247,61 @@ def run(args: argparse.Namespace) -> int:
             print(f"figure written to {args.plot}")
         if args.save:
             print(f"model written to {args.save}")
+    return 0
+
+
+def _channels(args: argparse.Namespace) -> int:
+    """``--virtual --channels N``: one step test per finger of a virtual hand, the coupling."""
+    from dataclasses import replace
+
+    from pfcdob.cli import refuse_inert
+    from pfcdob.finger import BalloonFinger, FingerParams
+    from pfcdob.hand import MAX_CHANNELS, Hand
+    from pfcdob.hand.experiment import HOLD, identify_channels
+    from pfcdob.identify import IdentificationError
+    from pfcdob.modelio import save_model_bank
+
+    refuse_inert([o for o, v in (("--plot", args.plot), ("--save-data", args.save_data),
+                                 ("--u-min", args.u_min), ("--u-max", args.u_max),
+                                 ("--y-min", args.y_min), ("--y-max", args.y_max),
+                                 ("--ts", None if args.ts == FingerParams().ts else args.ts))
+                  if v is not None],
+                 "with --channels (not yet per channel; the hand samples at the finger's ts)")
+    if not 2 <= args.channels <= MAX_CHANNELS:
+        raise CLIError(f"--channels must be from 2 to {MAX_CHANNELS}, got {args.channels}")
+    if not args.amplitude > 0:
+        raise CLIError(f"--amplitude must be > 0 with --channels, got {args.amplitude:g}")
+    hand = Hand(args.channels, seed=args.seed)
+    held = [BalloonFinger(replace(p, noise_std=0.0)).equilibrium_input(HOLD)
+            for p in hand.params]
+    try:
+        fits = identify_channels(hand, args.amplitude, held=held, start=args.u0,
+                                 rest=args.t_step, pulse=(args.duration - args.t_step) / 2)
+    except (IdentificationError, ValueError) as exc:
+        raise CLIError(str(exc)) from None
+    source = (f"virtual hand of {args.channels} fingers (seed {args.seed}): a "
+              f"{args.amplitude:g} MPa pulse per channel from {args.u0:g} MPa, the others "
+              f"held at {HOLD:g} N")
+    if args.save:
+        try:
+            save_model_bank(args.save, [f.model for f in fits], [f.coupling for f in fits],
+                            source={"data": source})
+        except OSError as exc:
+            raise CLIError(f"{args.save}: cannot write: {exc.strerror or exc}") from None
+    if args.json:
+        print(json.dumps({"source": source, "channels": [
+            {"channel": f.channel, "gain": f.model.gain, "time_constant": f.model.time_constant,
+             "delay": f.model.delay, "coupling": f.coupling} for f in fits]}, indent=2))
+        return 0
+    print(f"data: {source}")
+    for f in fits:
+        m = f.model
+        worst = max(f.coupling, key=lambda c: abs(c["peak"]))
+        print(f"channel {f.channel}: K = {m.gain:.4g}, T = {m.time_constant:.4g} s, L = "
+              f"{m.delay:.4g} s; its pulse moved channel {worst['channel']} by "
+              f"{worst['peak']:+.3g} N at {worst['time']:.2f} s (largest of the others)")
+    if args.save:
+        print(f"model bank written to {args.save}")
     return 0
 
 
