@@ -115,3 +115,23 @@ def serve_plant(request):
                 proc.kill()
                 proc.wait()
         proc.stdout.close()
+
+
+@pytest.fixture
+def bank_designs():
+    """A factory of five controllers of every kind a bank takes, at 2 ms: PFC+DOB, PFC
+    alone, scheduled over a two-point map on the setpoint and on the measurement, and
+    another model with its own cutoff and a rate limit (each call gives new objects)."""
+    import pfcdob
+    from pfcdob.models import ModelMap
+
+    def make():
+        m = pfcdob.FOPDT(52.8, 0.385, 0.068)
+        mm = ModelMap([1.0, 3.0], [m, pfcdob.FOPDT(45.0, 0.3, 0.068)])
+        return [pfcdob.PFCDOB(m, 0.002, 0.1, u_min=-0.4, u_max=0.18),
+                pfcdob.PFCDOB(m, 0.002, 0.05, dob=False, u_min=-0.4, u_max=0.18),
+                pfcdob.PFCDOB(mm, 0.002, 0.1, u_min=-0.4, u_max=0.18),
+                pfcdob.PFCDOB(mm, 0.002, 0.08, u_min=-0.4, u_max=0.18, schedule="measurement"),
+                pfcdob.PFCDOB(pfcdob.FOPDT(30.0, 0.2, 0.01), 0.002, 0.08, cutoff_hz=5.0,
+                              rate_limit=2.0)]
+    return make

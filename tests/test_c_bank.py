@@ -15,21 +15,11 @@ import pytest
 import pfcdob
 from pfcdob.hw import c_export as ce
 from pfcdob.hw.c_bank import render_bank_c
-from pfcdob.models import ModelMap
 
 TS = 0.002
 CC = shutil.which("cc") or shutil.which("gcc")
 ARM = shutil.which("arm-none-eabi-gcc")
 needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler")
-
-
-def _designs():
-    m = pfcdob.FOPDT(52.8, 0.385, 0.068)
-    mm = ModelMap([1.0, 3.0], [m, pfcdob.FOPDT(45.0, 0.3, 0.068)])
-    return [pfcdob.PFCDOB(m, TS, 0.1, u_min=-0.4, u_max=0.18),
-            pfcdob.PFCDOB(m, TS, 0.05, dob=False, u_min=-0.4, u_max=0.18),
-            pfcdob.PFCDOB(mm, TS, 0.1, u_min=-0.4, u_max=0.18),
-            pfcdob.PFCDOB(pfcdob.FOPDT(30.0, 0.2, 0.01), TS, 0.08, cutoff_hz=5.0)]
 
 
 _HARNESS = r"""
@@ -65,19 +55,20 @@ def _build_bank(tmp_path, ctls, single):
 
 @needs_cc
 @pytest.mark.parametrize("single", [False, True])
-def test_each_channel_of_the_bank_is_its_single_export_bit_for_bit(tmp_path, single):
+def test_each_channel_of_the_bank_is_its_single_export_bit_for_bit(tmp_path, single,
+                                                                  bank_designs):
     """The same statements under prefixed names, compiled with the same flags: the bank's
     u[k] equals the single export of design k at every sample (random setpoints and
     measurements, 2000 samples, from a bumpless start)."""
-    ctls = _designs()
+    ctls = bank_designs()
     lib, _ = _build_bank(tmp_path, ctls, single)
     real = np.float32 if single else np.float64
     n, m = 2000, len(ctls)
     rng = np.random.default_rng(5)
     r = rng.uniform(0.0, 3.0, (n, m)).astype(real)
     y = rng.uniform(0.0, 3.0, (n, m)).astype(real)
-    u0 = np.array([0.01, 0.02, 0.03, 0.0], dtype=real)
-    y0 = np.array([0.6, 1.1, 1.4, 0.0], dtype=real)
+    u0 = np.array([0.01, 0.02, 0.03, 0.015, 0.0], dtype=real)
+    y0 = np.array([0.6, 1.1, 1.4, 0.9, 0.0], dtype=real)
     ptr = ctypes.c_void_p
     lib.h_init()
     lib.h_reset_at(ptr(u0.ctypes.data), ptr(y0.ctypes.data))
@@ -94,8 +85,8 @@ def test_each_channel_of_the_bank_is_its_single_export_bit_for_bit(tmp_path, sin
 
 
 @needs_cc
-def test_the_bank_compiles_warning_free_and_calls_no_library(tmp_path):
-    ex = render_bank_c(_designs(), date="2026-01-01")
+def test_the_bank_compiles_warning_free_and_calls_no_library(tmp_path, bank_designs):
+    ex = render_bank_c(bank_designs(), date="2026-01-01")
     d = tmp_path / "b"
     d.mkdir()
     for name, text in ex.files().items():
@@ -113,12 +104,12 @@ def test_the_bank_compiles_warning_free_and_calls_no_library(tmp_path):
         undefined = subprocess.run([nm, "-u", str(d / "pfcdob_bank.c.o")], capture_output=True,
                                    text=True).stdout
         assert set(re.findall(r"U (\w+)", undefined)) <= {
-            f"pfcdob_c{k}_{f}" for k in range(4) for f in ("init", "step", "reset_at")}
+            f"pfcdob_c{k}_{f}" for k in range(5) for f in ("init", "step", "reset_at")}
 
 
 @pytest.mark.skipif(ARM is None, reason="no arm-none-eabi-gcc")
-def test_the_float_bank_for_the_cortex_m4_calls_no_library(tmp_path):
-    ex = render_bank_c(_designs(), single_precision=True, date="2026-01-01")
+def test_the_float_bank_for_the_cortex_m4_calls_no_library(tmp_path, bank_designs):
+    ex = render_bank_c(bank_designs(), single_precision=True, date="2026-01-01")
     d = tmp_path / "m4"
     d.mkdir()
     for name, text in ex.files().items():
@@ -132,7 +123,7 @@ def test_the_float_bank_for_the_cortex_m4_calls_no_library(tmp_path):
         objs.append(obj)
     nm = shutil.which("arm-none-eabi-nm")
     if nm:
-        own = {f"pfcdob_c{k}_{f}" for k in range(4) for f in ("init", "step", "reset_at")}
+        own = {f"pfcdob_c{k}_{f}" for k in range(5) for f in ("init", "step", "reset_at")}
         for obj in objs:
             names = set(re.findall(r"U (\w+)", subprocess.run(
                 [nm, "-u", str(obj)], capture_output=True, text=True).stdout))
@@ -224,14 +215,14 @@ int main(void)
 
 @pytest.mark.skipif(ARM is None or shutil.which("qemu-system-arm") is None,
                     reason="no arm-none-eabi-gcc or qemu-system-arm")
-def test_the_float_bank_under_qemu_on_the_m4f_equals_the_host(tmp_path):
+def test_the_float_bank_under_qemu_on_the_m4f_equals_the_host(tmp_path, bank_designs):
     """The float bank cross-compiled for the Cortex-M4F and run under qemu-system-arm
     (mps2-an386, semihosting) gives the host's inputs bit for bit: the same C on two IEEE
     machines with contraction off (as one channel's export, test_c_export.py)."""
     from pathlib import Path
 
     examples = Path(__file__).resolve().parents[1] / "examples" / "embedded" / "cortex_m"
-    ctls = _designs()
+    ctls = bank_designs()
     m, n = len(ctls), 300
     rng = np.random.default_rng(9)
     r = rng.uniform(0.0, 3.0, (n, m)).astype(np.float32)

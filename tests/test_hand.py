@@ -11,7 +11,6 @@ import pytest
 
 import pfcdob
 from pfcdob.hand import Hand, SupplyParams
-from pfcdob.models import ModelMap
 
 TS = 0.002
 
@@ -152,24 +151,13 @@ def test_a_bad_input_changes_nothing():
 
 
 # -- the controller bank -----------------------------------------------------------------
-def _designs():
-    m = pfcdob.FOPDT(52.8, 0.385, 0.068)
-    mm = ModelMap([1.0, 3.0], [m, pfcdob.FOPDT(45.0, 0.3, 0.068)])
-    return [pfcdob.PFCDOB(m, TS, 0.1, u_min=-0.4, u_max=0.18),
-            pfcdob.PFCDOB(m, TS, 0.05, dob=False, u_min=-0.4, u_max=0.18),
-            pfcdob.PFCDOB(mm, TS, 0.1, u_min=-0.4, u_max=0.18),
-            pfcdob.PFCDOB(mm, TS, 0.08, u_min=-0.4, u_max=0.18, schedule="measurement"),
-            pfcdob.PFCDOB(pfcdob.FOPDT(30.0, 0.2, 0.01), TS, 0.08, cutoff_hz=5.0,
-                          rate_limit=2.0)]
-
-
-def test_the_bank_is_each_controller_stepped_alone():
+def test_the_bank_is_each_controller_stepped_alone(bank_designs):
     """PFC alone, PFC+DOB, scheduled on the setpoint and on the measurement, a rate
     limit: the same kernels in the same order, so the same numbers bit for bit (the
     1e-12 asked), u, d^ and the prediction, and the controllers given are untouched."""
-    ctls = _designs()
+    ctls = bank_designs()
     bank = pfcdob.ControllerBank(ctls)
-    alone = [c for c in _designs()]
+    alone = bank_designs()
     rng = np.random.default_rng(3)
     for _ in range(3000):
         r, y = rng.uniform(0.0, 3.0, 5), rng.uniform(0.0, 3.0, 5)
@@ -181,13 +169,13 @@ def test_the_bank_is_each_controller_stepped_alone():
     assert all(c.u == 0.0 for c in ctls)  # the bank kept copies
 
 
-def test_the_bank_starts_bumpless_per_channel():
-    ctls = _designs()
+def test_the_bank_starts_bumpless_per_channel(bank_designs):
+    ctls = bank_designs()
     bank = pfcdob.ControllerBank(ctls)
     u0 = np.array([0.01, 0.02, 0.03, 0.015, 0.0])
     y0 = np.array([0.6, 1.1, 1.4, 0.9, 0.0])
     bank.reset(u0=u0, y0=y0)
-    alone = _designs()
+    alone = bank_designs()
     for c, a, b in zip(alone, u0, y0, strict=True):
         c.reset(u0=a, y0=b)
     np.testing.assert_array_equal(bank.step(y0, y0), [c.step(b, b) for c, b in

@@ -34,6 +34,16 @@ def supply_vector(s: object, ts: float) -> np.ndarray:
     return v
 
 
+@numba.njit(cache=True, inline="always")
+def _command(P, G, i, u, ps):
+    """Finger ``i``'s input as its regulator gets it from a supply at ``ps``: its command
+    ``p0 - u`` raised by the supply-pressure effect and capped by the dropout."""
+    pc = P[fk.F_P0, i] - u + G[G_DROOP] * (G[G_PSET] - ps)
+    cap = ps - G[G_DROP]
+    pc = cap if pc > cap else pc
+    return P[fk.F_P0, i] - pc
+
+
 @numba.njit(cache=True)
 def hand_step(S, P, G, sup, u, z, coupled, before):
     """One sample of the hand: inputs ``u`` (MPa, finite), noise ``z``; returns nothing.
@@ -54,10 +64,7 @@ def hand_step(S, P, G, sup, u, z, coupled, before):
     for i in range(m):
         S[fk.X_Z, i] = z[i]
         if coupled:
-            pc = P[fk.F_P0, i] - u[i] + G[G_DROOP] * (G[G_PSET] - ps)
-            cap = ps - G[G_DROP]
-            pc = cap if pc > cap else pc
-            S[fk.X_U, i] = P[fk.F_P0, i] - pc
+            S[fk.X_U, i] = _command(P, G, i, u[i], ps)
             before[i] = S[fk.X_POUT, i]
         else:
             S[fk.X_U, i] = u[i]
@@ -88,10 +95,7 @@ def hand_reset(S, P, G, sup, u, z, coupled, p_rest):
     for i in range(m):
         S[fk.X_Z, i] = z[i]
         if coupled:
-            pc = P[fk.F_P0, i] - u[i] + G[G_DROOP] * (G[G_PSET] - p_rest)
-            cap = p_rest - G[G_DROP]
-            pc = cap if pc > cap else pc
-            S[fk.X_U, i] = P[fk.F_P0, i] - pc
+            S[fk.X_U, i] = _command(P, G, i, u[i], p_rest)
         else:
             S[fk.X_U, i] = u[i]
     fk.finger_block_reset(S, P)
