@@ -109,15 +109,25 @@ def test_sweep_help_names_the_real_ranges():
 
 
 def test_run_report_gives_the_start_up_time(tmp_path, capsys):
-    from pfcdob.cli import main
+    """The start-up is the first paced sample's time after the process's launch: in-process
+    (a test worker launched long before), it lies between the launch-to-call and the
+    launch-to-return times measured here, whatever the machine's speed (the launch time
+    has /proc's 10 ms resolution: 0.02 s of slack)."""
+    import time
+
+    from pfcdob.cli import launch_time, main
 
     rep = tmp_path / "rep.json"
+    launched = launch_time()
+    before = time.time()
     assert main(["run", "--gain", "30", "--time-constant", "0.15", "--delay", "0.02",
                  "--duration", "0.1", "--no-baseline", "--log", str(tmp_path / "r.csv"),
                  "--report", str(rep), "--quiet"]) == 0
+    after = time.time()
     out = capsys.readouterr().out
     startup = json.loads(rep.read_text())["startup_s"]
-    assert 0 < startup < 600 and f"first paced sample {startup:.3f} s after launch" in out
+    assert before - launched - 0.02 <= startup <= after - launched + 0.02
+    assert f"first paced sample {startup:.3f} s after launch" in out
 
 
 _OVERLOADS = """
