@@ -4,9 +4,7 @@ The kernels compile at their first call and are cached (``cache=True``); the
 first run on a fresh install would otherwise pay for it (about 14 s on a
 2-core machine). ``make venv`` (and so ``make demo`` and ``make test``) runs
 this right after installing, so that the first ``pfcdob reproduce`` is as fast
-as the second. It calls each kernel with the argument types the package uses. Run as a program on
-a machine of two cores or more, it compiles the batch engine (the largest part) in a
-second process beside the rest; each process writes its own kernels' cache files.
+as the second. It calls each kernel with the argument types the package uses.
 """
 
 from __future__ import annotations
@@ -14,12 +12,8 @@ from __future__ import annotations
 import time
 
 
-def warm_up(parts: tuple[str, ...] = ("kernels", "engine")) -> float:
-    """Compile (or load) every kernel; returns the seconds taken.
-
-    ``parts``: ``"kernels"`` (the controllers, the finger, the closed loops, the hand,
-    the bank) and ``"engine"`` (the batch engine).
-    """
+def warm_up() -> float:
+    """Compile (or load) every kernel; returns the seconds taken."""
     import numpy as np
 
     from pfcdob import batch
@@ -32,9 +26,6 @@ def warm_up(parts: tuple[str, ...] = ("kernels", "engine")) -> float:
     from pfcdob.pfc_dob import PFCDOB
 
     t0 = time.perf_counter()
-    if "engine" in parts and "kernels" not in parts:
-        batch.compile_engine()
-        return time.perf_counter() - t0
     m = FOPDT(30.0, 0.15, 0.02)
     for dob in (True, False):
         c = PFCDOB(m, 0.002, 0.1, dob=dob, u_min=-0.4, u_max=0.2)
@@ -61,28 +52,9 @@ def warm_up(parts: tuple[str, ...] = ("kernels", "engine")) -> float:
     Hand(2, seed=0).step(np.full(2, 0.01))  # the hand's sample (fingers and supply)
     Hand(2, seed=0, coupled=False).step(np.full(2, 0.01))
     ControllerBank([PFCDOB(m, 0.002, 0.1), s]).step(np.ones(2), np.zeros(2))
-    if "engine" in parts:
-        batch.compile_engine()
+    batch.compile_engine()
     return time.perf_counter() - t0
 
 
-def _main() -> None:
-    import os
-    import subprocess
-    import sys
-
-    if sys.argv[1:] == ["--engine"]:
-        warm_up(("engine",))
-        return
-    t0 = time.perf_counter()
-    child = None
-    if (os.cpu_count() or 1) >= 2:  # the engine beside the rest, in its own process
-        child = subprocess.Popen([sys.executable, "-m", "pfcdob._warmup", "--engine"])
-    warm_up(("kernels",) if child is not None else ("kernels", "engine"))
-    if child is not None and child.wait() != 0:
-        warm_up(("engine",))  # the child failed: here, as one process would
-    print(f"pfcdob: kernels compiled and cached in {time.perf_counter() - t0:.1f} s")
-
-
 if __name__ == "__main__":
-    _main()
+    print(f"pfcdob: kernels compiled and cached in {warm_up():.1f} s")
