@@ -8,7 +8,7 @@ import argparse
 
 import pytest
 
-from pfcdob.cli import build_parser, main
+from pfcdob.cli import build_parser, main, seed_int
 from pfcdob.cli import identify as identify_cli
 
 
@@ -25,7 +25,7 @@ def _give(a: argparse.Action) -> list[str]:
         return [opt]
     if a.choices:
         return [opt, next(c for c in a.choices if c != a.default)]
-    if a.type is int:
+    if a.type in (int, seed_int):
         return [opt, "7"]
     if a.type is not None and a.type is not str:
         return [opt, "0.0123"]
@@ -336,3 +336,28 @@ def test_reproduce_refuses_what_its_experiment_does_not_use(argv, config, inert,
     assert err.startswith(f"pfcdob reproduce: error: {inert}: no effect {why}"), err
     assert "\n" not in err and not out.exists()
 
+
+
+# -- seeds: every --seed is an integer >= 0 (numpy's generators take no negative seed) -------
+def _commands_with(dest: str) -> list[str]:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sorted(c for c, p in sub.choices.items() if any(a.dest == dest for a in p._actions))
+
+
+@pytest.mark.parametrize("command", _commands_with("seed"))
+def test_a_negative_seed_is_refused_naming_the_option(command, capsys):
+    """It reached numpy as ``expected non-negative integer`` (no option named), or a plant
+    URL's error; now argparse's one line for every command that takes --seed."""
+    assert len(_commands_with("seed")) >= 9  # premise: the commands are found
+    assert main([command, "--seed", "-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "argument --seed: must be an integer >= 0, got '-1'" in err, err
+
+
+def test_the_library_refuses_a_negative_seed_in_words():
+    import pfcdob
+
+    for make in (lambda: pfcdob.BalloonFinger(seed=-1), lambda: pfcdob.Hand(2, seed=-1)):
+        with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+            make()

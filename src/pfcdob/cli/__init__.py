@@ -108,6 +108,18 @@ def refuse_inert(options: Sequence[str], why: str) -> None:
                        f"{'it' if len(options) == 1 else 'them'} out)")
 
 
+def seed_int(text: str) -> int:
+    """A ``--seed``: an integer >= 0 (numpy's generators take no negative seed; argparse's
+    ``type``, so the message names the option)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return v
+
+
 def finite_float(text: str) -> float:
     """An option's number: what :func:`float` reads, finite (argparse's ``type``)."""
     try:

@@ -23,7 +23,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError, check_output_dir, comma_floats
+from pfcdob.cli import CLIError, check_output_dir, comma_floats, seed_int
 
 #: the numbers of analysis.json, per design and force (a contract)
 KEYS = ("stable", "gain_margin_db", "phase_margin_deg", "delay_margin_ms", "disk_margin",
@@ -53,7 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "pfcdob tune's frequency_response.csv), at its forces: margins within "
                        "the measured band, stability not judged")
     p.add_argument("--force", default="1,2,3", help="operating forces [N], comma-separated")
-    p.add_argument("--seed", type=int, default=0, help="virtual finger seed")
+    p.add_argument("--seed", type=seed_int, default=0, help="virtual finger seed")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the results of an earlier analyze in --out")

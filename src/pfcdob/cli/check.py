@@ -16,7 +16,7 @@ import json
 import math
 from typing import Any
 
-from pfcdob.cli import CLIError
+from pfcdob.cli import CLIError, seed_int
 from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 
 __all__ = ["register", "run"]
@@ -49,7 +49,7 @@ def register(sub: Any) -> None:
     p.add_argument("--rest-timeout", type=float, default=10.0,
                    help="longest wait for the force to come to rest, s (default 10)")
     p.add_argument("--baud", type=int, default=115200, help="serial baud rate")
-    p.add_argument("--seed", type=int, default=0, help="virtual: the finger's noise seed")
+    p.add_argument("--seed", type=seed_int, default=0, help="virtual: the finger's noise seed")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress line")
     p.set_defaults(func=run)

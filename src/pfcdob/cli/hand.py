@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from pfcdob._jsonio import atomic_open, write_json
-from pfcdob.cli import CLIError, check_output_dir, finite_float
+from pfcdob.cli import CLIError, check_output_dir, finite_float, seed_int
 
 __all__ = ["register"]
 
@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(all 0 -> 2 N). The same on the hand with the supply coupling off. Writes "
         "hand.json and hand.html.")
     p.add_argument("--channels", type=int, default=4, help="fingers (2-16, default 4)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the fingers and the noise")
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of the fingers and the noise")
     p.add_argument("--spread", type=finite_float, default=0.1,
                    help="relative spread of the fingers' parameters (default 0.1)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")

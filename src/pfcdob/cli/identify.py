@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from pfcdob.cli import CLIError, check_outputs
+from pfcdob.cli import CLIError, check_outputs, seed_int
 from pfcdob.cli._bench import add_bench_option
 from pfcdob.identify import MIN_SAMPLES, FitResult, IdentificationError, fit_fopdt, step_test
 from pfcdob.modelio import ModelFileError, load_model, save_model
@@ -55,7 +55,7 @@ def register(subparsers: Any) -> None:
     g.add_argument("--u0", type=float, default=0.0, help="input before the step, MPa")
     g.add_argument("--duration", type=float, default=3.0, help="recorded length, s")
     g.add_argument("--t-step", type=float, default=0.5, help="step time, s")
-    g.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    g.add_argument("--seed", type=seed_int, default=0, help="sensor-noise seed")
     g.add_argument("--channels", type=int, default=None, help="with --virtual: a hand of "
                    "N fingers on one supply, a pulse of --amplitude per channel, the others "
                    "held at 1 N; --save writes a model bank (docs/hand.md)")

@@ -10,7 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError, check_output_dir, refuse_inert
+from pfcdob.cli import CLIError, check_output_dir, refuse_inert, seed_int
 
 _ALIASES = {"1": "step_1", "2": "step_2", "3": "step_3", "sin": "sinusoid",
             "steps": "step_1,step_2,step_3"}
@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cutoff-hz", type=float,
                    help="DOB Q-filter cutoff [Hz] (default 9.549: the paper's eq. 11 as "
                    "printed, 60 rad/s; 60 reads it as a 60 Hz -3 dB frequency)")
-    p.add_argument("--seed", type=int, help="noise seed (default 0)")
+    p.add_argument("--seed", type=seed_int, help="noise seed (default 0)")
     p.add_argument("--noise", type=float, help="sensor noise std [N] (default: the finger's)")
     p.add_argument("--references", metavar="LIST",
                    help="experiments to run, comma-separated from step_1,step_2,step_3,sinusoid "

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from pfcdob._jsonio import write_json
-from pfcdob.cli import CLIError, RunFailed, check_outputs, launch_time, refuse_inert
+from pfcdob.cli import CLIError, RunFailed, check_outputs, launch_time, refuse_inert, seed_int
 from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 from pfcdob.dob import PAPER_CUTOFF_HZ
 
@@ -79,7 +79,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--inject", action="append", default=[], metavar="KIND@T[:N]",
                    help="inject a fault (nan, inf, range, timeout, stuck, disconnect) at T s "
                    "for N samples (demonstration; repeatable)")
-    p.add_argument("--seed", type=int, default=0, help="virtual finger noise seed")
+    p.add_argument("--seed", type=seed_int, default=0, help="virtual finger noise seed")
     p.add_argument("--reset-plant", action="store_true",
                    help="udp: ask a simulated plant to reset to its initial state first")
     p.add_argument("--force", action="store_true",

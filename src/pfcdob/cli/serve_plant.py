@@ -6,7 +6,7 @@ import argparse
 import signal
 from typing import Any
 
-from pfcdob.cli import CLIError
+from pfcdob.cli import CLIError, seed_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     s.add_argument("--port", type=int, required=True, help="UDP port (0: any free port)")
     s.add_argument("--ts", type=float, default=0.002, help="sample time [s]")
-    s.add_argument("--seed", type=int, default=0, help="noise seed")
+    s.add_argument("--seed", type=seed_int, default=0, help="noise seed")
     s.add_argument("--noise", type=float, default=None, help="sensor noise std [N]")
     s.add_argument("--free-run-after", type=float, default=None,
                    help="step on its own after this long without a command [s] (2.5 ts)")

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pfcdob._jsonio import atomic_open, dumps, write_json
-from pfcdob.cli import CLIError, check_output_dir
+from pfcdob.cli import CLIError, check_output_dir, seed_int
 from pfcdob.dob import PAPER_CUTOFF_HZ
 
 if TYPE_CHECKING:
@@ -58,7 +58,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace the results of an earlier sweep in --out")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--seed", type=int, default=0, help="seed of the whole sweep")
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of the whole sweep")
     p.add_argument("--ts", type=float, default=0.002, help="sample time, s")
     p.add_argument("--tclrt", type=float, default=0.1, help="T_CLRT, s (Monte-Carlo mode)")
     p.add_argument("--cutoff", type=float, default=PAPER_CUTOFF_HZ,

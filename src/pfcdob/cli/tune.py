@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError, check_output_dir, comma_floats
+from pfcdob.cli import CLIError, check_output_dir, comma_floats, seed_int
 from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 
 
@@ -87,7 +87,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(default 20; 0: none)")
     p.add_argument("--population-spread", type=float, default=0.2,
                    help="relative half-width of the population's parameter factors")
-    p.add_argument("--seed", type=int, default=0, help="virtual finger noise seed")
+    p.add_argument("--seed", type=seed_int, default=0, help="virtual finger noise seed")
     p.add_argument("--baud", type=int, default=115200, help="serial baud rate")
     p.add_argument("--reset-plant", action="store_true", help="udp: reset a simulated plant")
     p.add_argument("--spin-us", type=float, default=300.0, help="busy-wait [us]")
