@@ -471,7 +471,7 @@ def test_main_maps_oserror_to_one_line(capsys, monkeypatch):
     (["run", "--ts", "1e-6", "--duration", "1"], "cannot be paced below 0.0001 s"),
     (["run", "--reference", "1e6", "--duration", "1"], "outside the valid measurement range"),
     (["run", "--reference", "sin:2:100:1", "--duration", "1"], "outside the valid"),
-    (["sweep", "--seed", "-1", "--scenarios", "2"], "--seed must be an integer >= 0"),
+    (["sweep", "--seed", "-1", "--scenarios", "2"], "--seed: must be an integer >= 0"),
 ])
 def test_hostile_cli_inputs_are_one_line(capsys, argv, text):
     assert text in one_line_error(capsys, argv)
