@@ -136,3 +136,25 @@ def operating_point(u0: Any, y0: Any, gain: float, u_min: float = -math.inf,
     if not math.isfinite(gain):
         raise ValueError("y0 must be given: the model has no steady-state gain")
     return u, gain * u
+
+
+def per_channel(v: Any, n: int, name: str, *, finite: bool = True,
+                what: str = "channel") -> np.ndarray:
+    """``v`` as a contiguous float array of ``n`` (a scalar: the same for all), or a
+    one-line ``ValueError`` naming ``name`` (the hand's and the bank's inputs).
+
+    ``finite=False`` leaves the finiteness to the caller (the bank's kernel checks it
+    without a second pass).
+    """
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be real numbers, got {v!r}") from None
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(f"{name} must have one value per {what} ({n}), got shape {a.shape}")
+    if finite and not np.all(np.isfinite(a)):
+        i = int(np.flatnonzero(~np.isfinite(a))[0])
+        raise ValueError(f"{name} must be finite, got {a[i]!r} at {what} {i}")
+    return np.ascontiguousarray(a)

@@ -18,6 +18,7 @@ import numba
 import numpy as np
 
 from pfcdob import _kernels as kernels
+from pfcdob._validate import per_channel
 
 __all__ = ["ControllerBank"]
 
@@ -143,16 +144,7 @@ class ControllerBank:
         return tuple(self._ctls)
 
     def _array(self, v: Any, name: str) -> np.ndarray:
-        try:
-            a = np.asarray(v, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} must be real numbers, got {v!r}") from None
-        if a.ndim == 0:
-            a = np.full(self._n, float(a))
-        if a.shape != (self._n,):
-            raise ValueError(f"{name} must have one value per channel ({self._n}), got "
-                             f"shape {a.shape}")
-        return np.ascontiguousarray(a)  # finiteness: checked by the kernel
+        return per_channel(v, self._n, name, finite=False)  # finiteness: the kernel's
 
     def reset(self, u0: Any = 0.0, y0: Any = None) -> None:
         """Every channel at rest, or at its steady operating point (bumpless start).

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from pfcdob import _finger_kernel as fk
+from pfcdob._validate import per_channel
 from pfcdob.finger import NOISE_BLOCK, FingerParams, _seed_int
 from pfcdob.hand import _kernel
 from pfcdob.hand.supply import SupplyParams
@@ -121,18 +122,7 @@ class Hand:
         return fingers
 
     def _inputs(self, u: Any, name: str = "u") -> np.ndarray:
-        try:
-            a = np.asarray(u, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} must be real numbers, got {u!r}") from None
-        if a.ndim == 0:
-            a = np.full(self._n, float(a))
-        if a.shape != (self._n,):
-            raise ValueError(f"{name} must have one value per finger ({self._n}), "
-                             f"got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name} must be finite, got {a!r}")
-        return np.ascontiguousarray(a)
+        return per_channel(u, self._n, name, what="finger")
 
     # -- the plant protocol, on arrays of N ----------------------------------
     @property
