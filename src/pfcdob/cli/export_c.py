@@ -34,9 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--design", metavar="FILE.toml",
                      help="design file (format pfcdob-design: model, ts, tclrt, dob, limits)")
     src.add_argument("--bank", nargs="+", metavar="FILE.toml",
-                     help="a bank: one design file per channel; writes pfcdob_c<k>_ctl.h/.c "
-                     "and pfcdob_bank.h/.c with pfcdob_bank_step(b, r[], y[], u[]) "
-                     "(docs/hand.md)")
+                     help="a bank: one design file per channel; writes each channel's "
+                     "pfcdob_c<k>_ctl.h and .c, and pfcdob_bank.h and pfcdob_bank.c with "
+                     "pfcdob_bank_step(b, r[], y[], u[]) (docs/hand.md)")
     src.add_argument("--model", metavar="MODEL.toml",
                      help="model file (pfcdob identify --save), or a model map file "
                      "(identify --staircase --save: the controller is scheduled over it); "
@@ -150,9 +150,9 @@ def _run_bank(args: argparse.Namespace) -> int:
         raise CLIError(str(exc)) from None
     for k, d in enumerate(designs):
         print(f"channel {k}: {d.describe()}")
-    print(f"wrote {len(paths)} files into {args.out}: pfcdob_bank.h/.c "
+    print(f"wrote {len(paths)} files into {args.out}: pfcdob_bank.h and pfcdob_bank.c "
           f"(pfcdob_bank_step over {ex.channels} channels) and each channel's "
-          f"pfcdob_c<k>_ctl.h/.c; {'float' if args.single else 'double'}")
+          f"pfcdob_c<k>_ctl.h and pfcdob_c<k>_ctl.c; {'float' if args.single else 'double'}")
     return 0
 
 

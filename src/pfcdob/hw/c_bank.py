@@ -2,11 +2,11 @@
 
 Each channel ``k`` is the one-controller export of its design
 (:func:`pfcdob.hw.c_export.render_c`) with every ``pfcdob_``/``PFCDOB_`` name
-prefixed ``pfcdob_c<k>_``/``PFCDOB_C<k>_`` (files ``pfcdob_c<k>_ctl.h/.c``): the
+prefixed ``pfcdob_c<k>_``/``PFCDOB_C<k>_`` (files ``pfcdob_c<k>_ctl.h and pfcdob_c<k>_ctl.c``): the
 same statements, so channel ``k`` of the bank computes what the single export of
 its design computes, bit for bit (tests/test_c_bank.py), and the single export is
 checked against :meth:`pfcdob.PFCDOB.step` by tests/test_c_export.py.
-``pfcdob_bank.h/.c`` hold ``struct pfcdob_bank`` (one state per channel) and::
+``pfcdob_bank.h and pfcdob_bank.c`` hold ``struct pfcdob_bank`` (one state per channel) and::
 
     void pfcdob_bank_init(struct pfcdob_bank *b);
     void pfcdob_bank_step(struct pfcdob_bank *b, const pfcdob_bank_real r[],
