@@ -675,6 +675,16 @@ def _level_tables(mm: ModelMap) -> list[str]:
     return lines[1:]
 
 
+def _fopdt(table: Mapping[str, Any], name: str) -> FOPDT:
+    """The FOPDT of a table's ``gain``, ``time_constant`` and ``delay`` (a level, a channel),
+    its ranges checked by :class:`FOPDT` and named with the table."""
+    gain, tc, delay = (_number(table, name, f) for f in ("gain", "time_constant", "delay"))
+    try:
+        return FOPDT(gain, tc, delay)
+    except ValueError as exc:
+        raise ModelFileError(f"{name}: {exc}") from None
+
+
 def _parse_levels(doc: Mapping[str, Any]) -> ModelMap:
     """The map of a document's ``[[level]]`` tables, validated."""
     levels = doc.get("level")
@@ -689,11 +699,7 @@ def _parse_levels(doc: Mapping[str, Any]) -> ModelMap:
         if unknown:
             raise ModelFileError(f"{name}.{unknown[0]}: unknown field")
         forces.append(_number(lv, name, "force"))
-        try:
-            models.append(FOPDT(_number(lv, name, "gain"), _number(lv, name, "time_constant"),
-                                _number(lv, name, "delay")))
-        except ValueError as exc:
-            raise ModelFileError(f"{name}: {exc}") from None
+        models.append(_fopdt(lv, name))
     try:
         return ModelMap(forces, models)
     except ValueError as exc:
@@ -801,13 +807,7 @@ def load_model_bank(path: str | Path) -> tuple[list[FOPDT], list[list[dict[str, 
         bad = sorted(set(ch) - {"gain", "time_constant", "delay", "coupling"})
         if bad:
             raise ModelFileError(f"{name}.{bad[0]}: unknown field")
-        try:
-            models.append(FOPDT(_number(ch, name, "gain"), _number(ch, name, "time_constant"),
-                                _number(ch, name, "delay")))
-        except ValueError as exc:
-            if isinstance(exc, ModelFileError):
-                raise
-            raise ModelFileError(f"{name}: {exc}") from None
+        models.append(_fopdt(ch, name))
         entries = ch.get("coupling", [])
         if not isinstance(entries, list):
             raise ModelFileError(f"{name}.coupling: must be [[channel.coupling]] tables")

@@ -88,7 +88,7 @@ def _figure(x: Any) -> str:
 
     from pfcdob.hand import experiment as ex
 
-    ts = 0.002
+    ts = x.ts
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     tr = x.traces
     m = int(round((ex.UP + ex.BACK) / ts))

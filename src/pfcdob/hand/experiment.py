@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from pfcdob._validate import per_channel
+from pfcdob.dob import PAPER_CUTOFF_HZ
 from pfcdob.hand.hand import Hand
 from pfcdob.hand.supply import SupplyParams
 from pfcdob.models import FOPDT
@@ -92,7 +94,7 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
     from pfcdob.identify import fit_fopdt
 
     ts = hand.ts
-    held = hand._u_init.copy() if held is None else hand._inputs(held, "held")
+    held = hand.u_init if held is None else per_channel(held, hand.n, "held", what="finger")
     n_rest, n_half = int(round(rest / ts)), int(round(pulse / ts))
     n = n_rest + 2 * n_half
     t = np.arange(n) * ts
@@ -128,6 +130,7 @@ class HandExperiment:
     """What :func:`coupling_experiment` measured (``to_dict`` is hand.json)."""
 
     channels: int
+    ts: float
     supply: SupplyParams
     fits: list[ChannelFit]
     coupled: dict[str, Any]
@@ -144,14 +147,8 @@ class HandExperiment:
                 "models": [{"channel": f.channel, "gain": f.model.gain,
                             "time_constant": f.model.time_constant, "delay": f.model.delay,
                             "coupling": f.coupling} for f in self.fits],
-                "design": {"tclrt": PAPER_TCLRT, "cutoff_hz": _paper_cutoff(),
+                "design": {"tclrt": PAPER_TCLRT, "cutoff_hz": PAPER_CUTOFF_HZ,
                            "hold_n": HOLD, "top_n": TOP, "grasp_n": GRASP}}
-
-
-def _paper_cutoff() -> float:
-    from pfcdob.dob import PAPER_CUTOFF_HZ
-
-    return PAPER_CUTOFF_HZ
 
 
 def _bank(fits: list[ChannelFit], hand: Hand, dob: bool) -> Any:
@@ -159,7 +156,7 @@ def _bank(fits: list[ChannelFit], hand: Hand, dob: bool) -> Any:
     from pfcdob.pfc_dob import PFCDOB
 
     return ControllerBank([
-        PFCDOB(f.model, hand.ts, PAPER_TCLRT, dob=dob, cutoff_hz=_paper_cutoff(),
+        PFCDOB(f.model, hand.ts, PAPER_TCLRT, dob=dob, cutoff_hz=PAPER_CUTOFF_HZ,
                u_min=float(hand.u_min[f.channel]), u_max=float(hand.u_max[f.channel]))
         for f in fits])
 
@@ -260,4 +257,4 @@ def coupling_experiment(channels: int = 4, *, seed: int = 0, spread: float = 0.1
     twin = Hand(channels, params=hand.params, seed=seed, supply=supply, coupled=False)
     coupled, uncoupled = _measure(hand, fits, start), _measure(twin, fits, start)
     traces = {"coupled": coupled.pop("traces"), "uncoupled": uncoupled.pop("traces")}
-    return HandExperiment(channels, supply, fits, coupled, uncoupled, traces)
+    return HandExperiment(channels, hand.ts, supply, fits, coupled, uncoupled, traces)

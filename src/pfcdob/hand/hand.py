@@ -205,6 +205,11 @@ class Hand:
         return self._coupled
 
     @property
+    def u_init(self) -> np.ndarray:
+        """The inputs (MPa) the fingers rest at after :meth:`reset` (a copy)."""
+        return self._u_init.copy()
+
+    @property
     def supply_pressure(self) -> float:
         """The supply pressure in MPa (gauge)."""
         return float(self._sup[0])
