@@ -276,9 +276,14 @@ def test_identify_channels_writes_a_model_bank_that_reads_back(tmp_path, capsys)
     from pfcdob.modelio import load_model_bank
 
     bank = tmp_path / "bank.toml"
-    assert main(["identify", "--virtual", "--channels", "3", "--duration", "5.5",
-                 "--save", str(bank), "--json"]) == 0
+    # the default length is one that works (the one-channel default, 3 s, is too short
+    # for a pulse's halves): 5.5 s, as given
+    assert main(["identify", "--virtual", "--channels", "3", "--save", str(bank),
+                 "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
+    assert main(["identify", "--virtual", "--channels", "3", "--duration", "5.5",
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == out
     models, coupling = load_model_bank(bank)
     assert len(models) == 3 and len(out["channels"]) == 3
     for m, c, row in zip(models, coupling, out["channels"], strict=True):

@@ -52,6 +52,9 @@ def warm_up() -> float:
     Hand(2, seed=0).step(np.full(2, 0.01))  # the hand's sample (fingers and supply)
     Hand(2, seed=0, coupled=False).step(np.full(2, 0.01))
     ControllerBank([PFCDOB(m, 0.002, 0.1), s]).step(np.ones(2), np.zeros(2))
+    from pfcdob.hw._watchbank import WatchdogBank
+
+    WatchdogBank(0.002, 2).update(0, np.ones(2), np.zeros(2), np.zeros(2, dtype=bool))
     batch.compile_engine()
     return time.perf_counter() - t0
 

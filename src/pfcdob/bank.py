@@ -26,18 +26,22 @@ _F64 = np.dtype(np.float64)
 
 
 @numba.njit(cache=True)
-def _bank_step(CS, CP, sched, r, y, out):
-    """Every channel's :func:`pfcdob._kernels.pfcdob1_core` at its setpoint and measurement.
+def _bank_step(CS, CP, sched, r, y, out, active):
+    """Every active channel's :func:`pfcdob._kernels.pfcdob1_core` at its setpoint and
+    measurement.
 
     ``sched`` (2, N): each row's schedule offset (-1: none) and kind (1: on the
-    measurement); ``out`` (3, N): u, d^ and the prediction. Returns -1, or the first
+    measurement); ``out`` (3, N): u, d^ and the prediction; ``active`` (N): 0 leaves
+    a channel's state and outputs as they were. Returns -1, or the first active
     channel whose setpoint or measurement is not finite (then no state has changed).
     """
     n = CS.shape[0]
     for i in range(n):
-        if not (np.isfinite(r[i]) and np.isfinite(y[i])):
+        if active[i] and not (np.isfinite(r[i]) and np.isfinite(y[i])):
             return i
     for i in range(n):
+        if not active[i]:
+            continue
         p = CP[i]
         if sched[0, i] >= 0:
             kernels.schedule_row(p, sched[0, i], y[i] if sched[1, i] else r[i])
@@ -111,6 +115,7 @@ class ControllerBank:
         self._n = n
         self._shape = (n,)
         self._out = np.zeros((3, n))
+        self._all = np.ones(n, dtype=np.bool_)
         self.reset()
 
     @property
@@ -170,7 +175,7 @@ class ControllerBank:
             self._CS[i, :s.size] = s
             self._out[:, i] = c.u, c.d_hat, c.prediction
 
-    def step(self, r: Any, y: Any) -> np.ndarray:
+    def step(self, r: Any, y: Any, active: Any = None) -> np.ndarray:
         """Setpoints ``r`` and measurements ``y`` in (N each), the plant inputs out.
 
         Parameters
@@ -178,6 +183,11 @@ class ControllerBank:
         r, y : array_like
             One setpoint (N) and one measurement (N) per channel (a scalar: the same
             for all), held constant over the horizon (no preview).
+        active : array_like of bool, optional
+            The channels to step (default all). An inactive channel is not stepped: its
+            state and its last input, estimate and prediction stay as they were, and its
+            ``r`` and ``y`` are not read (a faulty measurement may be NaN). The
+            real-time runner holds a channel this way on a faulty sample.
 
         Returns
         -------
@@ -194,7 +204,13 @@ class ControllerBank:
             r = self._array(r, "r")
         if not (type(y) is np.ndarray and y.dtype is _F64 and y.shape == shape):
             y = self._array(y, "y")
-        bad = _bank_step(self._CS, self._CP, self._sched, r, y, self._out)
+        if active is None:
+            active = self._all
+        else:
+            active = np.asarray(active)
+            if active.dtype != np.bool_ or active.shape != shape:
+                raise ValueError(f"active must be {self._n} booleans, got {active!r}")
+        bad = _bank_step(self._CS, self._CP, self._sched, r, y, self._out, active)
         if bad >= 0:
             what = "r" if not np.isfinite(r[bad]) else "y"
             v = r[bad] if what == "r" else y[bad]

@@ -53,7 +53,9 @@ def register(subparsers: Any) -> None:
     g.add_argument("--amplitude", type=float, default=0.05,
                    help="input step, MPa (default 0.05: about 2 N)")
     g.add_argument("--u0", type=float, default=0.0, help="input before the step, MPa")
-    g.add_argument("--duration", type=float, default=3.0, help="recorded length, s")
+    g.add_argument("--duration", type=float, default=3.0, help="recorded length, s "
+                   "(default 3; with --channels, per channel, default 5.5: a pulse of 2.5 s "
+                   "up and 2.5 s back after --t-step)")
     g.add_argument("--t-step", type=float, default=0.5, help="step time, s")
     g.add_argument("--seed", type=seed_int, default=0, help="sensor-noise seed")
     g.add_argument("--channels", type=int, default=None, help="with --virtual: a hand of "
@@ -250,6 +252,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+#: each half of the pulse of ``identify --channels`` without --duration (s): > 4 T + L of
+#: the finger (4 x 0.43 + 0.07 = 1.8 s), so each half settles before the next
+CHANNEL_PULSE = 2.5
+
+
 def _channels(args: argparse.Namespace) -> int:
     """``--virtual --channels N``: one step test per finger of a virtual hand, the coupling."""
     from dataclasses import replace
@@ -274,9 +281,12 @@ def _channels(args: argparse.Namespace) -> int:
     hand = Hand(args.channels, seed=args.seed)
     held = [BalloonFinger(replace(p, noise_std=0.0)).equilibrium_input(HOLD)
             for p in hand.params]
+    # the one-channel default (3 s) is too short for a pulse's two halves to settle
+    pulse = (args.duration - args.t_step) / 2 if "duration" in getattr(args, "given", {}) \
+        else CHANNEL_PULSE
     try:
         fits = identify_channels(hand, args.amplitude, held=held, start=args.u0,
-                                 rest=args.t_step, pulse=(args.duration - args.t_step) / 2)
+                                 rest=args.t_step, pulse=pulse)
     except (IdentificationError, ValueError) as exc:
         raise CLIError(str(exc)) from None
     source = (f"virtual hand of {args.channels} fingers (seed {args.seed}): a "

@@ -55,6 +55,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise CLIError(f"{path}: no such file")
     from pfcdob._csvio import CSVError
 
+    n_ch = _channels_of(path)
+    if n_ch is not None:
+        return _plot_channels(args, path, n_ch)
     try:
         res = ClosedLoopResult.from_csv(path, label=path.stem)
     except CSVError as exc:
@@ -111,6 +114,114 @@ def cmd_plot(args: argparse.Namespace) -> int:
     fig.tight_layout()
     with atomic_open(png, "wb") as fh:
         fig.savefig(fh, dpi=110, format="png")
+    plt.close(fig)
+    write_json(mpath, metrics)
+    print(png)
+    print(mpath)
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# a multi-channel log (pfcdob run on a multi-channel plant)
+# ---------------------------------------------------------------------------
+def _channels_of(path: Path) -> int | None:
+    """The channels of a multi-channel run log (its header's ``"channels"``), else None."""
+    from pfcdob.hw.runner import read_log_header
+
+    try:
+        config = read_log_header(path).get("config")
+    except (OSError, UnicodeDecodeError):
+        return None  # the one-channel reader reports what is wrong with the file
+    n = config.get("channels") if isinstance(config, dict) else None
+    return n if isinstance(n, int) and not isinstance(n, bool) and n >= 1 else None
+
+
+def _channel_metrics(t: Any, r: Any, y: Any, valid: Any) -> dict[str, Any]:
+    """One channel's metrics, chosen as :meth:`pfcdob.ClosedLoopResult.metrics` chooses:
+    step metrics (held and faulty samples left out, as the run's verdict) when the
+    setpoint jumps at most once, else tracking metrics."""
+    import numpy as np
+
+    from pfcdob import metrics as m
+
+    if np.count_nonzero(np.abs(np.diff(r)) > 0) <= 1:
+        return m.step_metrics(t, r, y, valid=valid)
+    return m.tracking_metrics(t[valid], r[valid], y[valid], skip=0.0)
+
+
+def _plot_channels(args: argparse.Namespace, path: Path, n: int) -> int:
+    """RUN.png (force and command per channel) and RUN_metrics.json (per channel)."""
+    import warnings
+
+    import numpy as np
+
+    from pfcdob._csvio import CSVError, read_columns
+    from pfcdob.hw.multichannel import CHANNEL_SIGNALS
+    from pfcdob.hw.runner import read_log_header
+
+    names = ["t", *(f"{s}{i}" for s in CHANNEL_SIGNALS for i in range(n))]
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            tab = read_columns(path, names, text=("action", "fault"), empty_is_nan=True,
+                               finite=False, increasing="t", drop_cut_last=True, min_rows=2,
+                               rows_are="samples")
+    except CSVError as exc:
+        raise CLIError(str(exc)) from None
+    for w in caught:
+        print(f"warning: {w.message}")
+    head = read_log_header(path)
+    out = check_output_dir(args.out, "--out") if args.out else path.parent
+    png, mpath = out / f"{path.stem}.png", out / f"{path.stem}_metrics.json"
+    check_outputs({"figure": png, "metrics": mpath}, inputs={"the log": path},
+                  overwrite=args.overwrite)
+    col = tab.columns
+    t = col["t"]
+    faults = col.get("fault", np.full(len(t), "", dtype=object))
+    safe = col.get("action", np.full(len(t), "", dtype=object)) == "safe"
+    per: list[dict[str, Any]] = []
+    for i in range(n):
+        r, y = col[f"r{i}"], col[f"y{i}"]
+        tag = str(i)  # the fault column lists the faulty channels as "i:kind;j:kind"
+        mine = np.array([any(p.partition(":")[0] == tag for p in f.split(";"))
+                         for f in faults], dtype=bool)
+        held = mine | safe  # as the run's verdict: this channel's faulty and safe samples
+        valid = np.isfinite(y) & ~held
+        d: dict[str, Any] = {"channel": i, "samples": len(t), "valid_samples": int(valid.sum()),
+                             "held_samples": int(held.sum())}
+        if valid.sum() >= 2:
+            try:
+                d.update(_channel_metrics(t, r, y, valid))
+            except ValueError as exc:
+                d["metrics_error"] = str(exc)
+        per.append(d)
+    metrics: dict[str, Any] = {"channels": n, "samples": len(t), "per_channel": per}
+    for key in ("report", "model"):
+        if head.get(key) is not None:
+            metrics[key] = head[key]
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(n, 2, figsize=(10, 1.9 * n + 0.8), sharex=True, squeeze=False)
+    for i in range(n):
+        ax, bx = axes[i]
+        ax.plot(t, col[f"r{i}"], "k--", lw=1, label="r")
+        ax.plot(t, col[f"y{i}"], lw=1, label="y")
+        ax.set_ylabel(f"ch {i} [N]")
+        bx.plot(t, col[f"u{i}"], lw=1, color="tab:green", label="u")
+        bx.set_ylabel("u [MPa]")
+        for a in (ax, bx):
+            a.grid(True, alpha=0.3)
+    axes[0, 0].legend(loc="lower right")
+    axes[0, 0].set_title(path.name)
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[-1, 1].set_xlabel("time [s]")
+    fig.tight_layout()
+    with atomic_open(png, "wb") as fh:
+        fig.savefig(fh, dpi=100, format="png")
     plt.close(fig)
     write_json(mpath, metrics)
     print(png)

@@ -39,8 +39,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ts", type=float, default=None, help="sample time [s] (default 0.002)")
     p.add_argument("--spin-us", type=float, default=300.0,
                    help="busy-wait before each deadline [us] (default 300)")
-    p.add_argument("--reference", default="2.0",
-                   help="VALUE, step:VALUE[:T0] or sin:OFFSET:AMP:FREQ [N, s, Hz] (default 2.0)")
+    p.add_argument("--reference", action="append", default=None,
+                   help="VALUE, step:VALUE[:T0] or sin:OFFSET:AMP:FREQ [N, s, Hz] (default "
+                   "2.0); on a multi-channel plant once for every channel or once per channel")
+    p.add_argument("--channels", type=int, default=None,
+                   help="the plant's number of channels (checked against it; a multi-channel "
+                   "plant such as virtual-hand:N runs every channel in one loop)")
     p.add_argument("--model", default=None,
                    help="FOPDT model file (TOML, pfcdob.modelio), or a model map file "
                    "(identify --staircase --save): the controller is then scheduled over it")
@@ -139,14 +143,17 @@ def parse_reference(text: str) -> Any:
                    "sin:OFFSET:AMP:FREQ")
 
 
-def plant_limits(args: argparse.Namespace, plant: Any, what: str = "--plant") -> tuple[float,
-                                                                                      float]:
+def plant_limits(args: argparse.Namespace, plant: Any, what: str = "--plant", *,
+                 channels: bool = False) -> tuple[float, float]:
     """The plant input's limits ``(u_min, u_max)`` in MPa: ``--u-min/--u-max``, else the
     in-process plant's own (the virtual finger), else a one-line CLIError naming the options.
 
     A real bench's pressure range is the bench's: no default stands in for it (a wrong
-    default range is a safety defect on hardware).
+    default range is a safety defect on hardware). Unless ``channels``, a ``--plant``
+    whose backend class has channels is refused first (:func:`refuse_channels`).
     """
+    if not channels:
+        refuse_channels(getattr(args, "plant", None))
     lo, hi = getattr(args, "u_min", None), getattr(args, "u_max", None)
     if plant is not None:
         lo = plant.u_min if lo is None else lo
@@ -162,13 +169,38 @@ def plant_limits(args: argparse.Namespace, plant: Any, what: str = "--plant") ->
     return lo, hi
 
 
+def _channels_message(spec: str, n: Any) -> str:
+    return (f"--plant {spec}: a plant of {n} channels; this command takes one channel "
+            "(pfcdob run runs every channel; pfcdob identify --virtual --channels N "
+            "identifies a virtual hand)")
+
+
+def refuse_channels(spec: Any) -> None:
+    """A one-line CLIError if ``spec`` names a multi-channel backend class (one with a
+    ``channels`` attribute), told before anything is opened; nothing for any other URL
+    (a URL that cannot be loaded is :func:`open_backend`'s to report)."""
+    from pfcdob.hw.registry import PlantURLError, load_backend_class, parse_plant_url
+
+    if not isinstance(spec, str) or not spec:
+        return
+    try:
+        scheme, address, _ = parse_plant_url(spec)
+        cls, _ = load_backend_class(scheme, address, spec)
+    except (PlantURLError, ImportError):
+        return
+    if hasattr(cls, "channels"):
+        n = address if scheme == "virtual-hand" and address.isdigit() else "several"
+        raise CLIError(_channels_message(spec, n))
+
+
 #: the options every command passes to the plant's backend: dest -> the backend's keyword
 PLANT_CONTEXT = {"seed": "seed", "baud": "baudrate", "reset_plant": "reset"}
 
 
 def open_backend(spec: str, ts: float, seed: int = 0, baud: int = 115200,
                  reset: bool = False, bench: Any = None,
-                 given: dict[str, str] | None = None) -> tuple[Any, Any]:
+                 given: dict[str, str] | None = None, channels: bool = False
+                 ) -> tuple[Any, Any]:
     """``(backend, plant_or_None)`` for a ``--plant`` URL (:mod:`pfcdob.hw.registry`).
 
     The plant is the in-process plant of a virtual backend (its limits are its own),
@@ -177,7 +209,9 @@ def open_backend(spec: str, ts: float, seed: int = 0, baud: int = 115200,
     backend is a one-line CLIError naming the URL. ``given`` (the options the user gave,
     :func:`pfcdob.cli.given_options`): ``--seed``, ``--baud`` or ``--reset-plant`` given
     for a backend that does not take it (``--baud`` for a UDP plant, ``--seed`` for a real
-    one) is refused in one line before the plant is opened.
+    one) is refused in one line before the plant is opened. A multi-channel plant (a
+    backend with ``channels``, e.g. ``virtual-hand:N``) is closed again and refused in one
+    line unless ``channels`` (the command runs every channel: ``pfcdob run``).
     """
     from pfcdob.hw.backends import VirtualBackend
     from pfcdob.hw.registry import PlantURLError, context_taken, open_plant
@@ -192,6 +226,12 @@ def open_backend(spec: str, ts: float, seed: int = 0, baud: int = 115200,
         backend = open_plant(spec, ts=ts, seed=seed, baudrate=baud, reset=reset)
     except PlantURLError as exc:
         raise CLIError(f"--plant: {exc}") from None
+    n = getattr(backend, "channels", None)
+    if n is not None and not channels:
+        from pfcdob.hw.backends import release
+
+        release(backend)
+        raise CLIError(_channels_message(spec, n))
     plant = backend.plant if isinstance(backend, VirtualBackend) else None
     return (backend if bench is None else bench.wrap(backend)), plant
 
@@ -199,6 +239,12 @@ def open_backend(spec: str, ts: float, seed: int = 0, baud: int = 115200,
 def in_process(spec: str) -> bool:
     """Whether ``--plant`` names the in-process virtual finger (which has its own limits)."""
     return isinstance(spec, str) and spec.partition("?")[0] == "virtual"
+
+
+def in_process_hand(spec: str) -> bool:
+    """Whether ``--plant`` names the in-process virtual hand ``virtual-hand[:N]`` (its
+    fingers' limits are its own)."""
+    return isinstance(spec, str) and spec.partition("?")[0].partition(":")[0] == "virtual-hand"
 
 
 def _model(args: argparse.Namespace, backend: Any, plant: Any,
@@ -307,8 +353,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.ts < MIN_TS and not args.force:  # before any step test at that rate
         raise CLIError(f"--ts {args.ts:g} s is below what this machine can do: a Python loop "
                        f"cannot be paced below {MIN_TS:g} s (use --force to try anyway)")
-    reference = parse_reference(args.reference)
-    _check_reference_range(args, reference)
+    texts = args.reference or ["2.0"]
+    references = []
+    for text in texts:
+        references.append(parse_reference(text))
+        _check_reference_range(args, references[-1], text)
+    args.reference = texts[0] if len(texts) == 1 else texts
     given = getattr(args, "given", {})
     for dest, opt in (("watch_grace", "--watch-grace"), ("watch_window", "--watch-window")):
         v = getattr(args, dest)  # (its domain: WatchdogConfig's)
@@ -330,7 +380,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     old_term = signal.signal(signal.SIGTERM, interrupted)
     try:
-        return _run(args, reference, log, faults, say)
+        return _run(args, references, log, faults, say)
     finally:
         signal.signal(signal.SIGTERM, old_term)
 
@@ -355,7 +405,8 @@ def _refuse_unused_design_options(args: argparse.Namespace) -> None:
                      "step test is run)")
 
 
-def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say: Any) -> int:
+def _run(args: argparse.Namespace, references: list[Any], log: Path, faults: list, say: Any
+         ) -> int:
     if args.design is not None and args.schedule is not None:
         raise CLIError("--schedule: not with --design (the design file holds its schedule)")
     _refuse_unused_design_options(args)
@@ -364,7 +415,7 @@ def _run(args: argparse.Namespace, reference: Any, log: Path, faults: list, say:
         args.schedule = "setpoint"
     control = _control_channel(args)
     try:
-        return _run_with(args, reference, log, faults, say, control)
+        return _run_with(args, references, log, faults, say, control)
     finally:
         if control is not None:
             control.close("not run")  # a no-op once the run has closed it
@@ -384,18 +435,30 @@ def _control_channel(args: argparse.Namespace) -> Any:
     return channel
 
 
-def _run_with(args: argparse.Namespace, reference: Any, log: Path, faults: list, say: Any,
-              control: Any) -> int:
+def _run_with(args: argparse.Namespace, references: list[Any], log: Path, faults: list,
+              say: Any, control: Any) -> int:
     from pfcdob.hw import backends
     from pfcdob.hw.runner import calibrate, format_report, run_realtime
     from pfcdob.pfc_dob import PFCDOB
 
-    if not in_process(args.plant):  # before anything is opened or moved
-        plant_limits(args, None)
+    if not (in_process(args.plant) or in_process_hand(args.plant)):  # before anything moves
+        plant_limits(args, None, channels=True)
     backend, plant = open_backend(args.plant, args.ts, args.seed, args.baud, args.reset_plant,
-                                  bench=args.bench_obj, given=getattr(args, "given", None))
+                                  bench=args.bench_obj, given=getattr(args, "given", None),
+                                  channels=True)
     ran = False
     try:
+        if getattr(backend, "channels", None) is not None:
+            from pfcdob.cli.run_bank import run_bank
+
+            ran = True
+            return run_bank(args, backend, references, log, say)
+        if args.channels not in (None, 1):
+            raise CLIError(f"--channels {args.channels}: --plant {args.plant} has one channel")
+        if len(references) != 1:
+            raise CLIError(f"--reference given {len(references)} times: --plant {args.plant} "
+                           "has one channel")
+        reference = references[0]
         u_min, u_max = plant_limits(args, plant)
         cfg = _config(args, u_min, u_max)
         model, model_info = _model(args, backend, plant, (u_min, u_max))
@@ -469,7 +532,7 @@ def _run_with(args: argparse.Namespace, reference: Any, log: Path, faults: list,
 MIN_TS = 1e-4
 
 
-def _check_reference_range(args: argparse.Namespace, reference: Any) -> None:
+def _check_reference_range(args: argparse.Namespace, reference: Any, text: str) -> None:
     """Refuse setpoints outside the valid measurement range [--y-min, --y-max]."""
     from pfcdob.loop import Sinusoid, Step
 
@@ -481,7 +544,7 @@ def _check_reference_range(args: argparse.Namespace, reference: Any) -> None:
     else:  # pragma: no cover - parse_reference gives only these
         return
     if lo < args.y_min or hi > args.y_max:
-        raise CLIError(f"--reference {args.reference}: setpoints from {lo:g} to {hi:g} N are "
+        raise CLIError(f"--reference {text}: setpoints from {lo:g} to {hi:g} N are "
                        f"outside the valid measurement range [{args.y_min:g}, {args.y_max:g}] N "
                        "(--y-min/--y-max)")
 

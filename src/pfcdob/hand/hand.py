@@ -19,6 +19,8 @@ __all__ = ["MAX_CHANNELS", "Hand"]
 #: the most fingers a hand takes (a bound on memory, not on the physics)
 MAX_CHANNELS = 256
 
+_F64 = np.dtype(np.float64)
+
 
 class Hand:
     """N virtual balloon fingers fed through their regulators by one supply.
@@ -177,7 +179,9 @@ class Hand:
         ValueError
             For a wrong number of inputs or a non-finite one (the state unchanged).
         """
-        u = self._inputs(u)
+        if not (type(u) is np.ndarray and u.dtype is _F64 and u.shape == (self._n,)
+                and np.isfinite(u).all()):  # the loop's own float arrays go straight on
+            u = self._inputs(u)
         if self._zi == NOISE_BLOCK:
             for i, g in enumerate(self._rngs):
                 self._z[:, i] = g.standard_normal(NOISE_BLOCK)

@@ -59,6 +59,9 @@ class RunLog:
     writer : callable
         ``writer(fd, data) -> bytes written``, default ``os.write`` (tests inject
         one that fails on demand, as a full disk does).
+    columns : sequence of str
+        The header line's columns (default :data:`LOG_COLUMNS`; a multi-channel run
+        has its own: :func:`pfcdob.hw.multichannel.bank_log_columns`).
 
     Raises
     ------
@@ -75,7 +78,8 @@ class RunLog:
     def __init__(self, path: str | Path, config: dict[str, Any], model: dict[str, Any] | None,
                  *, flush_interval: float = 0.1, fsync: bool = False, overwrite: bool = False,
                  clock: Callable[[], float] = time.perf_counter,
-                 writer: Callable[[int, bytes], int] = os.write) -> None:
+                 writer: Callable[[int, bytes], int] = os.write,
+                 columns: Sequence[str] = LOG_COLUMNS) -> None:
         self.path = Path(path)
         if self.path.exists() and not overwrite:
             raise FileExistsError(f"{self.path} exists (the log is append-only: choose a new "
@@ -95,7 +99,7 @@ class RunLog:
         head = [f"# {LOG_FORMAT}",
                 f"# config: {json.dumps(jsonable(config), sort_keys=True)}",
                 f"# model: {json.dumps(jsonable(model), sort_keys=True)}",
-                ",".join(LOG_COLUMNS)]
+                ",".join(columns)]
         self._write("\n".join(head) + "\n")
         self._last_flush = clock()
 
@@ -127,7 +131,7 @@ class RunLog:
         Parameters
         ----------
         row : sequence
-            Values in :data:`LOG_COLUMNS` order: numbers (written with
+            Values in the columns' order: numbers (written with
             ``repr(float(v))``, so exactly) or strings (written as they are).
         """
         self._rows.append(",".join(v if isinstance(v, str) else _fmt(v) for v in row) + "\n")

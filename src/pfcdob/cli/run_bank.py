@@ -1,0 +1,166 @@
+"""``pfcdob run`` on a multi-channel plant: one paced loop for every channel.
+
+Called by :mod:`pfcdob.cli.run` when the plant has channels (``virtual-hand:N``, or a
+backend with a ``channels`` attribute): a :class:`pfcdob.ControllerBank` designed per
+channel runs in :func:`pfcdob.hw.multichannel.run_bank_realtime` (docs/hand.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from pfcdob._jsonio import write_json
+from pfcdob.cli import CLIError, RunFailed, launch_time, refuse_inert
+
+#: run's options the multi-channel loop does not take (yet): refused, never ignored
+NOT_PER_CHANNEL = ("inject", "control", "design", "schedule", "no_baseline", "bench",
+                   "force_model")
+
+
+def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log: Path,
+             say: Any) -> int:
+    """Design one controller per channel, run them paced, print the report; the exit code.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``pfcdob run``'s options.
+    backend : object
+        The opened multi-channel backend (``channels``, ``read``, ``write``...).
+    references : list
+        One parsed ``--reference`` for every channel, or one per channel.
+    log : pathlib.Path
+        The run log.
+    say : callable
+        Prints progress lines (nothing with ``--quiet``).
+    """
+    from pfcdob.bank import ControllerBank
+    from pfcdob.cli.run import _config, plant_limits
+    from pfcdob.hw.multichannel import format_bank_report, run_bank_realtime
+    from pfcdob.pfc_dob import PFCDOB
+
+    n = int(backend.channels)
+    given = getattr(args, "given", {})
+    if args.channels is not None and args.channels != n:
+        raise CLIError(f"--channels {args.channels}: --plant {args.plant} has {n} channel(s)")
+    refuse_inert([given[d] for d in NOT_PER_CHANNEL if d in given]
+                 + (["--status"] if args.status else []),
+                 f"with a multi-channel plant ({n} channels; not yet per channel)")
+    if len(references) not in (1, n):
+        raise CLIError(f"--reference: give one (for every channel) or {n} (one per channel), "
+                       f"got {len(references)}")
+    u_min, u_max = plant_limits(args, backend if hasattr(backend, "u_min") else None,
+                                channels=True)
+    cfg = _config(args, u_min, u_max)
+    models, info = _models(args, backend, n)
+    try:
+        bank = ControllerBank([
+            PFCDOB(m, args.ts, args.tclrt, cutoff_hz=args.cutoff_hz, dob=not args.no_dob,
+                   u_min=u_min, u_max=u_max) for m in models])
+    except ValueError as exc:
+        raise CLIError(f"controller design: {exc}") from None
+    for i, m in enumerate(models):
+        say(f"channel {i}: K={m.gain:.4g} N/MPa, T={m.time_constant:.4g} s, "
+            f"L={m.delay:.4g} s")
+    say(f"running {args.duration:g} s at ts = {args.ts * 1e3:g} ms against {args.plant} "
+        f"({n} channels, one loop); log {log}")
+    extra = {"command": sys.argv, "plant": args.plant, "reference": args.reference,
+             "tclrt": args.tclrt, "cutoff_hz": args.cutoff_hz, "dob": not args.no_dob}
+    try:
+        res = run_bank_realtime(bank, backend, references, cfg, log=log, model=info,
+                                extra_config=extra, overwrite=args.overwrite,
+                                on_watchdog=_watchdog_printer(args))
+    except FileExistsError as exc:
+        raise CLIError(str(exc)) from None
+    first = res.report.get("first_sample_unix")
+    res.report["startup_s"] = None if first is None else first - launch_time()
+    print(format_bank_report(res.report))
+    if args.report:
+        write_json(args.report, res.report)
+    if res.report.get("log_error"):
+        raise RunFailed(f"{res.report['log_error']}; stopped at sample {res.report['samples']}, "
+                        f"safe command written: {res.report['safe_command_written']}")
+    if res.report["stop_reason"] in ("SIGINT", "SIGTERM"):
+        return 130
+    return 0 if res.report["verdict"]["ok"] else 1
+
+
+def _models(args: argparse.Namespace, backend: Any, n: int) -> tuple[list[Any], dict[str, Any]]:
+    """One FOPDT per channel: a model bank file, one model for all, or step tests."""
+    from pfcdob.models import FOPDT
+
+    given = [args.gain, args.time_constant, args.delay]
+    if args.model and any(v is not None for v in given):
+        raise CLIError("give either --model or --gain/--time-constant/--delay, not both")
+    if args.model:
+        models, source = _model_file(args.model, n), f"model file {args.model}"
+    elif any(v is not None for v in given):
+        if any(v is None for v in given):
+            raise CLIError("--gain, --time-constant and --delay must be given together")
+        try:
+            models = [FOPDT(args.gain, args.time_constant, args.delay)] * n
+        except ValueError as exc:
+            raise CLIError(str(exc)) from None
+        source = "command line (every channel)"
+    else:
+        models, source = _step_tests(args, backend), "a step test per channel"
+    models = [m.rounded(args.ts) for m in models]
+    return models, {"source": source, "channels": [m.to_dict() for m in models]}
+
+
+def _model_file(path: str, n: int) -> list[Any]:
+    """A model bank of ``n`` channels, or one model file for every channel."""
+    from pfcdob.modelio import ModelFileError, load_model_bank, load_model_map
+
+    try:
+        models, _ = load_model_bank(path)
+    except ModelFileError as bank_error:
+        try:
+            mm = load_model_map(path)
+        except ModelFileError:
+            raise CLIError(f"--model: {bank_error}") from None
+        if not mm.is_flat:
+            raise CLIError(f"--model {path}: a model map schedules one channel; a "
+                           "multi-channel plant takes a model bank (pfcdob identify "
+                           "--channels N --save) or one model for every channel") from None
+        return [mm.models[0]] * n
+    if len(models) != n:
+        raise CLIError(f"--model {path}: a bank of {len(models)} channel(s); the plant has "
+                       f"{n}")
+    return models
+
+
+def _step_tests(args: argparse.Namespace, backend: Any) -> list[Any]:
+    """``identify --channels``' step tests on the in-process hand (a real plant: a file)."""
+    from dataclasses import replace
+
+    from pfcdob.finger import BalloonFinger
+    from pfcdob.hand.experiment import HOLD, identify_channels
+    from pfcdob.identify import IdentificationError
+
+    hand = getattr(backend, "plant", None)
+    if hand is None or not hasattr(hand, "u_init"):
+        raise CLIError(f"--plant {args.plant}: give the channels' models (--model BANK.toml "
+                       "from pfcdob identify --channels N --save, or --gain/--time-constant/"
+                       "--delay for every channel)")
+    held = [BalloonFinger(replace(p, noise_std=0.0)).equilibrium_input(HOLD)
+            for p in hand.params]
+    try:
+        fits = identify_channels(hand, args.step_amplitude, held=held)
+    except (IdentificationError, ValueError) as exc:
+        raise CLIError(f"identification failed: {exc}") from None
+    hand.reset(0.0)
+    return [f.model for f in fits]
+
+
+def _watchdog_printer(args: argparse.Namespace) -> Any:
+    action = ("going to the safe command" if args.on_loss == "safe"
+              else "continuing (--on-loss safe stops)")
+
+    def trip(channel: int, event: Any) -> None:
+        print(f"\nWATCHDOG channel {channel} t={event.t:.3f} s: {event.message}; {action}",
+              file=sys.stderr, flush=True)
+    return trip

@@ -1,0 +1,656 @@
+"""Multi-channel real-time runs: one paced loop for N channels (docs/hand.md).
+
+:func:`run_bank_realtime` runs a :class:`pfcdob.ControllerBank` against a
+multi-channel backend (``read(timeout)`` returns N measurements, ``write(u, safe)``
+takes N commands; :class:`VirtualHandBackend` is the virtual hand) with the policy of
+:func:`pfcdob.hw.runner.run_realtime`, channel by channel. Per sample k:
+
+1. wait for the deadline ``t0 + k ts`` (:class:`pfcdob.hw.pacing.Pacer`);
+2. read the N measurements and check each (its own
+   :class:`~pfcdob.hw.faults.FaultDetector`); a read that times out, a device gone or
+   a frame of the wrong length is a fault of every channel;
+3. step the bank once for the channels whose sample is good
+   (``ControllerBank.step(..., active=good)``); a faulty channel is not stepped and
+   holds its last valid command for up to ``hold_samples`` faulty samples in a row
+   (its own :class:`~pfcdob.hw.faults.HoldThenSafe`);
+4. when any channel's fault persists, **every** channel gets the safe command and
+   the run stops, saying which channel(s) and why;
+5. write the N clipped commands and append one row to the log (columns
+   :func:`bank_log_columns`: ``r0..``, ``y0..``, ``u0..``, ``d_hat0..`` per channel).
+
+Each channel has its own :class:`~pfcdob.hw.watchdog.Watchdog` and its own end-of-run
+verdict; the run is ok when every channel's is. The run always ends on the safe
+command (the end, a persistent fault, a safe watchdog trip, Ctrl-C or SIGTERM, any
+exception), and the log is finished in every case.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pfcdob.hw._watchbank import WatchdogBank
+from pfcdob.hw.backends import BackendError, ReadTimeout, describe_backend, sync_backend
+from pfcdob.hw.faults import FaultDetector, HoldThenSafe
+from pfcdob.hw.pacing import Pacer, timing_stats
+from pfcdob.hw.runlog import LogWriteError, RunLog
+from pfcdob.hw.runner import (
+    RunConfig,
+    _finish,
+    _Signals,
+    _timing_warnings,
+    _verdict_line,
+    confirm_safe,
+    format_report,
+)
+from pfcdob.hw.watchdog import WatchdogEvent, verdict
+from pfcdob.loop import reference_signal
+
+__all__ = ["BankRunResult", "VirtualHandBackend", "bank_log_columns", "format_bank_report",
+           "run_bank_realtime"]
+
+#: the per-channel signals of a multi-channel log, each as ``NAME0 .. NAME{N-1}``
+CHANNEL_SIGNALS = ("r", "y", "u", "d_hat")
+#: the columns after the per-channel ones (as in the one-channel log)
+EXTRA_COLUMNS = ("k", "t_wall", "lateness", "compute", "fault", "action")
+
+
+def bank_log_columns(n: int) -> tuple[str, ...]:
+    """The columns of an N-channel run log.
+
+    Parameters
+    ----------
+    n : int
+        Number of channels.
+
+    Returns
+    -------
+    tuple of str
+        ``t``, then ``r0..r{n-1}``, ``y0..``, ``u0..``, ``d_hat0..``, then ``k``,
+        ``t_wall``, ``lateness``, ``compute``, ``fault`` (``i:kind`` per faulty channel,
+        ``;``-separated) and ``action`` (``control``, ``hold`` or ``safe``).
+
+    Examples
+    --------
+    >>> bank_log_columns(2)[:5]
+    ('t', 'r0', 'r1', 'y0', 'y1')
+    """
+    return ("t", *(f"{s}{i}" for s in CHANNEL_SIGNALS for i in range(n)), *EXTRA_COLUMNS)
+
+
+# ---------------------------------------------------------------------------
+# the virtual hand as a backend
+# ---------------------------------------------------------------------------
+class VirtualHandBackend:
+    """The in-process virtual hand (:class:`pfcdob.Hand`) as a multi-channel backend.
+
+    ``write(u)`` applies the N commands for one sample time (steps the hand);
+    ``read`` returns the N measurements. Paced by :func:`run_bank_realtime`, this is
+    the virtual hand in real time.
+
+    Parameters
+    ----------
+    hand : pfcdob.Hand, optional
+        Default ``Hand(4, seed=0)``.
+    """
+
+    def __init__(self, hand: Any = None) -> None:
+        if hand is None:
+            from pfcdob.hand import Hand
+
+            hand = Hand(4, seed=0)
+        self.plant = hand
+        self.events: Counter = Counter()
+        self.last_command: np.ndarray | None = None
+        self._safe_applied = False
+        self._closed = False
+
+    @classmethod
+    def from_url(cls, address: str = "", *, ts: float = 0.002, seed: int = 0
+                 ) -> VirtualHandBackend:
+        """``virtual-hand:N``: a fresh :class:`pfcdob.Hand` of N fingers (default 4).
+
+        Parameters
+        ----------
+        address : str
+            The number of fingers (empty: 4).
+        ts : float
+            The hand's sample time, s.
+        seed : int
+            Its seed (finger i draws its noise from ``seed + i``).
+        """
+        from pfcdob.finger import FingerParams
+        from pfcdob.hand import MAX_CHANNELS, Hand
+
+        text = address.strip() or "4"
+        if not text.isdigit() or not 1 <= int(text) <= MAX_CHANNELS:
+            raise ValueError(f"virtual-hand:N takes a number of fingers from 1 to "
+                             f"{MAX_CHANNELS}, got {address!r}")
+        base = FingerParams(ts=float(ts))
+        n = int(text)
+        rng = np.random.default_rng(int(seed))
+        return cls(Hand(params=[base.sample(rng, 0.1) for _ in range(n)], seed=int(seed)))
+
+    @property
+    def channels(self) -> int:
+        """Number of channels (fingers)."""
+        return int(self.plant.n)
+
+    @property
+    def u_min(self) -> float:
+        """The input range every finger takes: the highest of their low ends (MPa)."""
+        return float(np.max(self.plant.u_min))
+
+    @property
+    def u_max(self) -> float:
+        """The input range every finger takes: the lowest of their high ends (MPa)."""
+        return float(np.min(self.plant.u_max))
+
+    def read(self, timeout: float = 0.0) -> np.ndarray:
+        """The N latest measurements (N); never waits (``timeout`` is ignored).
+
+        Raises
+        ------
+        BackendError
+            If the backend is closed.
+        """
+        if self._closed:
+            raise BackendError("virtual hand is closed")
+        return self.plant.output
+
+    def write(self, u: Any, safe: bool = False) -> None:
+        """Apply the N commands (MPa; a scalar: the same for all) for one sample time.
+
+        Raises
+        ------
+        BackendError
+            If the backend is closed.
+        """
+        if self._closed:
+            raise BackendError("virtual hand is closed")
+        self._safe_applied = False
+        if not (isinstance(u, np.ndarray) and u.shape == (self.channels,)):
+            u = np.broadcast_to(np.asarray(u, dtype=float), (self.channels,))
+        u = np.array(u, dtype=float)  # a copy: the caller's array may change
+        self.last_command = u
+        self.plant.step(u)
+        self._safe_applied = safe
+
+    def confirm_safe(self, timeout: float = 0.0) -> bool:
+        """Whether the last command written was the safe one (applied in ``write``)."""
+        return self._safe_applied and not self._closed
+
+    def sync(self) -> None:
+        """Nothing piles up in process."""
+
+    def close(self) -> None:
+        """Mark the backend closed: later reads and writes raise :class:`BackendError`."""
+        self._closed = True
+
+    def describe(self) -> dict[str, Any]:
+        """``{"type": "virtual-hand", "channels": N, "plant": repr(hand)}``."""
+        return {"type": "virtual-hand", "channels": self.channels, "plant": repr(self.plant)}
+
+
+# ---------------------------------------------------------------------------
+# the runner
+# ---------------------------------------------------------------------------
+@dataclass
+class BankRunResult:
+    """A multi-channel real-time run: the signals per channel and the report.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Time of each sample run (s), length n.
+    r, y, u, d_hat : numpy.ndarray
+        (n, N): setpoint, measurement (NaN where the read failed), command written
+        and disturbance estimate of every sample and channel.
+    held : numpy.ndarray
+        (n, N) bool: the channel's command was held or safe, not controlled.
+    report : dict
+        ``channels``, ``stop_reason``, ``stopped_by`` (the channels whose fault or
+        watchdog stopped the run, else []), ``samples``, ``duration_s``, ``faults``
+        (per channel: counts by kind), ``fault_events`` (each with its ``channel``),
+        ``backend_events``, ``timing``, ``safe_command``, ``safe_command_written``,
+        ``log_error``, ``first_sample_unix``, ``warnings``, ``start`` and ``verdict``
+        (``ok``: every channel's; ``channels``: one
+        :func:`pfcdob.hw.watchdog.verdict` per channel).
+    log_path : pathlib.Path, optional
+    """
+
+    t: np.ndarray
+    r: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    d_hat: np.ndarray
+    held: np.ndarray
+    report: dict[str, Any]
+    log_path: Path | None = None
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def summary(self) -> str:
+        """The report's lines (:func:`format_bank_report`)."""
+        return format_bank_report(self.report)
+
+
+def _references(references: Any, n_ch: int, n: int, ts: float) -> np.ndarray:
+    """(N, n) setpoints: one reference for every channel, or one per channel."""
+    if isinstance(references, list | tuple):
+        if len(references) == 1:
+            references = list(references) * n_ch
+        if len(references) != n_ch:
+            raise ValueError(f"give one reference or {n_ch} (one per channel), got "
+                             f"{len(references)}")
+        return np.stack([reference_signal(ref, n, ts) for ref in references])
+    return np.tile(reference_signal(references, n, ts), (n_ch, 1))
+
+
+def run_bank_realtime(
+    bank: Any,
+    backend: Any,
+    references: Any,
+    config: RunConfig,
+    *,
+    log: str | Path | None = None,
+    model: dict[str, Any] | None = None,
+    extra_config: dict[str, Any] | None = None,
+    paced: bool = True,
+    clock: Callable[[], float] = time.perf_counter,
+    sleep: Callable[[float], None] = time.sleep,
+    overwrite: bool = False,
+    progress: Callable[[int], None] | None = None,
+    on_watchdog: Callable[[int, WatchdogEvent], None] | None = None,
+) -> BankRunResult:
+    """Run ``bank`` against an N-channel ``backend`` in real time (module docstring).
+
+    Parameters
+    ----------
+    bank : pfcdob.ControllerBank
+        N channels; its ``ts`` must equal ``config.ts``.
+    backend : object
+        ``read(timeout) -> N values``, ``write(u, safe)``, ``close()``, ``channels``;
+        optionally ``confirm_safe``, ``sync``, ``describe`` (as one channel's backend).
+    references : reference or sequence of N references
+        Each as :func:`pfcdob.hw.runner.run_realtime` takes (a number, ``Step``,
+        ``Sinusoid``, samples, a function of t); one for all channels or one per channel.
+    config : RunConfig
+        Timing, limits (the same for every channel) and the fault policy.
+    log : path, optional
+        The append-only CSV log (:func:`bank_log_columns`).
+    model : dict, optional
+        The models the bank was designed from (the log header).
+    extra_config : dict, optional
+        More settings for the log header.
+    paced : bool
+        ``False`` runs as fast as possible (logic tests).
+    clock, sleep
+        Injected clock and sleep.
+    overwrite : bool
+        Allow replacing an existing log.
+    progress : callable, optional
+        ``progress(k)`` after each sample.
+    on_watchdog : callable, optional
+        ``on_watchdog(channel, event)`` when a channel's watchdog trips.
+
+    Returns
+    -------
+    BankRunResult
+        The backend is closed and the log finished in every case.
+
+    Raises
+    ------
+    ValueError
+        If the bank's ``ts`` differs from ``config.ts``, or the backend's channels from
+        the bank's, or the references do not match the channels.
+    """
+    ts = config.ts
+    n_ch = int(bank.n)
+    if abs(float(bank.ts) - ts) > 1e-12:
+        raise ValueError(f"the bank's ts ({bank.ts!r}) differs from config.ts ({ts!r})")
+    channels = getattr(backend, "channels", None)
+    if channels != n_ch:
+        raise ValueError(f"the backend has {channels} channel(s), the bank {n_ch}")
+    r_all = _references(references, n_ch, config.n_samples, ts)
+    runlog = None
+    if log is not None:
+        full = {"run": config.to_dict(), "channels": n_ch, "controller": repr(bank),
+                "backend": describe_backend(backend), **(extra_config or {})}
+        runlog = RunLog(log, full, model, flush_interval=config.flush_interval, clock=clock,
+                        overwrite=overwrite, columns=bank_log_columns(n_ch))
+    run = _BankRun(bank, backend, config, r_all, runlog, clock)
+    run.on_watchdog = on_watchdog
+    pacer = Pacer(ts, config.spin, clock=clock, sleep=sleep)
+    error: BaseException | None = None
+    with _Signals():
+        try:
+            run.loop(pacer, paced, progress)
+        except BaseException as exc:  # the actuators go safe whatever happened
+            run.stop_reason, error = f"error: {type(exc).__name__}: {exc}", exc
+        if not run.safe_written:
+            run.safe_written = run.final_safe()
+        report = None if error is not None else run.report(paced)
+        _finish(runlog, backend, report, run.warnings)
+    if error is not None:
+        raise error
+    return run.result(report)
+
+
+class _BankRun:
+    """The state of one multi-channel run."""
+
+    def __init__(self, bank: Any, backend: Any, config: RunConfig, r_all: np.ndarray,
+                 runlog: RunLog | None, clock: Callable[[], float]) -> None:
+        self.bank, self.backend, self.config = bank, backend, config
+        self.r_all, self.runlog, self.clock = r_all, runlog, clock
+        n_ch, n = r_all.shape
+        self.n_ch = n_ch
+        self.detectors = [FaultDetector(config.y_min, config.y_max, int(config.stuck_samples))
+                          for _ in range(n_ch)]
+        self.policies = [HoldThenSafe(config.hold_samples, config.safe_command)
+                         for _ in range(n_ch)]
+        self.watch = WatchdogBank(config.ts, n_ch, config.watchdog)
+        self.on_watchdog: Callable[[int, WatchdogEvent], None] | None = None
+        self.r_rows = np.ascontiguousarray(r_all.T)  # one sample's setpoints: a row
+        self.Y = np.full((n, n_ch), math.nan)
+        self.U = np.full((n, n_ch), math.nan)
+        self.D = np.full((n, n_ch), math.nan)
+        self.H = np.zeros((n, n_ch), dtype=bool)
+        self.ks: list[int] = []
+        self.deadlines: list[float] = []
+        self.wakes: list[float] = []
+        self.dones: list[float] = []
+        self.warnings: list[str] = []
+        self.stop_reason = "completed"
+        self.stopped_by: list[int] = []
+        self.safe_written = False
+        self.log_error: str | None = None
+        self.first_sample_unix: float | None = None
+        self.write_fault: str | None = None
+        self.started = False
+        self.start_note: str | None = None
+        self.skipped = 0
+        self.t_start = 0.0
+        self.events_before: Counter = Counter()
+        self.u_last = np.full(n_ch, config.safe_command)
+        self.safe_vec = np.full(n_ch, config.safe_command)
+        self.no_hold = np.zeros(n_ch, dtype=bool)
+        self.all_held = np.ones(n_ch, dtype=bool)
+
+    # -- the loop --------------------------------------------------------------
+    def _prepare(self) -> None:
+        zeros = np.zeros(self.n_ch)
+        self.bank.step(zeros, zeros)  # compiled (or loaded) now, not in the first paced sample
+        self.bank.reset()
+        WatchdogBank(self.config.ts, self.n_ch, self.config.watchdog).update(
+            0, zeros, zeros, self.no_hold)
+        sync_backend(self.backend)
+        self.events_before = Counter(getattr(self.backend, "events", {}) or {})
+
+    def loop(self, pacer: Pacer, paced: bool, progress: Callable[[int], None] | None) -> None:
+        self._prepare()
+        n = self.config.n_samples
+        clock = self.clock
+        gc_was_enabled = gc.isenabled()
+        if paced:  # as run_realtime: no collector pauses while paced
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+        self.t_start = clock()
+        pacer.start(self.t_start)
+        k = -1
+        try:
+            with _Signals() as signals:
+                while True:
+                    if paced:
+                        k, deadline, wake = pacer.wait()
+                    else:
+                        k += 1
+                        deadline = wake = clock()
+                    if k >= n:
+                        break
+                    if signals.received:
+                        self.stop_reason = signals.received
+                        break
+                    if not self.sample(k, deadline, wake):
+                        break
+                    if progress is not None:
+                        progress(k)
+        finally:
+            self.skipped = pacer.skipped_below(n) if k >= n else pacer.skipped
+            if paced:
+                gc.unfreeze()
+                if gc_was_enabled:
+                    gc.enable()
+
+    def _read(self) -> tuple[np.ndarray, list[str | None] | None]:
+        """The N readings and each one's fault (None: every channel good)."""
+        n_ch = self.n_ch
+        fault, self.write_fault = self.write_fault, None
+        if fault is None:
+            try:
+                y = np.asarray(self.backend.read(self.config.read_timeout), dtype=float)
+            except ReadTimeout:
+                fault = "timeout"
+            except BackendError:
+                fault = "disconnected"
+            except (TypeError, ValueError):
+                fault = "malformed"
+            else:
+                if y.shape != (n_ch,):
+                    fault = "malformed"
+        if fault is not None:
+            return np.full(n_ch, math.nan), [fault] * n_ch
+        faults = [d.check(v) for d, v in zip(self.detectors, y.tolist(), strict=True)]
+        return y, (None if faults.count(None) == n_ch else faults)
+
+    def _bumpless(self, y: np.ndarray) -> None:
+        self.started = True
+        cfg = self.config
+        if not cfg.bumpless:
+            return
+        u0 = cfg.safe_command if cfg.start_input is None else cfg.start_input
+        try:
+            self.bank.reset(u0=u0, y0=y)
+        except ValueError as exc:
+            self.warnings.append(f"bumpless start skipped: {exc}")
+            return
+        self.start_note = f"bumpless start at u0 = {u0:.6g} on every channel"
+
+    def _control(self, k: int, r: np.ndarray, y: np.ndarray, faults: list[str | None] | None
+                 ) -> tuple[np.ndarray, np.ndarray, list[int]]:
+        """The commands, which channels are held, and those that go safe now."""
+        cfg = self.config
+        if faults is None:  # every channel good: one step of the bank
+            if not self.started:
+                self._bumpless(y)
+            u = self.bank.step(r, y)
+            np.clip(u, cfg.u_min, cfg.u_max, out=u)
+            for p, v in zip(self.policies, u.tolist(), strict=True):
+                p.valid(v)
+            return u, self.no_hold, []
+        good = np.array([f is None for f in faults])
+        u = self.u_last.copy()
+        if good.any():
+            u_c = self.bank.step(r, np.where(good, y, 0.0), good)
+            u[good] = np.clip(u_c[good], cfg.u_min, cfg.u_max)
+        safe = []
+        for i, f in enumerate(faults):
+            if f is None:
+                self.policies[i].valid(float(u[i]))
+            else:
+                u[i], action = self.policies[i].fault(k, k * cfg.ts, f)
+                if action == "safe":
+                    safe.append(i)
+        return u, ~good, safe
+
+    def sample(self, k: int, deadline: float, wake: float) -> bool:
+        """One sample of every channel: read, control (or hold/safe), write, log."""
+        ts = self.config.ts
+        y, faults = self._read()
+        r = self.r_rows[k]
+        u, held, safe_now = self._control(k, r, y, faults)
+        if safe_now:
+            u, held, action = self.safe_vec.copy(), self.all_held, "safe"
+        else:
+            action = "control" if faults is None else "hold"
+        try:
+            self.backend.write(u, action == "safe")
+            if action == "safe":
+                self.safe_written = confirm_safe(self.backend)
+        except BackendError:
+            self.write_fault = "disconnected"
+        done = self.clock()
+        self.u_last = u
+        d_hat = self.bank.d_hat
+        self.Y[k], self.U[k], self.D[k], self.H[k] = y, u, d_hat, held
+        if k == 0:
+            self.first_sample_unix = time.time()
+        if self.runlog is not None:
+            fault_text = "" if faults is None else ";".join(
+                f"{i}:{f}" for i, f in enumerate(faults) if f is not None)
+            row = (k * ts, *r.tolist(), *y.tolist(), *u.tolist(), *d_hat.tolist(), str(k),
+                   wake - self.t_start, wake - deadline, done - wake, fault_text, action)
+            try:
+                self.runlog.append(row)
+            except LogWriteError as exc:
+                self.log_error = str(exc)
+                return self._safe_stop(f"log write failed: {exc}", [])
+        self.ks.append(k)
+        self.deadlines.append(deadline)
+        self.wakes.append(wake)
+        self.dones.append(done)
+        if safe_now:
+            first = self.policies[safe_now[0]].stop_reason(faults[safe_now[0]] or "")
+            self.stopped_by = safe_now
+            self.stop_reason = f"{_channels(safe_now, self.n_ch)}: {first} to every channel"
+            return False
+        trips = self.watch.update(k, r, y, held)
+        if trips:
+            if self.on_watchdog is not None:
+                for ch, event in trips:
+                    self.on_watchdog(ch, event)
+            if self.config.on_loss == "safe":
+                ch, event = trips[0]
+                return self._safe_stop(f"channel {ch}: watchdog: {event.message}", [ch])
+        return True
+
+    def _safe_stop(self, reason: str, channels: list[int]) -> bool:
+        self.stop_reason = reason
+        self.stopped_by = channels
+        try:
+            self.backend.write(self.safe_vec, True)
+            self.safe_written = confirm_safe(self.backend)
+        except BackendError:
+            self.safe_written = False
+        return False
+
+    def final_safe(self) -> bool:
+        """The safe command on every channel at the end (its acknowledgement)."""
+        try:
+            self.backend.write(self.safe_vec, True)
+        except Exception as exc:  # report, never mask the run's result
+            self.warnings.append(f"the safe command could not be delivered: {exc}")
+            return False
+        if not confirm_safe(self.backend):
+            self.warnings.append("the safe command was sent but the plant did not "
+                                 "acknowledge it")
+            return False
+        return True
+
+    # -- the results -------------------------------------------------------------
+    def _rows(self) -> np.ndarray:
+        return np.asarray(self.ks, dtype=int)
+
+    def report(self, paced: bool) -> dict[str, Any]:
+        cfg, ts = self.config, self.config.ts
+        timing = (timing_stats(self.deadlines, self.wakes, self.dones, ts, self.skipped)
+                  if paced else None)
+        ev0 = self.events_before
+        events = getattr(self.backend, "events", {}) or {}
+        ks = self._rows()
+        t = ks * ts
+        verdicts = []
+        for i in range(self.n_ch):
+            stop = self.stop_reason if (not self.stopped_by or i in self.stopped_by) \
+                else f"stopped with channel(s) {', '.join(map(str, self.stopped_by))}"
+            if self.stop_reason == "completed":
+                stop = "completed"
+            verdicts.append(verdict(t, self.r_all[i, ks], self.Y[ks, i], self.H[ks, i],
+                                    self.watch.events[i], grace=cfg.watchdog.grace,
+                                    jump=cfg.watchdog.jump, stop_reason=stop))
+        fault_events = [{"channel": i, **ev} for i, p in enumerate(self.policies)
+                        for ev in p.events]
+        fault_events.sort(key=lambda ev: (ev["k"], ev["channel"]))
+        rep: dict[str, Any] = {
+            "channels": self.n_ch,
+            "stop_reason": self.stop_reason,
+            "stopped_by": self.stopped_by,
+            "samples": len(self.ks),
+            "duration_s": (self.ks[-1] + 1) * ts if self.ks else 0.0,
+            "faults": [dict(p.counts) for p in self.policies],
+            "fault_events": fault_events,
+            "backend_events": {k: v - ev0.get(k, 0) for k, v in events.items()
+                               if v - ev0.get(k, 0)},
+            "timing": timing,
+            "safe_command": cfg.safe_command,
+            "safe_command_written": self.safe_written,
+            "log_error": self.log_error,
+            "first_sample_unix": self.first_sample_unix,
+            "warnings": self.warnings,
+            "start": self.start_note,
+            "verdict": {"ok": all(v["ok"] for v in verdicts), "channels": verdicts},
+        }
+        if timing:
+            _timing_warnings(timing, None, ts, self.warnings)
+        return rep
+
+    def result(self, report: dict[str, Any] | None) -> BankRunResult:
+        ks = self._rows()
+        extra = {"t_wall": np.asarray(self.wakes) - self.t_start,
+                 "lateness": np.asarray(self.wakes) - np.asarray(self.deadlines),
+                 "compute": np.asarray(self.dones) - np.asarray(self.wakes)}
+        return BankRunResult(
+            t=ks * self.config.ts, r=self.r_all[:, ks].T.copy(), y=self.Y[ks], u=self.U[ks],
+            d_hat=self.D[ks], held=self.H[ks], report=report or {},
+            log_path=self.runlog.path if self.runlog is not None else None, extra=extra)
+
+
+def _channels(chs: Sequence[int], n_ch: int) -> str:
+    if len(chs) == n_ch and n_ch > 1:
+        return "every channel"
+    return ("channel " if len(chs) == 1 else "channels ") + ", ".join(map(str, chs))
+
+
+def format_bank_report(rep: dict[str, Any]) -> str:
+    """Human-readable lines of a multi-channel run report (:class:`BankRunResult`).
+
+    Parameters
+    ----------
+    rep : dict
+        :attr:`BankRunResult.report`.
+    """
+    total: Counter = Counter()
+    for c in rep.get("faults", []):
+        total.update(c)
+    events = [{**ev, "fault": f"channel {ev['channel']}: {ev['fault']}"}
+              for ev in rep.get("fault_events", [])]
+    head = format_report({**rep, "faults": dict(total), "fault_events": events,
+                          "verdict": None, "baseline": None})
+    lines = [head]
+    v = rep.get("verdict") or {}
+    for i, cv in enumerate(v.get("channels", [])):
+        lines.append(f"channel {i}: {_verdict_line(cv)}")
+    if v:
+        n_bad = sum(not cv["ok"] for cv in v.get("channels", []))
+        lines.append("verdict: ok (every channel)" if v.get("ok") else
+                     f"verdict: failed ({n_bad} of {len(v.get('channels', []))} channels)")
+    return "\n".join(lines)

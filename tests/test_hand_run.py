@@ -1,0 +1,271 @@
+"""The multi-channel real-time loop (pfcdob.hw.multichannel) against independent truth:
+an uncoupled hand run in one loop is each finger run alone by the one-channel runner;
+a fault on one channel holds that channel alone, and a persistent one puts every
+channel safe and says which."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+import pfcdob
+from pfcdob.cli import main
+from pfcdob.hand import Hand
+from pfcdob.hw.backends import ReadTimeout, VirtualBackend
+from pfcdob.hw.multichannel import VirtualHandBackend, bank_log_columns, run_bank_realtime
+from pfcdob.hw.runner import RunConfig, run_realtime
+from pfcdob.loop import Step
+
+TS = 0.002
+MODEL = pfcdob.FOPDT(52.8, 0.385, 0.068)
+
+
+def _bank(n, dob=True):
+    ctl = pfcdob.PFCDOB(MODEL, TS, 0.1, dob=dob, u_min=-0.3, u_max=0.054)
+    return ctl, pfcdob.ControllerBank([ctl] * n)
+
+
+def _config(**kw):
+    kw = {"duration": 1.5, "u_min": -0.3, "u_max": 0.054, **kw}
+    return RunConfig(**kw)
+
+
+@pytest.mark.parametrize("dob", [True, False])
+def test_an_uncoupled_hand_in_one_loop_is_each_finger_run_alone(dob, tmp_path):
+    """Same kernels, same noise (finger i draws from seed + i), the same fault policy:
+    each channel's measurement and command equal the one-channel runner's bit for bit
+    (the bank runs each controller's own kernel; the hand's uncoupled fingers are
+    BalloonFingers), so the comparison is exact."""
+    hand = Hand(3, seed=5, coupled=False)
+    ctl, bank = _bank(3, dob)
+    refs = [Step(1.0, 0.2), Step(2.0, 0.4), Step(1.5, 0.0)]
+    res = run_bank_realtime(bank, VirtualHandBackend(hand), refs, _config(), paced=False,
+                            log=tmp_path / "hand.csv")
+    assert res.report["stop_reason"] == "completed"
+    for i, (p, seed) in enumerate(zip(hand.params, hand.seeds, strict=True)):
+        one = run_realtime(ctl, VirtualBackend(pfcdob.BalloonFinger(p, seed=seed)), refs[i],
+                           _config(), paced=False)
+        assert np.array_equal(res.y[:, i], one.result.y)
+        assert np.array_equal(res.u[:, i], one.result.u)
+        assert res.report["verdict"]["channels"][i]["ok"] == one.report["verdict"]["ok"]
+    rows = list(csv.reader(line for line in (tmp_path / "hand.csv").read_text().splitlines()
+                           if not line.startswith("#")))
+    assert tuple(rows[0]) == bank_log_columns(3)
+    assert len(rows) - 1 == res.report["samples"] == 750
+    assert float(rows[200][rows[0].index("y2")]) == res.y[199, 2]
+
+
+class _Flaky:
+    """A hand backend whose channel ``ch`` reads NaN for samples [k0, k0 + n), or whose
+    whole read times out there (``ch=None``)."""
+
+    def __init__(self, inner, ch, k0, n):
+        self.inner, self.ch, self.k0, self.n, self.k = inner, ch, k0, n, -1
+        self.channels = inner.channels
+
+    def read(self, timeout):
+        self.k += 1
+        y = self.inner.read(timeout)
+        if self.k0 <= self.k < self.k0 + self.n:
+            if self.ch is None:
+                raise ReadTimeout("no sample")
+            y = y.copy()
+            y[self.ch] = np.nan
+        return y
+
+    def write(self, u, safe=False):
+        self.inner.write(u, safe)
+
+    def confirm_safe(self, timeout):
+        return self.inner.confirm_safe(timeout)
+
+    def close(self):
+        self.inner.close()
+
+
+def test_a_short_fault_on_one_channel_holds_that_channel_alone():
+    _, bank = _bank(4)
+    be = _Flaky(VirtualHandBackend(Hand(4, seed=1)), 2, 300, 5)
+    res = run_bank_realtime(bank, be, 1.5, _config(hold_samples=10), paced=False)
+    assert res.report["stop_reason"] == "completed"
+    assert res.held[300:305, 2].all() and not res.held[:, [0, 1, 3]].any()
+    assert np.all(res.u[300:305, 2] == res.u[299, 2])  # the last valid command, held
+    assert np.isnan(res.y[300:305, 2]).all()
+    assert res.report["faults"][2] == {"nonfinite": 5}
+    assert res.report["faults"][0] == {}
+    assert res.report["fault_events"] == [
+        {"channel": 2, "k": 300, "t": 300 * TS, "fault": "nonfinite", "action": "hold"}]
+    # the other channels were controlled through it: their commands moved
+    assert np.ptp(res.u[300:305, 0]) > 0
+
+
+@pytest.mark.parametrize("ch", [1, None])
+def test_a_persistent_fault_puts_every_channel_safe_and_says_which(ch):
+    _, bank = _bank(3)
+    be = _Flaky(VirtualHandBackend(Hand(3, seed=1)), ch, 200, 1000)
+    res = run_bank_realtime(bank, be, 1.5, _config(hold_samples=4, safe_command=-0.01),
+                            paced=False)
+    rep = res.report
+    assert rep["samples"] == 205  # held 4, the fifth faulty sample goes safe
+    assert np.all(res.u[-1] == -0.01)
+    assert rep["safe_command_written"] is True
+    if ch is None:
+        assert rep["stop_reason"].startswith("every channel: fault: timeout (held 4 samples)")
+        assert rep["stopped_by"] == [0, 1, 2]
+    else:
+        assert rep["stop_reason"].startswith("channel 1: fault: nonfinite (held 4 samples)")
+        assert rep["stop_reason"].endswith("to every channel")
+        assert rep["stopped_by"] == [1]
+        assert np.all(res.u[200:204, 1] == res.u[199, 1])
+        others = rep["verdict"]["channels"][0]["reasons"]
+        assert others[0] == "stopped early: stopped with channel(s) 1"
+    assert rep["verdict"]["ok"] is False
+
+
+def test_a_run_refuses_a_backend_of_other_channels_and_wrong_references():
+    _, bank = _bank(3)
+    with pytest.raises(ValueError, match="backend has 2 channel"):
+        run_bank_realtime(bank, VirtualHandBackend(Hand(2)), 1.0, _config(), paced=False)
+    with pytest.raises(ValueError, match="one reference or 3"):
+        run_bank_realtime(bank, VirtualHandBackend(Hand(3)), [1.0, 2.0], _config(),
+                          paced=False)
+
+
+def test_the_url_draws_the_hand_identify_channels_draws():
+    """``virtual-hand:N`` with a seed is ``Hand(N, seed=seed)``: the hand that
+    ``identify --virtual --channels N --seed S`` identifies."""
+    be = VirtualHandBackend.from_url("3", seed=7)
+    assert be.plant.params == Hand(3, seed=7).params
+    assert be.channels == 3
+    with pytest.raises(ValueError, match="from 1 to"):
+        VirtualHandBackend.from_url("0")
+
+
+# -- the command line -----------------------------------------------------------------
+def test_cli_runs_a_virtual_hand_per_channel_and_reports_each(tmp_path, capsys):
+    log, rep = tmp_path / "h.csv", tmp_path / "h.json"
+    code = main(["run", "--plant", "virtual-hand:3", "--duration", "4", "--no-status",
+                 "--reference", "step:1:0.5", "--reference", "step:2:0.5", "--reference",
+                 "step:1.5:0.5", "--log", str(log), "--report", str(rep), "--quiet"])
+    out = capsys.readouterr().out
+    d = json.loads(rep.read_text())
+    assert d["channels"] == 3 and len(d["verdict"]["channels"]) == 3
+    assert code == (0 if d["verdict"]["ok"] else 1)
+    for i in range(3):
+        assert f"channel {i}: verdict:" in out
+    # each channel settled at its own setpoint (the paper's design on each finger)
+    for i, target in enumerate((1.0, 2.0, 1.5)):
+        v = d["verdict"]["channels"][i]
+        assert v["step"]["to"] == target and v["settled"], v
+    # pfcdob plot reads the log per channel, with the run's own numbers
+    assert main(["plot", str(log)]) == 0
+    capsys.readouterr()
+    m = json.loads((tmp_path / "h_metrics.json").read_text())
+    assert m["channels"] == 3
+    for i in range(3):
+        assert m["per_channel"][i]["settling_time"] == d["verdict"]["channels"][i][
+            "settling_time"]
+        assert m["per_channel"][i]["overshoot_pct"] == d["verdict"]["channels"][i][
+            "overshoot_pct"]
+
+
+def test_plot_of_a_faulty_multi_channel_log_counts_each_channels_held_samples(tmp_path,
+                                                                            capsys):
+    _, bank = _bank(3)
+    log = tmp_path / "f.csv"
+    be = _Flaky(VirtualHandBackend(Hand(3, seed=1)), 1, 300, 7)
+    res = run_bank_realtime(bank, be, 1.5, _config(duration=3.0), paced=False, log=log)
+    assert main(["plot", str(log)]) == 0
+    capsys.readouterr()
+    m = json.loads((tmp_path / "f_metrics.json").read_text())
+    held = [c["held_samples"] for c in m["per_channel"]]
+    assert held == res.held.sum(axis=0).tolist() == [0, 7, 0]
+    for i in range(3):
+        v = res.report["verdict"]["channels"][i]
+        assert m["per_channel"][i]["settling_time"] == v["settling_time"]
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["--plant", "virtual-hand:2", "--inject", "nan@1"], "--inject: no effect with a multi"),
+    (["--plant", "virtual-hand:2", "--channels", "3"], "--channels 3: --plant virtual-hand:2 "
+     "has 2 channel"),
+    (["--plant", "virtual", "--channels", "2"], "--channels 2: --plant virtual has one"),
+    (["--plant", "virtual", "--reference", "1", "--reference", "2"], "--reference given 2 "
+     "times"),
+    (["--plant", "virtual-hand:3", "--reference", "1", "--reference", "2"],
+     "give one (for every channel) or 3"),
+    (["--plant", "virtual-hand:0"], "from 1 to 256"),
+    (["--plant", "virtual-hand:x"], "from 1 to 256"),
+])
+def test_cli_refuses_what_a_multi_channel_run_cannot_do_in_one_line(argv, expect, tmp_path,
+                                                                    capsys):
+    code = main(["run", "--duration", "1", "--no-status", "--log", str(tmp_path / "x.csv"),
+                 *argv])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and expect in err, err
+
+
+@pytest.mark.parametrize("argv", [
+    ["check", "--plant", "virtual-hand:2"],
+    ["tune", "--plant", "virtual-hand:2", "--out", "{tmp}/t"],
+    ["identify", "--plant", "virtual-hand:2"],
+    ["identify", "--plant", "virtual-hand:2", "--staircase", "0.02"],
+])
+def test_one_channel_commands_refuse_a_multi_channel_plant_in_one_line(argv, tmp_path,
+                                                                       capsys):
+    """The refusal is open_backend's, the one door every command's --plant goes through."""
+    code = main([a.replace("{tmp}", str(tmp_path)) for a in argv])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert "virtual-hand:2: a plant of 2 channels; this command takes one channel" in err, err
+
+
+# -- the watchdogs of N channels in one call ------------------------------------------
+def _scenario(rng, n, ts):
+    """A setpoint with jumps and a sinusoid, a response that tracks, oscillates or runs
+    away by turns, and bursts of held (NaN) samples: every kind of trip."""
+    t = np.arange(n) * ts
+    r = 1.0 + np.floor(t / rng.uniform(1.5, 4.0)) % 3 + 0.3 * np.sin(2 * np.pi * 0.7 * t)
+    y = r - 0.05 * rng.standard_normal(n)
+    for a, b, kind in ((int(n * 0.3), int(n * 0.45), "osc"), (int(n * 0.6), int(n * 0.7),
+                                                               "lost")):
+        if kind == "osc":
+            y[a:b] = r[a:b] + rng.uniform(0.3, 1.0) * np.sign(np.sin(2 * np.pi * 6 * t[a:b]))
+        else:
+            y[a:b] = r[a:b] - rng.uniform(0.5, 2.0)
+    held = np.zeros(n, dtype=bool)
+    for _ in range(4):
+        a = int(rng.integers(0, n - 400))
+        held[a:a + int(rng.integers(50, 400))] = True
+    y[held & (rng.random(n) < 0.5)] = np.nan
+    return r, y, held
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_watchdog_bank_trips_as_each_channels_own_watchdog(seed):
+    """Independent truth: one pfcdob.hw.watchdog.Watchdog per channel, fed the same
+    samples. The bank does the same floating-point operations in the same order, so
+    the trips (sample, kind, message with its figures) are identical."""
+    from pfcdob.hw._watchbank import WatchdogBank
+    from pfcdob.hw.watchdog import Watchdog, WatchdogConfig
+
+    rng = np.random.default_rng(seed)
+    n, n_ch, ts = 6000, 4, 0.002
+    cfg = WatchdogConfig(window=0.5, grace=1.0)
+    sig = [_scenario(rng, n, ts) for _ in range(n_ch)]
+    R, Y, H = (np.stack([s[j] for s in sig], axis=1) for j in range(3))
+    bank = WatchdogBank(ts, n_ch, cfg)
+    ones = [Watchdog(ts, cfg) for _ in range(n_ch)]
+    for k in range(n):
+        bank.update(k, R[k], Y[k], H[k])
+        for i, w in enumerate(ones):
+            w.update(k, float(R[k, i]), float(Y[k, i]), bool(H[k, i]))
+    kinds = set()
+    for i, w in enumerate(ones):
+        assert bank.events[i] == w.events
+        kinds |= {e.kind for e in w.events}
+    assert kinds == {"held", "tracking", "oscillation"}  # the scenario trips every kind
