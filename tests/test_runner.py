@@ -602,7 +602,13 @@ def test_the_calibration_counts_the_steps_cpu_not_a_busy_machine():
     clock, a preemption by a busy PC (milliseconds) was counted as the step's cost, and a
     loaded run refused --ts 2 ms at random (CI, beside two busy processes): the cost is
     CPU time. A step that sleeps 5 ms every 50th call (as a preemption takes the CPU) costs
-    its CPU only; a step that burns 0.2 ms of CPU costs that."""
+    its CPU only; a step that burns 0.2 ms of CPU costs that.
+
+    Bounds: a sleep of 50 ms in a batch of 10 steps adds 5 ms per step to the wall clock
+    and only its system call's CPU to the thread's clock. On a virtual machine the host's
+    steal while the thread is current counts as the thread's CPU, so the CPU bound is a
+    tenth of the wall clock's addition (0.5 ms per step: 5 ms of CPU in one batch of a
+    few microseconds' work), not the step's microsecond."""
     import time as _time
 
     from pfcdob.hw.pacing import calibrate
@@ -613,7 +619,7 @@ def test_the_calibration_counts_the_steps_cpu_not_a_busy_machine():
         def step(self, setpoint, y):
             self.n += 1
             if self.n % 50 == 0:
-                _time.sleep(0.005)
+                _time.sleep(0.05)
             return 0.0
 
         def reset(self):
@@ -626,7 +632,7 @@ def test_the_calibration_counts_the_steps_cpu_not_a_busy_machine():
                 pass
             return 0.0
 
-    assert calibrate(Preempted())["step_p99"] < 1e-4
+    assert calibrate(Preempted())["step_p99"] < 5e-4
     assert calibrate(Busy(), n=20)["step_p50"] >= 2e-4
     # the premise: on the wall clock the sleeps are a p99 of milliseconds
-    assert calibrate(Preempted(), clock=_time.perf_counter, batch=1)["step_p99"] > 1e-3
+    assert calibrate(Preempted(), clock=_time.perf_counter)["step_p99"] > 4e-3

@@ -52,9 +52,15 @@ def warm_up() -> float:
     Hand(2, seed=0).step(np.full(2, 0.01))  # the hand's sample (fingers and supply)
     Hand(2, seed=0, coupled=False).step(np.full(2, 0.01))
     ControllerBank([PFCDOB(m, 0.002, 0.1), s]).step(np.ones(2), np.zeros(2))
-    from pfcdob.hw._watchbank import WatchdogBank
+    from pfcdob._watch_kernel import watch_update
 
-    WatchdogBank(0.002, 2).update(0, np.ones(2), np.zeros(2), np.zeros(2, dtype=bool))
+    w, n = 4, 2  # the multi-channel loop's watchdogs (pfcdob.hw._watchbank), 2 channels
+    watch_update(np.zeros((n, 3)), np.zeros((n, 10), dtype=np.int64), np.zeros((w, n)),
+                 np.zeros((w, n), dtype=np.int64), np.zeros((w + 1, n), dtype=np.int64),
+                 np.zeros((w + 1, n)), np.zeros((2 * w + 2, n), dtype=np.int64),
+                 np.zeros((2 * w + 2, n), dtype=np.int64), np.zeros((n, 3), dtype=np.bool_),
+                 np.zeros((n, 3), dtype=np.bool_), np.zeros((n, 5)), np.zeros(9), 0, 0,
+                 np.ones(n), np.zeros(n), np.zeros(n, dtype=np.bool_))
     batch.compile_engine()
     return time.perf_counter() - t0
 

@@ -53,9 +53,8 @@ def register(subparsers: Any) -> None:
     g.add_argument("--amplitude", type=float, default=0.05,
                    help="input step, MPa (default 0.05: about 2 N)")
     g.add_argument("--u0", type=float, default=0.0, help="input before the step, MPa")
-    g.add_argument("--duration", type=float, default=3.0, help="recorded length, s "
-                   "(default 3; with --channels, per channel, default 5.5: a pulse of 2.5 s "
-                   "up and 2.5 s back after --t-step)")
+    g.add_argument("--duration", type=float, default=3.0,
+                   help="recorded length, s (default 3; per channel with --channels: 5.5)")
     g.add_argument("--t-step", type=float, default=0.5, help="step time, s")
     g.add_argument("--seed", type=seed_int, default=0, help="sensor-noise seed")
     g.add_argument("--channels", type=int, default=None, help="with --virtual: a hand of "
@@ -66,8 +65,7 @@ def register(subparsers: Any) -> None:
     g.add_argument("--rest-timeout", type=float, default=10.0,
                    help="--plant: hold --u0 until the force is at rest, at most this long "
                    "(s, default 10), before the step")
-    g.add_argument("--no-progress", action="store_true",
-                   help="--plant: no progress line")
+    g.add_argument("--no-progress", action="store_true", help="--plant: no progress line")
     sc = p.add_argument_group(
         "staircase (operating-point models; docs/identification.md)",
         "hold the input at each level in turn, up and then down, fit an FOPDT to every "

@@ -16,8 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pfcdob._jsonio import write_json
-from pfcdob.cli import CLIError, RunFailed, check_outputs, launch_time, refuse_inert, seed_int
+from pfcdob.cli import CLIError, check_outputs, refuse_inert, run_outcome, seed_int
 from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 from pfcdob.dob import PAPER_CUTOFF_HZ
 
@@ -449,16 +448,9 @@ def _run_with(args: argparse.Namespace, references: list[Any], log: Path, faults
     ran = False
     try:
         if getattr(backend, "channels", None) is not None:
-            from pfcdob.cli.run_bank import run_bank
-
             ran = True
-            return run_bank(args, backend, references, log, say)
-        if args.channels not in (None, 1):
-            raise CLIError(f"--channels {args.channels}: --plant {args.plant} has one channel")
-        if len(references) != 1:
-            raise CLIError(f"--reference given {len(references)} times: --plant {args.plant} "
-                           "has one channel")
-        reference = references[0]
+            return _run_channels(args, backend, references, log, say)
+        reference = _one_channel(args, references)
         u_min, u_max = plant_limits(args, plant)
         cfg = _config(args, u_min, u_max)
         model, model_info = _model(args, backend, plant, (u_min, u_max))
@@ -475,15 +467,7 @@ def _run_with(args: argparse.Namespace, references: list[Any], log: Path, faults
         except ValueError as exc:
             raise CLIError(f"controller design: {exc}") from None
         cost = calibrate(ctl)
-        min_ts = max(4.0 * cost["step_p99"], 1e-4)
-        warn_ts = None
-        if args.ts < min_ts:
-            msg = (f"--ts {args.ts:g} s is below what this machine can do: a controller step "
-                   f"takes {cost['step_p99'] * 1e6:.0f} us (p99), so ts should be >= "
-                   f"{min_ts:.2g} s")
-            if not args.force:
-                raise CLIError(msg + " (use --force to run anyway)")
-            warn_ts = msg + " (--force given)"
+        warn_ts = _check_ts(args, cost)
         if faults:
             backend = backends.FaultInjector(backend, faults)
         say(f"running {args.duration:g} s at ts = {args.ts * 1e3:g} ms against {args.plant}; "
@@ -512,20 +496,40 @@ def _run_with(args: argparse.Namespace, references: list[Any], log: Path, faults
         release(backend, None if ran else args.safe_command)
     if warn_ts:
         res.report["warnings"].insert(0, warn_ts)
-    first = res.report.get("first_sample_unix")
-    res.report["startup_s"] = None if first is None else first - launch_time()
-    print(format_report(res.report))
-    if args.report:
-        write_json(args.report, res.report)
-    if res.report.get("log_error"):
-        raise RunFailed(f"{res.report['log_error']}; stopped at sample {res.report['samples']}, "
-                        f"safe command written: {res.report['safe_command_written']}")
-    reason = res.report["stop_reason"]
-    if reason in ("SIGINT", "SIGTERM"):
-        return 130
-    # a fault, the watchdog or an operator's safe stop: the run did not complete, its
-    # verdict failed (stopped early) and says why
-    return 0 if res.report["verdict"]["ok"] else 1
+    return run_outcome(res.report, format_report(res.report), args.report)
+
+
+def _check_ts(args: argparse.Namespace, cost: dict[str, float]) -> str | None:
+    """``--ts`` against the controller's measured step (:func:`pfcdob.hw.runner.calibrate`):
+    refused below 4 steps' p99 (a warning with ``--force``)."""
+    min_ts = max(4.0 * cost["step_p99"], 1e-4)
+    if args.ts >= min_ts:
+        return None
+    msg = (f"--ts {args.ts:g} s is below what this machine can do: a controller step "
+           f"takes {cost['step_p99'] * 1e6:.0f} us (p99), so ts should be >= {min_ts:.2g} s")
+    if not args.force:
+        raise CLIError(msg + " (use --force to run anyway)")
+    return msg + " (--force given)"
+
+
+def _one_channel(args: argparse.Namespace, references: list[Any]) -> Any:
+    """The one reference of a one-channel plant; --channels or more references refused."""
+    if args.channels not in (None, 1):
+        raise CLIError(f"--channels {args.channels}: --plant {args.plant} has one channel")
+    if len(references) != 1:
+        raise CLIError(f"--reference given {len(references)} times: --plant {args.plant} "
+                       "has one channel")
+    return references[0]
+
+
+def _run_channels(args: argparse.Namespace, backend: Any, references: list[Any], log: Path,
+                  say: Any) -> int:
+    """A multi-channel plant: every channel in one loop (:mod:`pfcdob.cli.run_bank`)."""
+    from pfcdob.cli.run_bank import run_bank
+
+    limits = plant_limits(args, backend if hasattr(backend, "u_min") else None,
+                          channels=True)
+    return run_bank(args, backend, references, log, say, limits, _config(args, *limits))
 
 
 #: the shortest sample time pfcdob run paces (a controller step costs tens of us in Python)

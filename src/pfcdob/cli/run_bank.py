@@ -12,8 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pfcdob._jsonio import write_json
-from pfcdob.cli import CLIError, RunFailed, launch_time, refuse_inert
+from pfcdob.cli import CLIError, refuse_inert, run_outcome
 
 #: run's options the multi-channel loop does not take (yet): refused, never ignored
 NOT_PER_CHANNEL = ("inject", "control", "design", "schedule", "no_baseline", "bench",
@@ -21,7 +20,7 @@ NOT_PER_CHANNEL = ("inject", "control", "design", "schedule", "no_baseline", "be
 
 
 def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log: Path,
-             say: Any) -> int:
+             say: Any, limits: tuple[float, float], cfg: Any) -> int:
     """Design one controller per channel, run them paced, print the report; the exit code.
 
     Parameters
@@ -36,9 +35,12 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
         The run log.
     say : callable
         Prints progress lines (nothing with ``--quiet``).
+    limits : tuple of float
+        ``(u_min, u_max)`` of every channel, MPa.
+    cfg : pfcdob.hw.runner.RunConfig
+        The run's settings.
     """
     from pfcdob.bank import ControllerBank
-    from pfcdob.cli.run import _config, plant_limits
     from pfcdob.hw.multichannel import format_bank_report, run_bank_realtime
     from pfcdob.pfc_dob import PFCDOB
 
@@ -52,9 +54,7 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
     if len(references) not in (1, n):
         raise CLIError(f"--reference: give one (for every channel) or {n} (one per channel), "
                        f"got {len(references)}")
-    u_min, u_max = plant_limits(args, backend if hasattr(backend, "u_min") else None,
-                                channels=True)
-    cfg = _config(args, u_min, u_max)
+    u_min, u_max = limits
     models, info = _models(args, backend, n)
     try:
         bank = ControllerBank([
@@ -75,17 +75,7 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
                                 on_watchdog=_watchdog_printer(args))
     except FileExistsError as exc:
         raise CLIError(str(exc)) from None
-    first = res.report.get("first_sample_unix")
-    res.report["startup_s"] = None if first is None else first - launch_time()
-    print(format_bank_report(res.report))
-    if args.report:
-        write_json(args.report, res.report)
-    if res.report.get("log_error"):
-        raise RunFailed(f"{res.report['log_error']}; stopped at sample {res.report['samples']}, "
-                        f"safe command written: {res.report['safe_command_written']}")
-    if res.report["stop_reason"] in ("SIGINT", "SIGTERM"):
-        return 130
-    return 0 if res.report["verdict"]["ok"] else 1
+    return run_outcome(res.report, format_bank_report(res.report), args.report)
 
 
 def _models(args: argparse.Namespace, backend: Any, n: int) -> tuple[list[Any], dict[str, Any]]:

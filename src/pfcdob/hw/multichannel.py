@@ -312,20 +312,11 @@ def run_bank_realtime(
         If the bank's ``ts`` differs from ``config.ts``, or the backend's channels from
         the bank's, or the references do not match the channels.
     """
-    ts = config.ts
-    n_ch = int(bank.n)
-    if abs(float(bank.ts) - ts) > 1e-12:
-        raise ValueError(f"the bank's ts ({bank.ts!r}) differs from config.ts ({ts!r})")
-    channels = getattr(backend, "channels", None)
-    if channels != n_ch:
-        raise ValueError(f"the backend has {channels} channel(s), the bank {n_ch}")
+    ts, n_ch = config.ts, int(bank.n)
+    _check_channels(bank, backend, ts)
     r_all = _references(references, n_ch, config.n_samples, ts)
-    runlog = None
-    if log is not None:
-        full = {"run": config.to_dict(), "channels": n_ch, "controller": repr(bank),
-                "backend": describe_backend(backend), **(extra_config or {})}
-        runlog = RunLog(log, full, model, flush_interval=config.flush_interval, clock=clock,
-                        overwrite=overwrite, columns=bank_log_columns(n_ch))
+    runlog = None if log is None else _open_log(log, bank, backend, config, model,
+                                                 extra_config, clock, overwrite)
     run = _BankRun(bank, backend, config, r_all, runlog, clock)
     run.on_watchdog = on_watchdog
     pacer = Pacer(ts, config.spin, clock=clock, sleep=sleep)
@@ -342,6 +333,23 @@ def run_bank_realtime(
     if error is not None:
         raise error
     return run.result(report)
+
+
+def _check_channels(bank: Any, backend: Any, ts: float) -> None:
+    if abs(float(bank.ts) - ts) > 1e-12:
+        raise ValueError(f"the bank's ts ({bank.ts!r}) differs from config.ts ({ts!r})")
+    channels = getattr(backend, "channels", None)
+    if channels != bank.n:
+        raise ValueError(f"the backend has {channels} channel(s), the bank {bank.n}")
+
+
+def _open_log(log: str | Path, bank: Any, backend: Any, config: RunConfig,
+              model: dict[str, Any] | None, extra_config: dict[str, Any] | None,
+              clock: Callable[[], float], overwrite: bool) -> RunLog:
+    full = {"run": config.to_dict(), "channels": int(bank.n), "controller": repr(bank),
+            "backend": describe_backend(backend), **(extra_config or {})}
+    return RunLog(log, full, model, flush_interval=config.flush_interval, clock=clock,
+                  overwrite=overwrite, columns=bank_log_columns(int(bank.n)))
 
 
 class _BankRun:
