@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+import signal
 
 import numpy as np
 import pytest
@@ -190,8 +191,10 @@ def test_plot_of_a_faulty_multi_channel_log_counts_each_channels_held_samples(tm
 
 @pytest.mark.parametrize("argv, expect", [
     (["--plant", "virtual-hand:2", "--inject", "nan@1"], "--inject: no effect with a multi"),
-    (["--plant", "virtual-hand:2", "--channels", "3"], "--channels 3: --plant virtual-hand:2 "
-     "has 2 channel"),
+    (["--plant", "virtual-hand:2", "--channels", "3"], "virtual-hand:2 has 2 channel(s), "
+     "not 3"),
+    (["--plant", "serial:/dev/pfcdob-none", "--channels", "2", "--u-min", "0", "--u-max",
+      "0.1"], "--channels 2: --plant serial:/dev/pfcdob-none has one channel"),
     (["--plant", "virtual", "--channels", "2"], "--channels 2: --plant virtual has one"),
     (["--plant", "virtual", "--reference", "1", "--reference", "2"], "--reference given 2 "
      "times"),
@@ -269,3 +272,107 @@ def test_the_watchdog_bank_trips_as_each_channels_own_watchdog(seed):
         assert bank.events[i] == w.events
         kinds |= {e.kind for e in w.events}
     assert kinds == {"held", "tracking", "oscillation"}  # the scenario trips every kind
+
+
+# -- the UDP protocol's version-2 frames ----------------------------------------------
+def test_a_frame_round_trips_and_every_malformed_one_has_its_reason():
+    from pfcdob.hw import wire
+
+    vals = [1.0, -2.5, float("inf")]
+    b = wire.encode_frame(wire.COMMAND, 7, 3, 1.25, vals, wire.FLAG_SAFE)
+    assert len(b) == wire.frame_size(3) == 28 + 24
+    p = wire.decode_frame(b, 3)
+    assert (p.kind, p.seq, p.ack, p.time, p.value, p.flags) == (1, 7, 3, 1.25, tuple(vals), 2)
+    bad = {
+        "size": b[:-1],
+        "magic": b"XX" + b[2:],
+        "version": wire.encode(wire.COMMAND, 1, 0, 0.0, 1.0),  # a one-channel packet
+        "channels": wire.encode_frame(wire.COMMAND, 1, 0, 0.0, [1.0, 2.0]),
+        "crc": b[:-1] + bytes([b[-1] ^ 1]),
+    }
+    for reason, data in bad.items():
+        with pytest.raises(wire.PacketError) as exc:
+            wire.decode_frame(data, 3)
+        assert exc.value.reason == reason, (reason, exc.value)
+    with pytest.raises(ValueError, match="1 to 128"):
+        wire.encode_frame(wire.COMMAND, 1, 0, 0.0, [])
+
+
+def test_any_bytes_decode_to_a_frame_or_a_packet_error():
+    """Fuzzed: no datagram makes the decoder raise anything else."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from pfcdob.hw import wire
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.binary(max_size=80), st.integers(1, 6))
+    def check(data, n):
+        try:
+            wire.decode_frame(data, n)
+        except wire.PacketError:
+            pass
+
+    check()
+
+
+@pytest.mark.parametrize("serve_plant", [["--free-run-after", "60", "--channels", "3"]],
+                         indirect=True)
+def test_a_hand_over_udp_is_the_in_process_hand_until_a_fault(serve_plant, machine_load):
+    """Lock-step (the served hand steps once per command frame): until the first fault
+    (a late frame on a busy machine) the samples are the in-process hand's, bit for bit;
+    whatever the load, every fault is counted and the run ends safe on every channel."""
+    from pfcdob.hw.backends import UDPBackend
+    from pfcdob.hw.multichannel import virtual_hand
+
+    proc, port = serve_plant
+    _, bank = _bank(3)
+    backend = UDPBackend.from_url(f"//127.0.0.1:{port}", reset=True, channels=3)
+    assert backend.channels == 3 and backend.describe()["protocol_version"] == 2
+    refs = [Step(1.0), Step(2.0), Step(1.5)]
+    res = run_bank_realtime(bank, backend, refs, _config(duration=2.0))
+    _, bank2 = _bank(3)
+    ref = run_bank_realtime(bank2, VirtualHandBackend(virtual_hand(3)), refs,
+                            _config(duration=2.0), paced=False)
+    rep = res.report
+    assert rep["stop_reason"] == "completed" or "fault: " in rep["stop_reason"], rep
+    assert rep["safe_command_written"]
+    faults = sum(sum(c.values()) for c in rep["faults"])
+    # the samples in the order run: a skipped period sends no command, so the lock-step
+    # hand does not step either, and the setpoints (steps at t = 0) are the same at every k
+    first = int(np.flatnonzero(res.held.any(axis=1))[0]) if faults else len(res.t)
+    np.testing.assert_array_equal(res.y[:first], ref.y[:first])
+    np.testing.assert_array_equal(res.u[:first], ref.u[:first])
+    if rep["stop_reason"] == "completed":
+        assert rep["timing"]["n"] + rep["timing"]["skipped"] == 1000
+    else:  # the fault policy as it promises: hold_samples held, then safe on every channel
+        assert np.all(res.u[-1] == 0.0)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=5)
+    assert "last command [0.0, 0.0, 0.0] MPa" in out
+
+
+@pytest.mark.parametrize("serve_plant", [["--free-run-after", "60", "--channels", "2"]],
+                         indirect=True)
+def test_cli_runs_a_served_hand_over_udp_and_a_one_channel_client_is_told_why(serve_plant,
+                                                                            tmp_path,
+                                                                            capsys):
+    _, port = serve_plant
+    url = f"udp://127.0.0.1:{port}"
+    common = ["run", "--plant", url, "--duration", "1", "--no-status", "--quiet",
+              "--u-min", "-0.3", "--u-max", "0.05", "--gain", "52.8", "--time-constant",
+              "0.4", "--delay", "0.07"]
+    # a one-channel client: the server ignores its version-1 packets; the error says so
+    assert main([*common, "--log", str(tmp_path / "a.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "a server of N channels ignores it" in err and len(err.strip().splitlines()) == 1
+    # a multi-channel plant needs its models: no step test on a real hand (yet)
+    rc = main([*common[:-6], "--log", str(tmp_path / "b.csv"), "--channels", "2"])
+    assert rc == 2 and "give the channels' models" in capsys.readouterr().err
+    rep = tmp_path / "c.json"
+    rc = main([*common, "--channels", "2", "--reset-plant", "--log", str(tmp_path / "c.csv"),
+               "--report", str(rep), "--reference", "1", "--reference", "2"])
+    d = json.loads(rep.read_text())
+    assert d["channels"] == 2 and rc in (0, 1)
+    assert "channel 1: verdict:" in capsys.readouterr().out
+    assert d["safe_command_written"] is True

@@ -198,8 +198,8 @@ PLANT_CONTEXT = {"seed": "seed", "baud": "baudrate", "reset_plant": "reset"}
 
 def open_backend(spec: str, ts: float, seed: int = 0, baud: int = 115200,
                  reset: bool = False, bench: Any = None,
-                 given: dict[str, str] | None = None, channels: bool = False
-                 ) -> tuple[Any, Any]:
+                 given: dict[str, str] | None = None, channels: bool = False,
+                 n_channels: int | None = None) -> tuple[Any, Any]:
     """``(backend, plant_or_None)`` for a ``--plant`` URL (:mod:`pfcdob.hw.registry`).
 
     The plant is the in-process plant of a virtual backend (its limits are its own),
@@ -210,7 +210,9 @@ def open_backend(spec: str, ts: float, seed: int = 0, baud: int = 115200,
     for a backend that does not take it (``--baud`` for a UDP plant, ``--seed`` for a real
     one) is refused in one line before the plant is opened. A multi-channel plant (a
     backend with ``channels``, e.g. ``virtual-hand:N``) is closed again and refused in one
-    line unless ``channels`` (the command runs every channel: ``pfcdob run``).
+    line unless ``channels`` (the command runs every channel: ``pfcdob run``);
+    ``n_channels`` (``--channels``) is passed to a backend that takes ``channels``
+    (``udp://``: version-2 frames of that many channels).
     """
     from pfcdob.hw.backends import VirtualBackend
     from pfcdob.hw.registry import PlantURLError, context_taken, open_plant
@@ -222,7 +224,10 @@ def open_backend(spec: str, ts: float, seed: int = 0, baud: int = 115200,
             taken = context_taken(spec, wanted)
             refuse_inert([opt for key, opt in wanted.items() if key not in taken],
                          f"with --plant {spec}")
-        backend = open_plant(spec, ts=ts, seed=seed, baudrate=baud, reset=reset)
+        extra = {} if n_channels is None else {"channels": n_channels}
+        if extra and not context_taken(spec, ["channels"]):  # before the plant is opened
+            raise CLIError(f"--channels {n_channels}: --plant {spec} has one channel")
+        backend = open_plant(spec, ts=ts, seed=seed, baudrate=baud, reset=reset, **extra)
     except PlantURLError as exc:
         raise CLIError(f"--plant: {exc}") from None
     n = getattr(backend, "channels", None)
@@ -444,7 +449,7 @@ def _run_with(args: argparse.Namespace, references: list[Any], log: Path, faults
         plant_limits(args, None, channels=True)
     backend, plant = open_backend(args.plant, args.ts, args.seed, args.baud, args.reset_plant,
                                   bench=args.bench_obj, given=getattr(args, "given", None),
-                                  channels=True)
+                                  channels=True, n_channels=args.channels)
     ran = False
     try:
         if getattr(backend, "channels", None) is not None:

@@ -24,6 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--free-run-after", type=float, default=None,
                    help="step on its own after this long without a command [s] (2.5 ts)")
     s.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    s.add_argument("--channels", type=int, default=None,
+                   help="serve a virtual hand of N fingers on one supply, in the protocol's "
+                   "version-2 frames (docs/hand.md)")
     s.set_defaults(func=cmd_serve)
 
 
@@ -37,8 +40,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.noise is not None:
         overrides["noise_std"] = args.noise
     try:
-        finger = BalloonFinger(seed=args.seed, **overrides)
-        server = PlantServer(finger, args.host, args.port, free_run_after=args.free_run_after)
+        if args.channels is None:
+            plant = BalloonFinger(seed=args.seed, **overrides)
+        else:
+            plant = _hand(args)
+        server = PlantServer(plant, args.host, args.port, free_run_after=args.free_run_after,
+                             channels=args.channels)
     except (ValueError, OverflowError, OSError) as exc:
         raise CLIError(str(exc)) from None
     host, port = server.address
@@ -47,8 +54,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         server.stop_event.set()
 
     old = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    what = "protocol 1" if args.channels is None else f"protocol 2, {args.channels} channels"
     print(f"pfcdob serve-plant: listening on udp://{host}:{port} (ts {args.ts * 1e3:g} ms, "
-          f"protocol 1)", flush=True)
+          f"{what})", flush=True)
     try:
         events = server.serve(args.duration)
     finally:
@@ -57,5 +65,23 @@ def cmd_serve(args: argparse.Namespace) -> int:
         server.sock.close()
     print("pfcdob serve-plant: stopped; " + ", ".join(
         f"{k} {v}" for k, v in sorted(events.items())) +
-        f"; last command {server.last_command!r} MPa", flush=True)
+        f"; last command {_command_text(server.last_command)} MPa", flush=True)
     return 0
+
+
+def _hand(args: argparse.Namespace) -> Any:
+    """``--channels N``: the virtual hand (pfcdob.hw.multichannel.virtual_hand)."""
+    from pfcdob.hw.multichannel import virtual_hand
+    from pfcdob.hw.wire import MAX_CHANNELS
+
+    if args.noise is not None:
+        raise CLIError("--noise: no effect with --channels (each finger has its own noise; "
+                       "leave it out)")
+    if not 1 <= args.channels <= MAX_CHANNELS:
+        raise CLIError(f"--channels must be from 1 to {MAX_CHANNELS}, got {args.channels}")
+    return virtual_hand(args.channels, args.ts, args.seed)
+
+
+def _command_text(u: Any) -> str:
+    """The last command as the stop line prints it: ``0.0`` or ``[0.0, 0.0, ...]``."""
+    return repr(u) if isinstance(u, float) else repr([float(v) for v in u])

@@ -39,6 +39,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
+
 from pfcdob.hw import wire as proto
 
 __all__ = [
@@ -51,6 +53,7 @@ __all__ = [
     "ReadTimeout",
     "SerialBackend",
     "UDPBackend",
+    "UDPHandBackend",
     "VirtualBackend",
     "parse_fault",
     "release",
@@ -234,12 +237,16 @@ class VirtualBackend:
 _RECV_BUF = 2048  # larger than any valid packet: bigger datagrams count as oversized
 
 
-def _classify(events: Counter, data: bytes) -> proto.Packet | None:
-    if len(data) > proto.PACKET_SIZE:
+def _classify(events: Counter, data: bytes, channels: int | None = None
+              ) -> proto.Packet | None:
+    """The packet (version 1), or the frame of ``channels`` channels (version 2), of a
+    datagram; None, with the event counted, for anything else."""
+    size = proto.PACKET_SIZE if channels is None else proto.frame_size(channels)
+    if len(data) > size:
         events["oversized"] += 1
         return None
     try:
-        return proto.decode(data)
+        return proto.decode(data) if channels is None else proto.decode_frame(data, channels)
     except proto.PacketError as exc:
         events["truncated" if exc.reason == "size" else f"malformed_{exc.reason}"] += 1
         return None
@@ -294,6 +301,7 @@ class UDPBackend:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("0.0.0.0" if self.server[0] != "127.0.0.1" else "127.0.0.1", 0))
         self.sock.setblocking(False)
+        self._channels: int | None = getattr(self, "_channels", None)  # None: version 1
         self._seq = 0           # last command seq sent
         self._safe_seq: int | None = None  # seq of the safe command, if it was the last sent
         self._last_rx = -1      # newest measurement seq accepted
@@ -310,12 +318,16 @@ class UDPBackend:
                 continue
         else:
             self.sock.close()
-            raise BackendError(f"no answer from udp://{host}:{port} "
-                               f"within {connect_timeout:g} s")
+            n = getattr(self, "_channels", None)
+            hint = ("protocol 1, one channel: a server of N channels ignores it; pfcdob "
+                    "run --channels N speaks to one" if n is None else
+                    f"protocol 2, {n} channels: a server of another count ignores it")
+            raise BackendError(f"no answer from udp://{host}:{port} within "
+                               f"{connect_timeout:g} s (this side speaks {hint})")
 
     @classmethod
-    def from_url(cls, address: str, *, reset: bool = False, connect_timeout: float = 1.0
-                 ) -> UDPBackend:
+    def from_url(cls, address: str, *, reset: bool = False, connect_timeout: float = 1.0,
+                 channels: int | None = None) -> UDPBackend:
         """``udp://HOST:PORT``: the address ``//HOST:PORT``.
 
         Parameters
@@ -326,15 +338,27 @@ class UDPBackend:
             Ask the server to reset its plant (``pfcdob serve-plant``).
         connect_timeout : float
             Longest wait for the server's answer, s.
+        channels : int, optional
+            A plant of this many channels, spoken to in version-2 frames
+            (:class:`UDPHandBackend`; ``--channels``, or ``?channels=N``); default one
+            channel, version 1.
         """
         host, _, port = address.removeprefix("//").rpartition(":")
         if not address.startswith("//") or not host or not port.isdigit():
             raise ValueError("expected udp://HOST:PORT")
+        if channels is not None:
+            return UDPHandBackend(host, int(port), channels, reset=bool(reset),
+                                  connect_timeout=float(connect_timeout))
         return cls(host, int(port), reset=bool(reset), connect_timeout=float(connect_timeout))
 
-    def _send(self, kind: int, value: float, flags: int = 0) -> None:
+    def _send(self, kind: int, value: Any, flags: int = 0) -> None:
         self._seq += 1
-        pkt = proto.encode(kind, self._seq, max(self._last_rx, 0), self._clock(), value, flags)
+        ack, now = max(self._last_rx, 0), self._clock()
+        if self._channels is None:
+            pkt = proto.encode(kind, self._seq, ack, now, value, flags)
+        else:
+            values = np.broadcast_to(np.asarray(value, dtype=float), (self._channels,))
+            pkt = proto.encode_frame(kind, self._seq, ack, now, values.tolist(), flags)
         try:
             self.sock.sendto(pkt, self.server)
         except OSError as exc:
@@ -355,7 +379,7 @@ class UDPBackend:
             if addr != self.server:
                 ev["foreign"] += 1
                 continue
-            pkt = _classify(ev, data)
+            pkt = _classify(ev, data, self._channels)
             if pkt is None:
                 continue
             if pkt.kind != proto.MEASUREMENT:
@@ -484,6 +508,65 @@ class UDPBackend:
                 "protocol_version": proto.VERSION}
 
 
+class UDPHandBackend(UDPBackend):
+    """Controller side of the UDP protocol's version-2 frames: N channels per datagram.
+
+    As :class:`UDPBackend` (the same sequencing, events and safe acknowledgement), with
+    ``read`` returning the N measurements and ``write`` taking N commands (docs/hand.md).
+
+    Parameters
+    ----------
+    host, port : str, int
+        The plant server (``pfcdob serve-plant --channels N``).
+    channels : int
+        The plant's channels, 1 to :data:`pfcdob.hw.wire.MAX_CHANNELS`.
+    connect_timeout, reset, clock
+        As :class:`UDPBackend`.
+    """
+
+    def __init__(self, host: str, port: int, channels: int, *, connect_timeout: float = 1.0,
+                 reset: bool = False, clock: Callable[[], float] = time.perf_counter) -> None:
+        if isinstance(channels, bool) or not isinstance(channels, int | np.integer) \
+                or not 1 <= channels <= proto.MAX_CHANNELS:
+            raise ValueError(f"channels must be an integer from 1 to {proto.MAX_CHANNELS}, "
+                             f"got {channels!r}")
+        self._channels = int(channels)
+        super().__init__(host, port, connect_timeout=connect_timeout, reset=reset,
+                         clock=clock)
+
+    @property
+    def channels(self) -> int:
+        """Number of channels."""
+        return int(self._channels)
+
+    def read(self, timeout: float) -> np.ndarray:  # type: ignore[override]
+        """The newest fresh frame's N measurements (as :meth:`UDPBackend.read`).
+
+        Parameters
+        ----------
+        timeout : float
+            Seconds to wait for a frame that answers the last command.
+        """
+        return np.array(super().read(timeout), dtype=float)
+
+    def write(self, u: Any, safe: bool = False) -> None:
+        """Send a COMMAND frame of N commands.
+
+        Parameters
+        ----------
+        u : float or array_like
+            The N commands in MPa (a scalar: the same for all).
+        safe : bool
+            Set the frame's SAFE flag (the safe command).
+        """
+        super().write(u, safe)
+
+    def describe(self) -> dict[str, Any]:
+        """The server's address, the protocol version (2) and the channels."""
+        return {"type": "udp", "server": f"{self.server[0]}:{self.server[1]}",
+                "protocol_version": proto.VERSION_CHANNELS, "channels": self.channels}
+
+
 class PlantServer:
     """A plant (default: the virtual finger) served over UDP in real time.
 
@@ -510,6 +593,10 @@ class PlantServer:
     clock : callable
         Monotonic clock in s: packet timestamps, the free-run timer and
         :meth:`serve`'s ``duration`` (default ``time.perf_counter``).
+    channels : int, optional
+        A plant of this many channels (a :class:`pfcdob.Hand`: ``step`` takes and
+        ``output`` gives N values), served in the protocol's version-2 frames; default
+        one channel, version 1.
 
     Raises
     ------
@@ -529,14 +616,18 @@ class PlantServer:
 
     def __init__(self, plant: Any = None, host: str = "127.0.0.1", port: int = 0, *,
                  free_run_after: float | None = None, max_log: int = 1_000_000,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+                 clock: Callable[[], float] = time.perf_counter,
+                 channels: int | None = None) -> None:
         if plant is None:
             from pfcdob.finger import BalloonFinger
 
             plant = BalloonFinger(seed=0)
         self.plant = plant
+        #: None: one channel, version-1 packets; N: a plant of N channels (a Hand), frames
+        self.channels = None if channels is None else int(channels)
+        zero = 0.0 if channels is None else np.zeros(self.channels)
         # warm up (compiled kernels compile or load at their first call), then restart
-        plant.step(0.0)
+        plant.step(zero)
         plant.reset()
         self.ts = float(plant.ts)
         self.free_run_after = 2.5 * self.ts if free_run_after is None else float(free_run_after)
@@ -546,8 +637,8 @@ class PlantServer:
         self.sock.bind((host, int(port)))
         self.sock.setblocking(False)
         self.events: Counter = Counter()
-        self.commands: list[float] = []
-        self.last_command = 0.0
+        self.commands: list[Any] = []
+        self.last_command: Any = zero
         self.last_flags = 0
         self._max_log = max_log
         self._clock = clock
@@ -566,15 +657,25 @@ class PlantServer:
         if self._client is None:
             return
         self._seq += 1
-        pkt = proto.encode(proto.MEASUREMENT, self._seq, self._ack, self._clock(),
-                           float(self.plant.output), flags)
+        if self.channels is None:
+            pkt = proto.encode(proto.MEASUREMENT, self._seq, self._ack, self._clock(),
+                               float(self.plant.output), flags)
+        else:
+            pkt = proto.encode_frame(proto.MEASUREMENT, self._seq, self._ack, self._clock(),
+                                     self.plant.output.tolist(), flags)
         try:
             self.sock.sendto(pkt, self._client)
         except OSError:
             self.events["send_error"] += 1
 
-    def _apply(self, u: float) -> None:
-        if not math.isfinite(u):
+    def _apply(self, u: Any) -> None:
+        if self.channels is not None:
+            u = np.array(u, dtype=float)
+            bad = ~np.isfinite(u)
+            if bad.any():  # never feed NaN to the plant: those channels hold
+                self.events["nonfinite_command"] += 1
+                u[bad] = self.last_command[bad]
+        elif not math.isfinite(u):
             self.events["nonfinite_command"] += 1
             u = self.last_command  # never feed NaN to the plant; hold
         self.last_command = u
@@ -583,7 +684,7 @@ class PlantServer:
             self.commands.append(u)
 
     def _handle(self, data: bytes, addr: tuple[str, int]) -> bool:
-        pkt = _classify(self.events, data)
+        pkt = _classify(self.events, data, self.channels)
         if pkt is None:
             return False
         if pkt.kind == proto.COMMAND:
@@ -604,7 +705,7 @@ class PlantServer:
             self._ack = pkt.seq
             if pkt.kind == proto.RESET:
                 self.plant.reset()
-                self.last_command = 0.0
+                self.last_command = 0.0 if self.channels is None else np.zeros(self.channels)
                 self.events["resets"] += 1
             self._reply()
             return False

@@ -55,7 +55,7 @@ from pfcdob.hw.watchdog import WatchdogEvent, verdict
 from pfcdob.loop import reference_signal
 
 __all__ = ["BankRunResult", "VirtualHandBackend", "bank_log_columns", "format_bank_report",
-           "run_bank_realtime"]
+           "run_bank_realtime", "virtual_hand"]
 
 #: the per-channel signals of a multi-channel log, each as ``NAME0 .. NAME{N-1}``
 CHANNEL_SIGNALS = ("r", "y", "u", "d_hat")
@@ -89,6 +89,30 @@ def bank_log_columns(n: int) -> tuple[str, ...]:
 # ---------------------------------------------------------------------------
 # the virtual hand as a backend
 # ---------------------------------------------------------------------------
+def virtual_hand(n: int, ts: float = 0.002, seed: int = 0) -> Any:
+    """The virtual hand of ``n`` fingers at sample time ``ts``: ``Hand(n, seed=seed)``'s
+    fingers (drawn about the calibrated finger, spread 0.1), sampled at ``ts``.
+
+    The hand ``virtual-hand:N``, ``serve-plant --channels N`` and ``identify --virtual
+    --channels N`` draw for one seed (at the finger's ts, the same hand).
+
+    Parameters
+    ----------
+    n : int
+        Fingers.
+    ts : float
+        Sample time, s.
+    seed : int
+        The seed of the draw and of the noise.
+    """
+    from pfcdob.finger import FingerParams
+    from pfcdob.hand import Hand
+
+    rng = np.random.default_rng(int(seed))
+    base = FingerParams(ts=float(ts))
+    return Hand(params=[base.sample(rng, 0.1) for _ in range(int(n))], seed=int(seed))
+
+
 class VirtualHandBackend:
     """The in-process virtual hand (:class:`pfcdob.Hand`) as a multi-channel backend.
 
@@ -114,30 +138,30 @@ class VirtualHandBackend:
         self._closed = False
 
     @classmethod
-    def from_url(cls, address: str = "", *, ts: float = 0.002, seed: int = 0
-                 ) -> VirtualHandBackend:
-        """``virtual-hand:N``: a fresh :class:`pfcdob.Hand` of N fingers (default 4).
+    def from_url(cls, address: str = "", *, ts: float = 0.002, seed: int = 0,
+                 channels: int | None = None) -> VirtualHandBackend:
+        """``virtual-hand:N``: a fresh :class:`pfcdob.Hand` of N fingers (:func:`virtual_hand`).
 
         Parameters
         ----------
         address : str
-            The number of fingers (empty: 4).
+            The number of fingers (empty: ``channels``, else 4).
         ts : float
             The hand's sample time, s.
         seed : int
             Its seed (finger i draws its noise from ``seed + i``).
+        channels : int, optional
+            ``--channels``: the number of fingers, which the address must agree with.
         """
-        from pfcdob.finger import FingerParams
-        from pfcdob.hand import MAX_CHANNELS, Hand
+        from pfcdob.hand import MAX_CHANNELS
 
-        text = address.strip() or "4"
+        text = address.strip() or str(4 if channels is None else channels)
         if not text.isdigit() or not 1 <= int(text) <= MAX_CHANNELS:
             raise ValueError(f"virtual-hand:N takes a number of fingers from 1 to "
                              f"{MAX_CHANNELS}, got {address!r}")
-        base = FingerParams(ts=float(ts))
-        n = int(text)
-        rng = np.random.default_rng(int(seed))
-        return cls(Hand(params=[base.sample(rng, 0.1) for _ in range(n)], seed=int(seed)))
+        if channels is not None and int(text) != channels:
+            raise ValueError(f"virtual-hand:{text} has {text} channel(s), not {channels}")
+        return cls(virtual_hand(int(text), ts, seed))
 
     @property
     def channels(self) -> int:
@@ -649,8 +673,12 @@ def format_bank_report(rep: dict[str, Any]) -> str:
     total: Counter = Counter()
     for c in rep.get("faults", []):
         total.update(c)
-    events = [{**ev, "fault": f"channel {ev['channel']}: {ev['fault']}"}
-              for ev in rep.get("fault_events", [])]
+    n_ch = int(rep.get("channels", 0))
+    groups: dict[tuple[int, str, str], list[dict[str, Any]]] = {}
+    for ev in rep.get("fault_events", []):  # one line for a fault of the whole frame
+        groups.setdefault((ev["k"], ev["fault"], ev["action"]), []).append(ev)
+    events = [{**evs[0], "fault": f"{_channels([e['channel'] for e in evs], n_ch)}: "
+               f"{evs[0]['fault']}"} for evs in groups.values()]
     head = format_report({**rep, "faults": dict(total), "fault_events": events,
                           "verdict": None, "baseline": None})
     lines = [head]

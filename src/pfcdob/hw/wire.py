@@ -21,6 +21,18 @@ offset  size  field     meaning
 30      4     crc       CRC-32 (zlib) of bytes 0..29 (uint32)
 ======  ====  ========  =====================================================
 
+**Version 2, N channels** (a hand): the same header up to ``time``, then
+
+======  ====  ========  =====================================================
+22      2     channels  N (uint16, 1 .. :data:`MAX_CHANNELS`)
+24      8 N   values    COMMAND: u per channel, MPa; MEASUREMENT: y per channel, N
+24+8N   4     crc       CRC-32 (zlib) of bytes 0 .. 23+8N
+======  ====  ========  =====================================================
+
+(:func:`encode_frame`, :func:`decode_frame`; :data:`frame_size` ``(N) = 28 + 8 N``
+bytes). Both sides know N (``--channels``); a frame of another N is malformed
+(``channels``). The one-channel packet above stays version 1.
+
 Semantics: the controller sends HELLO once (the plant replies with a
 MEASUREMENT of its current output, without stepping), then one COMMAND per
 sample; the plant applies each COMMAND for one sample time and replies with the
@@ -38,6 +50,7 @@ from __future__ import annotations
 
 import struct
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 __all__ = [
@@ -47,14 +60,19 @@ __all__ = [
     "HELLO",
     "KINDS",
     "MAGIC",
+    "MAX_CHANNELS",
     "MEASUREMENT",
     "PACKET_SIZE",
     "RESET",
     "VERSION",
+    "VERSION_CHANNELS",
     "Packet",
     "PacketError",
     "decode",
+    "decode_frame",
     "encode",
+    "encode_frame",
+    "frame_size",
 ]
 
 MAGIC = b"PD"
@@ -69,6 +87,16 @@ _BODY = struct.Struct("<2sBBHIIdd")
 _CRC = struct.Struct("<I")
 PACKET_SIZE = _BODY.size + _CRC.size  # 34
 _U32 = 0xFFFFFFFF
+#: the multi-channel frame's version, its header, and the most channels a frame carries
+#: (28 + 8 x 128 = 1052 bytes: one datagram under an Ethernet MTU)
+VERSION_CHANNELS = 2
+_HEAD2 = struct.Struct("<2sBBHIIdH")
+MAX_CHANNELS = 128
+
+
+def frame_size(n: int) -> int:
+    """Bytes of a version-2 frame of ``n`` channels: ``28 + 8 n``."""
+    return _HEAD2.size + 8 * int(n) + _CRC.size
 
 
 class PacketError(ValueError):
@@ -103,8 +131,9 @@ class Packet:
         MEASUREMENT: seq of the newest command applied.
     time : float
         Sender's monotonic clock in s.
-    value : float
-        COMMAND: u in MPa; MEASUREMENT: y in N (may be NaN or infinite).
+    value : float or tuple of float
+        COMMAND: u in MPa; MEASUREMENT: y in N (may be NaN or infinite); a version-2
+        frame's value is the tuple of its N channels' values.
     flags : int
         Bit set of :data:`FLAG_FREE_RUN` and :data:`FLAG_SAFE`.
     """
@@ -113,7 +142,7 @@ class Packet:
     seq: int
     ack: int
     time: float
-    value: float
+    value: float | tuple[float, ...]
     flags: int = 0
 
 
@@ -143,10 +172,7 @@ def encode(kind: int, seq: int, ack: int, time: float, value: float, flags: int 
     ValueError
         For an unknown ``kind`` or ``flags`` outside the defined bits.
     """
-    if kind not in KINDS:
-        raise ValueError(f"kind must be one of {sorted(KINDS)}, got {kind!r}")
-    if flags & ~_KNOWN_FLAGS or flags < 0:
-        raise ValueError(f"flags must use only bits {_KNOWN_FLAGS:#x}, got {flags!r}")
+    _check_out(kind, flags)
     body = _BODY.pack(MAGIC, VERSION, kind, flags, seq & _U32, ack & _U32,
                       float(time), float(value))
     return body + _CRC.pack(zlib.crc32(body))
@@ -187,3 +213,89 @@ def decode(data: bytes) -> Packet:
     if flags & ~_KNOWN_FLAGS:
         raise PacketError("flags", f"undefined flag bits {flags:#x}")
     return Packet(kind, seq, ack, t, value, flags)
+
+
+def _check_out(kind: int, flags: int) -> None:
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {sorted(KINDS)}, got {kind!r}")
+    if flags & ~_KNOWN_FLAGS or flags < 0:
+        raise ValueError(f"flags must use only bits {_KNOWN_FLAGS:#x}, got {flags!r}")
+
+
+def encode_frame(kind: int, seq: int, ack: int, time: float, values: Sequence[float],
+                 flags: int = 0) -> bytes:
+    """Encode one version-2 frame of ``len(values)`` channels (module docstring).
+
+    Parameters
+    ----------
+    kind, seq, ack, time, flags
+        As :func:`encode`.
+    values : sequence of float
+        One value per channel (u in MPa, or y in N), 1 to :data:`MAX_CHANNELS`.
+
+    Returns
+    -------
+    bytes
+        :func:`frame_size` ``(len(values))`` bytes, CRC included.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``kind``, undefined ``flags`` or a number of values outside
+        1 .. :data:`MAX_CHANNELS`.
+    """
+    _check_out(kind, flags)
+    n = len(values)
+    if not 1 <= n <= MAX_CHANNELS:
+        raise ValueError(f"a frame carries 1 to {MAX_CHANNELS} channels, got {n}")
+    body = _HEAD2.pack(MAGIC, VERSION_CHANNELS, kind, flags, seq & _U32, ack & _U32,
+                       float(time), n) + struct.pack(f"<{n}d", *map(float, values))
+    return body + _CRC.pack(zlib.crc32(body))
+
+
+def decode_frame(data: bytes, channels: int) -> Packet:
+    """Decode one version-2 frame of ``channels`` channels.
+
+    Parameters
+    ----------
+    data : bytes
+        The datagram as received.
+    channels : int
+        The number of channels both sides agreed on.
+
+    Returns
+    -------
+    Packet
+        Its ``value`` the tuple of the channels' values.
+
+    Raises
+    ------
+    PacketError
+        For the wrong size, magic, version, channel count, CRC, kind or flags (its
+        ``reason``: ``size``, ``magic``, ``version``, ``channels``, ``crc``, ``kind``,
+        ``flags``); never another exception, for any bytes.
+    """
+    n = len(data)
+    want = frame_size(channels)
+    if n < _HEAD2.size + _CRC.size:
+        raise PacketError("size", f"{n} bytes, expected {want}")
+    magic, version, kind, flags, seq, ack, t, count = _HEAD2.unpack_from(bytes(data[:24]))
+    if magic != MAGIC:
+        raise PacketError("magic", f"{magic!r}")
+    if version != VERSION_CHANNELS:
+        raise PacketError("version", f"version {version}, this side speaks "
+                          f"{VERSION_CHANNELS} ({channels} channels)")
+    if count != channels:
+        raise PacketError("channels", f"{count} channels, expected {channels}")
+    if n != want:
+        raise PacketError("size", f"{n} bytes, expected {want}")
+    body = bytes(data[: want - _CRC.size])
+    (crc,) = _CRC.unpack_from(data, want - _CRC.size)
+    if crc != zlib.crc32(body):
+        raise PacketError("crc", "checksum mismatch")
+    if kind not in KINDS:
+        raise PacketError("kind", f"unknown kind {kind}")
+    if flags & ~_KNOWN_FLAGS:
+        raise PacketError("flags", f"undefined flag bits {flags:#x}")
+    values = struct.unpack_from(f"<{channels}d", body, _HEAD2.size)
+    return Packet(kind, seq, ack, t, values, flags)
