@@ -44,6 +44,20 @@ def _flags(path: Path, n: int) -> tuple[Any, Any]:
     return held, faulty
 
 
+def _save(fig: Any, png: Path, mpath: Path, metrics: dict[str, Any], dpi: int) -> int:
+    """Write the figure and the metrics (each whole or not at all), print their paths."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    with atomic_open(png, "wb") as fh:
+        fig.savefig(fh, dpi=dpi, format="png")
+    plt.close(fig)
+    write_json(mpath, metrics)
+    print(png)
+    print(mpath)
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -111,14 +125,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     for ax in axes[1:]:
         ax.grid(True, alpha=0.3)
         ax.legend()
-    fig.tight_layout()
-    with atomic_open(png, "wb") as fh:
-        fig.savefig(fh, dpi=110, format="png")
-    plt.close(fig)
-    write_json(mpath, metrics)
-    print(png)
-    print(mpath)
-    return 0
+    return _save(fig, png, mpath, metrics, dpi=110)
 
 
 # ---------------------------------------------------------------------------
@@ -219,11 +226,4 @@ def _plot_channels(args: argparse.Namespace, path: Path, n: int) -> int:
     axes[0, 0].set_title(path.name)
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
-    fig.tight_layout()
-    with atomic_open(png, "wb") as fh:
-        fig.savefig(fh, dpi=100, format="png")
-    plt.close(fig)
-    write_json(mpath, metrics)
-    print(png)
-    print(mpath)
-    return 0
+    return _save(fig, png, mpath, metrics, dpi=100)

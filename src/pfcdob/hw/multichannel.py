@@ -26,7 +26,6 @@ exception), and the log is finished in every case.
 
 from __future__ import annotations
 
-import gc
 import math
 import time
 from collections import Counter
@@ -48,7 +47,9 @@ from pfcdob.hw.runner import (
     _Signals,
     _timing_warnings,
     _verdict_line,
+    collector_off,
     confirm_safe,
+    drive,
     format_report,
 )
 from pfcdob.hw.watchdog import WatchdogEvent, verdict
@@ -429,39 +430,13 @@ class _BankRun:
 
     def loop(self, pacer: Pacer, paced: bool, progress: Callable[[int], None] | None) -> None:
         self._prepare()
-        n = self.config.n_samples
-        clock = self.clock
-        gc_was_enabled = gc.isenabled()
-        if paced:  # as run_realtime: no collector pauses while paced
-            gc.collect()
-            gc.freeze()
-            gc.disable()
-        self.t_start = clock()
-        pacer.start(self.t_start)
-        k = -1
-        try:
-            with _Signals() as signals:
-                while True:
-                    if paced:
-                        k, deadline, wake = pacer.wait()
-                    else:
-                        k += 1
-                        deadline = wake = clock()
-                    if k >= n:
-                        break
-                    if signals.received:
-                        self.stop_reason = signals.received
-                        break
-                    if not self.sample(k, deadline, wake):
-                        break
-                    if progress is not None:
-                        progress(k)
-        finally:
-            self.skipped = pacer.skipped_below(n) if k >= n else pacer.skipped
-            if paced:
-                gc.unfreeze()
-                if gc_was_enabled:
-                    gc.enable()
+        with collector_off(paced):  # as run_realtime: no collector pauses while paced
+            self.t_start = self.clock()
+            pacer.start(self.t_start)
+            self.skipped, received = drive(pacer, paced, self.config.n_samples, self.clock,
+                                           self.sample, progress)
+        if received:
+            self.stop_reason = received
 
     def _read(self) -> tuple[np.ndarray, list[str | None] | None]:
         """The N readings and each one's fault (None: every channel good)."""

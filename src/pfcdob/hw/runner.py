@@ -46,6 +46,7 @@ both loops) from the controller's cost (which hits only the real one).
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import inspect
 import math
@@ -53,7 +54,7 @@ import signal
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -355,6 +356,85 @@ class _Signals:
             _Signals._active = None
 
 
+@contextlib.contextmanager
+def collector_off(paced: bool) -> Iterator[None]:
+    """Collect and freeze what exists, and keep the cyclic garbage collector off while
+    paced: it can pause for milliseconds once the recorded columns are long (the loop
+    makes no reference cycles; reference counting frees the rest).
+
+    Parameters
+    ----------
+    paced : bool
+        Only a paced run turns the collector off.
+    """
+    was_enabled = gc.isenabled()
+    if paced:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+    try:
+        yield
+    finally:
+        if paced:
+            gc.unfreeze()
+            if was_enabled:
+                gc.enable()
+
+
+def drive(pacer: Pacer, paced: bool, n: int, clock: Callable[[], float],
+          sample: Callable[[int, float, float], bool],
+          progress: Callable[[int], None] | None = None,
+          poll: Callable[[], bool] | None = None) -> tuple[int, str | None]:
+    """The samples of a run (one channel or many): ``sample(k, deadline, wake)`` at each
+    deadline of the started ``pacer`` (un-paced: at once) until ``n`` samples, a SIGINT
+    or SIGTERM, ``poll()`` true or ``sample`` false.
+
+    Parameters
+    ----------
+    pacer : Pacer
+        Started at the run's first deadline.
+    paced : bool
+        ``False``: the samples back to back (logic tests).
+    n : int
+        Samples in the run.
+    clock : callable
+        The clock of an un-paced run's times.
+    sample : callable
+        ``sample(k, deadline, wake) -> bool``: one sample; false stops the run.
+    progress : callable, optional
+        ``progress(k)`` after each sample.
+    poll : callable, optional
+        Asked before each sample; true stops the run (it has gone safe).
+
+    Returns
+    -------
+    tuple
+        The periods skipped within the run (the last wait may jump past its end), and
+        the signal's name if one ended it (else None).
+    """
+    k = -1
+    received = None
+    with _Signals() as signals:
+        while True:
+            if paced:
+                k, deadline, wake = pacer.wait()
+            else:
+                k += 1
+                deadline = wake = clock()
+            if k >= n:
+                break
+            if signals.received:
+                received = signals.received
+                break
+            if poll is not None and poll():
+                break
+            if not sample(k, deadline, wake):
+                break
+            if progress is not None:
+                progress(k)
+    return (pacer.skipped_below(n) if k >= n else pacer.skipped), received
+
+
 def run_realtime(
     controller: Controller,
     backend: Backend,
@@ -587,48 +667,22 @@ class _Run:
              ) -> None:
         """The paced loop; returns at the end, on a signal or after going safe."""
         self._prepare()
-        n = self.config.n_samples
-        clock = self.clock
-        # the cyclic garbage collector can pause for milliseconds once the recorded
-        # columns are long: collect and freeze what exists now, and keep it off while
-        # paced (the loop makes no reference cycles; reference counting frees the rest)
-        gc_was_enabled = gc.isenabled()
-        if paced:
-            gc.collect()
-            gc.freeze()
-            gc.disable()
-        self.t_start = clock() + (0.05 if base is not None else 0.0)
-        if base is not None:
-            base.start(self.t_start + 0.5 * self.config.ts)
-        pacer.start(self.t_start)
-        k = -1
-        try:
-            with _Signals() as signals:
-                while True:
-                    if paced:
-                        k, deadline, wake = pacer.wait()
-                    else:
-                        k += 1
-                        deadline = wake = clock()
-                    if k >= n:
-                        break
-                    if signals.received:
-                        self.stop_reason = signals.received
-                        break
-                    if self.stop_request is not None:
-                        self._safe_stop(self.stop_request)
-                        break
-                    if not self.sample(k, deadline, wake):
-                        break
-                    if progress is not None:
-                        progress(k)
-        finally:
-            # the periods skipped within the run (the last wait may jump past its end)
-            self.skipped = pacer.skipped_below(n) if k >= n else pacer.skipped
-            if paced:
-                gc.unfreeze()
-                if gc_was_enabled:
-                    gc.enable()
+        with collector_off(paced):
+            self.t_start = self.clock() + (0.05 if base is not None else 0.0)
+            if base is not None:
+                base.start(self.t_start + 0.5 * self.config.ts)
+            pacer.start(self.t_start)
+            self.skipped, received = drive(pacer, paced, self.config.n_samples, self.clock,
+                                           self.sample, progress, self._stop_requested)
+        if received:
+            self.stop_reason = received
+
+    def _stop_requested(self) -> bool:
+        """A safe stop asked for from another thread: written now, and the loop ends."""
+        if self.stop_request is None:
+            return False
+        self._safe_stop(self.stop_request)
+        return True
 
     def _read(self) -> tuple[float, str | None]:
         fault, self.write_fault = self.write_fault, None

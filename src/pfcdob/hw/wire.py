@@ -205,14 +205,18 @@ def decode(data: bytes) -> Packet:
         raise PacketError("magic", f"{magic!r}")
     if version != VERSION:
         raise PacketError("version", f"version {version}, this side speaks {VERSION}")
-    (crc,) = _CRC.unpack_from(data, _BODY.size)
+    _check_in(body, _CRC.unpack_from(data, _BODY.size)[0], kind, flags)
+    return Packet(kind, seq, ack, t, value, flags)
+
+
+def _check_in(body: bytes, crc: int, kind: int, flags: int) -> None:
+    """A received packet's CRC, kind and flags (in that order), or its PacketError."""
     if crc != zlib.crc32(body):
         raise PacketError("crc", "checksum mismatch")
     if kind not in KINDS:
         raise PacketError("kind", f"unknown kind {kind}")
     if flags & ~_KNOWN_FLAGS:
         raise PacketError("flags", f"undefined flag bits {flags:#x}")
-    return Packet(kind, seq, ack, t, value, flags)
 
 
 def _check_out(kind: int, flags: int) -> None:
@@ -290,12 +294,6 @@ def decode_frame(data: bytes, channels: int) -> Packet:
     if n != want:
         raise PacketError("size", f"{n} bytes, expected {want}")
     body = bytes(data[: want - _CRC.size])
-    (crc,) = _CRC.unpack_from(data, want - _CRC.size)
-    if crc != zlib.crc32(body):
-        raise PacketError("crc", "checksum mismatch")
-    if kind not in KINDS:
-        raise PacketError("kind", f"unknown kind {kind}")
-    if flags & ~_KNOWN_FLAGS:
-        raise PacketError("flags", f"undefined flag bits {flags:#x}")
+    _check_in(body, _CRC.unpack_from(data, want - _CRC.size)[0], kind, flags)
     values = struct.unpack_from(f"<{channels}d", body, _HEAD2.size)
     return Packet(kind, seq, ack, t, values, flags)
