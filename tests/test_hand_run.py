@@ -376,3 +376,15 @@ def test_cli_runs_a_served_hand_over_udp_and_a_one_channel_client_is_told_why(se
     assert d["channels"] == 2 and rc in (0, 1)
     assert "channel 1: verdict:" in capsys.readouterr().out
     assert d["safe_command_written"] is True
+
+
+def test_cli_a_multi_channel_run_reports_its_start_up_time(tmp_path, capsys):
+    """As the one-channel run (test_startup): the first paced sample's time after the
+    process's launch, in the report and in its printed line."""
+    rep = tmp_path / "s.json"
+    main(["run", "--plant", "virtual-hand:2", "--duration", "0.2", "--no-status", "--quiet",
+          "--gain", "52.8", "--time-constant", "0.4", "--delay", "0.07",
+          "--log", str(tmp_path / "s.csv"), "--report", str(rep)])
+    startup = json.loads(rep.read_text())["startup_s"]
+    assert startup is not None and startup > 0
+    assert f"first paced sample {startup:.3f} s after launch" in capsys.readouterr().out

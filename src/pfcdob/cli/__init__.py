@@ -139,16 +139,17 @@ _NUM = (r"(?:(?:\d(?:_?\d)*)?\.\d(?:_?\d)*|\d(?:_?\d)*\.?)(?:e[-+]?\d(?:_?\d)*)?
 NEGATIVE_NUMBERS = re.compile(rf"^-(?:{_NUM})(?:,\s*(?:[-+]?(?:{_NUM}))?)*$", re.IGNORECASE)
 
 
-def run_outcome(report: dict[str, Any], text: str, json_path: str | None) -> int:
+def run_outcome(report: dict[str, Any], text: typing.Callable[[dict[str, Any]], str],
+                json_path: str | None) -> int:
     """The end of ``pfcdob run`` (one channel or many): the start-up time into ``report``,
-    ``text`` (the report's lines) printed, the JSON written, and the exit status: 130
+    ``text(report)`` (the report's lines) printed, the JSON written, and the exit status: 130
     interrupted, 0 when the verdict is ok, else 1 (a log that could not be written:
     :class:`RunFailed`)."""
     from pfcdob._jsonio import write_json
 
     first = report.get("first_sample_unix")
     report["startup_s"] = None if first is None else first - launch_time()
-    print(text)
+    print(text(report))
     if json_path:
         write_json(json_path, report)
     if report.get("log_error"):

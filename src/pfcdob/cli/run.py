@@ -501,7 +501,7 @@ def _run_with(args: argparse.Namespace, references: list[Any], log: Path, faults
         release(backend, None if ran else args.safe_command)
     if warn_ts:
         res.report["warnings"].insert(0, warn_ts)
-    return run_outcome(res.report, format_report(res.report), args.report)
+    return run_outcome(res.report, format_report, args.report)
 
 
 def _check_ts(args: argparse.Namespace, cost: dict[str, float]) -> str | None:

@@ -75,7 +75,7 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
                                 on_watchdog=_watchdog_printer(args))
     except FileExistsError as exc:
         raise CLIError(str(exc)) from None
-    return run_outcome(res.report, format_bank_report(res.report), args.report)
+    return run_outcome(res.report, format_bank_report, args.report)
 
 
 def _models(args: argparse.Namespace, backend: Any, n: int) -> tuple[list[Any], dict[str, Any]]:
