@@ -388,3 +388,44 @@ def test_cli_a_multi_channel_run_reports_its_start_up_time(tmp_path, capsys):
     startup = json.loads(rep.read_text())["startup_s"]
     assert startup is not None and startup > 0
     assert f"first paced sample {startup:.3f} s after launch" in capsys.readouterr().out
+
+
+def test_a_channels_verdict_judges_its_step_until_another_channel_steps():
+    """What follows another channel's setpoint jump is the coupling (a disturbance), not
+    this channel's step response: the step is judged before it, the largest deviation
+    after it is reported as ``coupling_deviation``."""
+    _, bank = _bank(3)
+    refs = [Step(1.0, 0.0), Step(2.0, 2.5), Step(1.5, 5.0)]
+    res = run_bank_realtime(bank, VirtualHandBackend(Hand(3, seed=2)), refs,
+                            _config(duration=7.5), paced=False)
+    v = res.report["verdict"]["channels"]
+    assert [c["judged_until"] for c in v] == pytest.approx([2.498, 4.998, 7.498])
+    assert v[0]["settled"] and v[1]["settled"]  # each judged over its own 2.5 s
+    for i in (0, 1):  # the coupling: the largest deviation after the next finger's step
+        y, r = res.y[int(round(v[i]["judged_until"] / TS)) + 1:, i], refs[i].amplitude
+        assert v[i]["coupling_deviation"] == pytest.approx(float(np.max(np.abs(r - y))))
+    assert v[2]["coupling_deviation"] is None
+
+
+#: docs/hand.md's and README's example (staggered steps: a finger steps once the one
+#: before has settled), run as written; its verdict must be ok
+EXAMPLE = ["run", "--plant", "virtual-hand:4", "--model", "bank.toml", "--reference",
+           "step:1", "--reference", "step:2:1", "--reference", "step:1.5:2", "--reference",
+           "step:1:3", "--duration", "6"]
+
+
+def test_the_documented_hand_example_runs_with_a_verdict_ok(tmp_path, capsys, monkeypatch):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    flat = " ".join(EXAMPLE)
+    for doc in (root / "README.md", root / "docs" / "hand.md"):
+        text = " ".join(doc.read_text().replace("\\\n", " ").split())
+        assert flat.replace("run ", "pfcdob run ", 1) in text, doc
+    monkeypatch.chdir(tmp_path)
+    assert main(["identify", "--virtual", "--channels", "4", "--save", "bank.toml"]) == 0
+    capsys.readouterr()
+    rep = tmp_path / "r.json"
+    assert main([*EXAMPLE, "--log", "h.csv", "--no-status", "--quiet", "--report",
+                 str(rep)]) == 0, capsys.readouterr().out
+    assert json.loads(rep.read_text())["verdict"]["ok"]

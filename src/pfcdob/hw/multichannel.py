@@ -585,15 +585,7 @@ class _BankRun:
         events = getattr(self.backend, "events", {}) or {}
         ks = self._rows()
         t = ks * ts
-        verdicts = []
-        for i in range(self.n_ch):
-            stop = self.stop_reason if (not self.stopped_by or i in self.stopped_by) \
-                else f"stopped with channel(s) {', '.join(map(str, self.stopped_by))}"
-            if self.stop_reason == "completed":
-                stop = "completed"
-            verdicts.append(verdict(t, self.r_all[i, ks], self.Y[ks, i], self.H[ks, i],
-                                    self.watch.events[i], grace=cfg.watchdog.grace,
-                                    jump=cfg.watchdog.jump, stop_reason=stop))
+        verdicts = [self._verdict(i, ks, t) for i in range(self.n_ch)]
         fault_events = [{"channel": i, **ev} for i, p in enumerate(self.policies)
                         for ev in p.events]
         fault_events.sort(key=lambda ev: (ev["k"], ev["channel"]))
@@ -619,6 +611,29 @@ class _BankRun:
         if timing:
             _timing_warnings(timing, None, ts, self.warnings)
         return rep
+
+    def _verdict(self, i: int, ks: np.ndarray, t: np.ndarray) -> dict[str, Any]:
+        """Channel i's verdict: its last step judged up to the first setpoint jump of
+        another channel after it (what follows is the coupling, not this channel's step
+        response: ``coupling_deviation``, the largest |r - y| there, N)."""
+        cfg = self.config
+        stop = self.stop_reason if (not self.stopped_by or i in self.stopped_by) \
+            else f"stopped with channel(s) {', '.join(map(str, self.stopped_by))}"
+        if self.stop_reason == "completed":
+            stop = "completed"
+        r, y, held = self.r_all[i, ks], self.Y[ks, i], self.H[ks, i]
+        jumps = np.abs(np.diff(self.r_all[:, ks], axis=1)) > cfg.watchdog.jump  # (N, n-1)
+        own = np.flatnonzero(jumps[i])
+        k0 = int(own[-1]) + 1 if len(own) else 0
+        others = np.flatnonzero(np.delete(jumps, i, axis=0).any(axis=0)[k0:]) + k0 + 1
+        end = int(others[0]) if len(others) else len(ks)
+        out = verdict(t[:end], r[:end], y[:end], held[:end], self.watch.events[i],
+                      grace=cfg.watchdog.grace, jump=cfg.watchdog.jump, stop_reason=stop)
+        rest = np.isfinite(y[end:]) & ~held[end:]
+        out["judged_until"] = float(t[end - 1]) if end else None
+        out["coupling_deviation"] = float(np.max(np.abs(r[end:] - y[end:])[rest])) \
+            if rest.any() else None
+        return out
 
     def result(self, report: dict[str, Any] | None) -> BankRunResult:
         ks = self._rows()
