@@ -69,36 +69,29 @@ def _one_line(exc: Exception) -> None:
 @FUZZ
 @given(HEADS, _documents(MODEL_KEYS, MODEL_SECTIONS))
 def test_the_model_files_readers_give_a_value_or_a_model_file_error(head, body):
+    for load in (load_model, load_design, load_model_map, load_model_bank):
+        _check(load, ModelFileError, head + body)
+
+
+def _check(load, error, text: str) -> None:
+    """``load`` of a file holding ``text``: a value, or ``error`` in one line."""
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "f.toml"
-        path.write_text(head + body)
-        for load in (load_model, load_design, load_model_map, load_model_bank):
-            try:
-                load(path)
-            except ModelFileError as exc:
-                _one_line(exc)
+        path.write_text(text)
+        try:
+            load(path)
+        except error as exc:
+            _one_line(exc)
 
 
 @FUZZ
 @given(_documents(BENCH_KEYS, ["[sensor]", "[command]", "[plant]", "[x]"]))
 def test_the_bench_file_reader_gives_a_bench_or_a_bench_file_error(text):
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "bench.toml"
-        path.write_text(text)
-        try:
-            load_bench(path)
-        except BenchFileError as exc:
-            _one_line(exc)
+    _check(load_bench, BenchFileError, text)
 
 
 @FUZZ
 @given(_documents(CONFIG_KEYS, CONFIG_SECTIONS))
 def test_the_config_reader_gives_a_config_or_a_value_error(text):
     """reproduce's --config: its documented error is ValueError (the CLI's one line)."""
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "config.toml"
-        path.write_text(text)
-        try:
-            load_config(path)
-        except ValueError as exc:
-            _one_line(exc)
+    _check(load_config, ValueError, text)

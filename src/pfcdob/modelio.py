@@ -685,19 +685,33 @@ def _fopdt(table: Mapping[str, Any], name: str) -> FOPDT:
         raise ModelFileError(f"{name}: {exc}") from None
 
 
+def _tables(items: Any, name: str, fields: set[str]) -> list[tuple[str, dict[str, Any]]]:
+    """``(name[i], table)`` of an array of tables, each a table of known fields only.
+
+    ``items`` is what the document holds under ``name`` (missing: an empty array);
+    ModelFileError, its name first, for anything else.
+    """
+    if not isinstance(items, list):
+        raise ModelFileError(f"{name}: must be an array of tables ([[...]])")
+    out = []
+    for i, table in enumerate(items):
+        tname = f"{name}[{i}]"
+        if not isinstance(table, dict):
+            raise ModelFileError(f"{tname}: must be a table")
+        unknown = sorted(set(table) - fields)
+        if unknown:
+            raise ModelFileError(f"{tname}.{unknown[0]}: unknown field")
+        out.append((tname, table))
+    return out
+
+
 def _parse_levels(doc: Mapping[str, Any]) -> ModelMap:
     """The map of a document's ``[[level]]`` tables, validated."""
     levels = doc.get("level")
     if not isinstance(levels, list) or not levels:
         raise ModelFileError("level: missing [[level]] tables")
     forces, models = [], []
-    for i, lv in enumerate(levels):
-        name = f"level[{i}]"
-        if not isinstance(lv, dict):
-            raise ModelFileError(f"{name}: must be a table")
-        unknown = sorted(set(lv) - {"force", "gain", "time_constant", "delay"})
-        if unknown:
-            raise ModelFileError(f"{name}.{unknown[0]}: unknown field")
+    for name, lv in _tables(levels, "level", {"force", "gain", "time_constant", "delay"}):
         forces.append(_number(lv, name, "force"))
         models.append(_fopdt(lv, name))
     try:
@@ -800,25 +814,12 @@ def load_model_bank(path: str | Path) -> tuple[list[FOPDT], list[list[dict[str, 
     if not isinstance(chans, list) or not chans:
         raise ModelFileError("channel: missing [[channel]] tables")
     models, coupling = [], []
-    for i, ch in enumerate(chans):
-        name = f"channel[{i}]"
-        if not isinstance(ch, dict):
-            raise ModelFileError(f"{name}: must be a table")
-        bad = sorted(set(ch) - {"gain", "time_constant", "delay", "coupling"})
-        if bad:
-            raise ModelFileError(f"{name}.{bad[0]}: unknown field")
+    for i, (name, ch) in enumerate(_tables(chans, "channel",
+                                           {"gain", "time_constant", "delay", "coupling"})):
         models.append(_fopdt(ch, name))
-        entries = ch.get("coupling", [])
-        if not isinstance(entries, list):
-            raise ModelFileError(f"{name}.coupling: must be [[channel.coupling]] tables")
         rows = []
-        for j, e in enumerate(entries):
-            ename = f"{name}.coupling[{j}]"
-            if not isinstance(e, dict):
-                raise ModelFileError(f"{ename}: must be a table")
-            bad = sorted(set(e) - {"channel", "peak", "time"})
-            if bad:
-                raise ModelFileError(f"{ename}.{bad[0]}: unknown field")
+        for ename, e in _tables(ch.get("coupling", []), f"{name}.coupling",
+                                {"channel", "peak", "time"}):
             other = e.get("channel")
             if isinstance(other, bool) or not isinstance(other, int) \
                     or not 0 <= other < len(chans) or other == i:

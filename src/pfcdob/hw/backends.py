@@ -55,6 +55,7 @@ __all__ = [
     "UDPBackend",
     "UDPHandBackend",
     "VirtualBackend",
+    "backend_events",
     "parse_fault",
     "release",
     "serial_checksum",
@@ -107,6 +108,23 @@ def sync_backend(backend: Any) -> None:
     sync = getattr(backend, "sync", None)
     if callable(sync):
         sync()
+
+
+def backend_events(backend: Any, before: Counter | None = None) -> Counter:
+    """The backend's bad-input counts (its ``events``, if any), or those since ``before``
+    (the kinds that grew only).
+
+    Parameters
+    ----------
+    backend : Backend
+        Any backend (one without ``events`` has none).
+    before : collections.Counter, optional
+        Counts taken earlier (the run's start).
+    """
+    now = Counter(getattr(backend, "events", {}) or {})
+    if before is None:
+        return now
+    return Counter({k: v - before.get(k, 0) for k, v in now.items() if v - before.get(k, 0)})
 
 
 def describe_backend(backend: Any) -> dict[str, Any]:

@@ -37,7 +37,14 @@ from typing import Any
 import numpy as np
 
 from pfcdob.hw._watchbank import WatchdogBank
-from pfcdob.hw.backends import BackendError, ReadTimeout, describe_backend, sync_backend
+from pfcdob.hw.backends import (
+    BackendError,
+    ReadTimeout,
+    VirtualBackend,
+    backend_events,
+    describe_backend,
+    sync_backend,
+)
 from pfcdob.hw.faults import FaultDetector, HoldThenSafe
 from pfcdob.hw.pacing import Pacer, timing_stats
 from pfcdob.hw.runlog import LogWriteError, RunLog
@@ -114,12 +121,12 @@ def virtual_hand(n: int, ts: float = 0.002, seed: int = 0) -> Any:
     return Hand(params=[base.sample(rng, 0.1) for _ in range(int(n))], seed=int(seed))
 
 
-class VirtualHandBackend:
+class VirtualHandBackend(VirtualBackend):
     """The in-process virtual hand (:class:`pfcdob.Hand`) as a multi-channel backend.
 
-    ``write(u)`` applies the N commands for one sample time (steps the hand);
-    ``read`` returns the N measurements. Paced by :func:`run_bank_realtime`, this is
-    the virtual hand in real time.
+    :class:`pfcdob.hw.backends.VirtualBackend` on arrays: ``write(u)`` applies the N
+    commands for one sample time (steps the hand); ``read`` returns the N measurements.
+    Paced by :func:`run_bank_realtime`, this is the virtual hand in real time.
 
     Parameters
     ----------
@@ -132,11 +139,7 @@ class VirtualHandBackend:
             from pfcdob.hand import Hand
 
             hand = Hand(4, seed=0)
-        self.plant = hand
-        self.events: Counter = Counter()
-        self.last_command: np.ndarray | None = None
-        self._safe_applied = False
-        self._closed = False
+        super().__init__(hand)
 
     @classmethod
     def from_url(cls, address: str = "", *, ts: float = 0.002, seed: int = 0,
@@ -179,46 +182,31 @@ class VirtualHandBackend:
         """The input range every finger takes: the lowest of their high ends (MPa)."""
         return float(np.min(self.plant.u_max))
 
-    def read(self, timeout: float = 0.0) -> np.ndarray:
+    def read(self, timeout: float = 0.0) -> np.ndarray:  # type: ignore[override]
         """The N latest measurements (N); never waits (``timeout`` is ignored).
 
-        Raises
-        ------
-        BackendError
-            If the backend is closed.
+        Parameters
+        ----------
+        timeout : float
+            Ignored (as :meth:`VirtualBackend.read`).
         """
         if self._closed:
             raise BackendError("virtual hand is closed")
         return self.plant.output
 
     def write(self, u: Any, safe: bool = False) -> None:
-        """Apply the N commands (MPa; a scalar: the same for all) for one sample time.
+        """Apply the N commands for one sample time (:meth:`VirtualBackend.write`).
 
-        Raises
-        ------
-        BackendError
-            If the backend is closed.
+        Parameters
+        ----------
+        u : float or array_like
+            The N commands in MPa (a scalar: the same for all); a copy is kept in
+            ``last_command``.
+        safe : bool
+            Marks the safe command.
         """
-        if self._closed:
-            raise BackendError("virtual hand is closed")
-        self._safe_applied = False
-        if not (isinstance(u, np.ndarray) and u.shape == (self.channels,)):
-            u = np.broadcast_to(np.asarray(u, dtype=float), (self.channels,))
-        u = np.array(u, dtype=float)  # a copy: the caller's array may change
-        self.last_command = u
-        self.plant.step(u)
-        self._safe_applied = safe
-
-    def confirm_safe(self, timeout: float = 0.0) -> bool:
-        """Whether the last command written was the safe one (applied in ``write``)."""
-        return self._safe_applied and not self._closed
-
-    def sync(self) -> None:
-        """Nothing piles up in process."""
-
-    def close(self) -> None:
-        """Mark the backend closed: later reads and writes raise :class:`BackendError`."""
-        self._closed = True
+        u = np.array(np.broadcast_to(np.asarray(u, dtype=float), (self.channels,)))
+        super().write(u, safe)  # type: ignore[arg-type]
 
     def describe(self) -> dict[str, Any]:
         """``{"type": "virtual-hand", "channels": N, "plant": repr(hand)}``."""
@@ -426,7 +414,7 @@ class _BankRun:
         WatchdogBank(self.config.ts, self.n_ch, self.config.watchdog).update(
             0, zeros, zeros, self.no_hold)
         sync_backend(self.backend)
-        self.events_before = Counter(getattr(self.backend, "events", {}) or {})
+        self.events_before = backend_events(self.backend)
 
     def loop(self, pacer: Pacer, paced: bool, progress: Callable[[int], None] | None) -> None:
         self._prepare()
@@ -581,11 +569,10 @@ class _BankRun:
         cfg, ts = self.config, self.config.ts
         timing = (timing_stats(self.deadlines, self.wakes, self.dones, ts, self.skipped)
                   if paced else None)
-        ev0 = self.events_before
-        events = getattr(self.backend, "events", {}) or {}
         ks = self._rows()
         t = ks * ts
-        verdicts = [self._verdict(i, ks, t) for i in range(self.n_ch)]
+        jumps = np.abs(np.diff(self.r_all[:, ks], axis=1)) > cfg.watchdog.jump  # (N, n-1)
+        verdicts = [self._verdict(i, ks, t, jumps) for i in range(self.n_ch)]
         fault_events = [{"channel": i, **ev} for i, p in enumerate(self.policies)
                         for ev in p.events]
         fault_events.sort(key=lambda ev: (ev["k"], ev["channel"]))
@@ -597,8 +584,7 @@ class _BankRun:
             "duration_s": (self.ks[-1] + 1) * ts if self.ks else 0.0,
             "faults": [dict(p.counts) for p in self.policies],
             "fault_events": fault_events,
-            "backend_events": {k: v - ev0.get(k, 0) for k, v in events.items()
-                               if v - ev0.get(k, 0)},
+            "backend_events": dict(backend_events(self.backend, self.events_before)),
             "timing": timing,
             "safe_command": cfg.safe_command,
             "safe_command_written": self.safe_written,
@@ -612,7 +598,8 @@ class _BankRun:
             _timing_warnings(timing, None, ts, self.warnings)
         return rep
 
-    def _verdict(self, i: int, ks: np.ndarray, t: np.ndarray) -> dict[str, Any]:
+    def _verdict(self, i: int, ks: np.ndarray, t: np.ndarray, jumps: np.ndarray
+                 ) -> dict[str, Any]:
         """Channel i's verdict: its last step judged up to the first setpoint jump of
         another channel after it (what follows is the coupling, not this channel's step
         response: ``coupling_deviation``, the largest |r - y| there, N)."""
@@ -622,10 +609,9 @@ class _BankRun:
         if self.stop_reason == "completed":
             stop = "completed"
         r, y, held = self.r_all[i, ks], self.Y[ks, i], self.H[ks, i]
-        jumps = np.abs(np.diff(self.r_all[:, ks], axis=1)) > cfg.watchdog.jump  # (N, n-1)
         own = np.flatnonzero(jumps[i])
         k0 = int(own[-1]) + 1 if len(own) else 0
-        others = np.flatnonzero(np.delete(jumps, i, axis=0).any(axis=0)[k0:]) + k0 + 1
+        others = np.flatnonzero((jumps.sum(axis=0) > jumps[i])[k0:]) + k0 + 1
         end = int(others[0]) if len(others) else len(ks)
         out = verdict(t[:end], r[:end], y[:end], held[:end], self.watch.events[i],
                       grace=cfg.watchdog.grace, jump=cfg.watchdog.jump, stop_reason=stop)

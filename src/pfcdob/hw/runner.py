@@ -65,6 +65,7 @@ from pfcdob.hw.backends import (
     Backend,
     BackendError,
     ReadTimeout,
+    backend_events,
     describe_backend,
     sync_backend,
 )
@@ -661,7 +662,7 @@ class _Run:
         self.controller.step(0.0, 0.0)
         self.controller.reset()
         sync_backend(self.backend)  # drop input that piled up before the run
-        self.events_before = Counter(getattr(self.backend, "events", {}) or {})
+        self.events_before = backend_events(self.backend)
 
     def loop(self, pacer: Pacer, paced: bool, base: Any, progress: Callable[[int], None] | None
              ) -> None:
@@ -778,17 +779,14 @@ class _Run:
         ts = self.config.ts
         timing = (timing_stats(self.deadlines, self.wakes, self.dones, ts, self.skipped)
                   if paced else None)
-        ev0 = self.events_before
-        events = getattr(self.backend, "events", {}) or {}
         rep: dict[str, Any] = {
             "stop_reason": self.stop_reason,
             "samples": len(self.deadlines),
             "duration_s": (self.ks[-1] + 1) * ts if self.ks else 0.0,
             "faults": dict(self.policy.counts),
             "fault_events": self.policy.events,
-            "backend_events": {k: v - ev0.get(k, 0) for k, v in events.items()
-                               if v - ev0.get(k, 0)},
-            "backend_events_before_run": dict(ev0),
+            "backend_events": dict(backend_events(self.backend, self.events_before)),
+            "backend_events_before_run": dict(self.events_before),
             "timing": timing,
             "baseline": base_stats,
             "safe_command": self.config.safe_command,
