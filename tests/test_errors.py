@@ -559,6 +559,30 @@ def test_an_interrupt_python_cannot_raise_is_delivered_again_quietly(capsys, mon
     assert one_line_error(capsys, ["simulate"], status=130) == "pfcdob simulate: interrupted"
 
 
+def test_an_interrupt_that_c_code_prints_and_replaces_is_one_line(capsys, monkeypatch):
+    """C code can print an exception itself (``PyErr_Print``, through ``sys.excepthook``) and
+    raise another: numba's ``_dispatcher`` module does so when its import of
+    ``numba._devicearray`` is interrupted, then raises ImportError (a loaded suite's SIGINT
+    test caught the traceback before the one line). ``PyRun_SimpleString`` is such C code:
+    it runs a statement and prints what it raised with ``PyErr_Print``. Outside main() the
+    same call prints the traceback (the hook is the caller's again)."""
+    import ctypes
+
+    run_c = ctypes.pythonapi.PyRun_SimpleString
+    run_c.argtypes = [ctypes.c_char_p]
+    statement = b"import signal; signal.raise_signal(signal.SIGINT)"
+
+    def command(args):
+        assert run_c(statement) == -1  # the SIGINT handler raised, the C code printed it
+        raise ImportError("numba._devicearray failed to import")
+
+    _simulate_runs(monkeypatch, command)
+    assert one_line_error(capsys, ["simulate"], status=130) == "pfcdob simulate: interrupted"
+    assert run_c(b"raise KeyboardInterrupt") == -1  # after main(): printed as before
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "KeyboardInterrupt" in err
+
+
 def test_a_finalizer_the_interrupt_left_half_built_fails_quietly_at_exit(capsys, monkeypatch):
     """Ctrl-C in the middle of a library's constructor (llvmlite's, in numba's compiler: CI
     saw ``AttributeError: ... no attribute '_as_parameter_'`` after the one line) leaves an

@@ -444,16 +444,27 @@ class _InterruptFlag:
     by the garbage collector in the middle of an import, say) would be printed as
     "Exception ignored" with a traceback, and lost: the hook keeps it quiet and
     delivers the interrupt to the main thread again, where it can be raised.
+
+    C code may print an exception itself (``PyErr_Print``, through ``sys.excepthook``)
+    and raise another: numba's ``_dispatcher`` does so when its import of
+    ``numba._devicearray`` is interrupted, as does numpy's ``import_array`` in every C
+    extension built on numpy, and raises ImportError, which :func:`main` reads as the
+    interrupt. The interrupt it printed would be a traceback before the
+    one line: while main() runs, ``sys.excepthook`` says nothing of a KeyboardInterrupt
+    that this handler raised.
     """
 
     def __init__(self) -> None:
         self.received = False
         self._old: Any = None
         self._old_hook: Any = None
+        self._old_excepthook: Any = None
         if threading.current_thread() is threading.main_thread():
             self._old = signal.signal(signal.SIGINT, self._handler)
             self._old_hook = sys.unraisablehook
             sys.unraisablehook = self._unraisable
+            self._old_excepthook = sys.excepthook
+            sys.excepthook = self._excepthook
 
     def _handler(self, signum: int, frame: Any) -> None:
         self.received = True
@@ -470,6 +481,11 @@ class _InterruptFlag:
             timer.start()
             return
         (self._old_hook or sys.__unraisablehook__)(info)
+
+    def _excepthook(self, kind: type[BaseException], value: BaseException, tb: Any) -> None:
+        if self.received and issubclass(kind, KeyboardInterrupt):
+            return  # main() says "interrupted" itself
+        (self._old_excepthook or sys.__excepthook__)(kind, value, tb)
 
     def restore(self, ending: bool = False) -> None:
         """Put back the SIGINT handler and the unraisable hook.
@@ -489,6 +505,9 @@ class _InterruptFlag:
         if self._old_hook is not None:
             sys.unraisablehook = _quiet if (ending and self.received) else self._old_hook
             self._old_hook = None
+        if self._old_excepthook is not None:
+            sys.excepthook = self._old_excepthook
+            self._old_excepthook = None
 
 
 def _quiet(info: Any) -> None:
