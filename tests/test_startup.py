@@ -226,3 +226,40 @@ def test_a_command_runs_on_one_blas_thread_unless_the_user_chose():
     assert most == "1" and int(libs) >= 1, (most, libs)
     lib = "import numpy\nx = b()\nimport pfcdob\npfcdob.FOPDT(1.0, 1.0, 0.0)\nprint(x == b())\n"
     assert _blas_threads(lib) == ["True"]
+
+
+def test_the_parallel_warm_up_compiles_every_part_once(monkeypatch, capsys):
+    """``python -m pfcdob._warmup`` (make venv) compiles the parts of :func:`warm_up` in two
+    processes, stage by stage: together every part, each once, here and in the child."""
+    from pfcdob import _warmup
+
+    assert sorted(p for stage in _warmup.STAGES for half in stage for p in half) == sorted(
+        _warmup.PARTS)
+    here, spawned = [], []
+
+    class Child:
+        def __init__(self, argv):
+            assert argv[1:4] == ["-m", "pfcdob._warmup", "--part"]
+            spawned.extend(argv[4:])
+
+        def wait(self):
+            return 0
+
+    monkeypatch.setattr(_warmup, "PARTS", {p: (lambda p=p: here.append(p))
+                                           for p in _warmup.PARTS})
+    monkeypatch.setattr(_warmup, "_cores", lambda: 2)
+    monkeypatch.setattr(_warmup.subprocess, "Popen", Child)
+    assert _warmup._main([]) == 0
+    assert sorted(here + spawned) == sorted(_warmup.PARTS) and here and spawned
+    assert "kernels compiled and cached" in capsys.readouterr().out
+    # one core: every part here; a failed child: its part here too
+    here.clear()
+    monkeypatch.setattr(_warmup, "_cores", lambda: 1)
+    _warmup.warm_up_parallel()
+    assert here == list(_warmup.PARTS)
+    here.clear(), spawned.clear()
+    monkeypatch.setattr(_warmup, "_cores", lambda: 2)
+    monkeypatch.setattr(Child, "wait", lambda self: 1)
+    _warmup.warm_up_parallel()
+    assert sorted(here) == sorted(_warmup.PARTS)
+    assert _warmup._main(["--part", "nothing"]) == 2

@@ -940,8 +940,14 @@ def run_batch(
     return res
 
 
-def compile_engine() -> float:
-    """Compile (or load from the cache) every engine kernel; returns the seconds taken."""
+def compile_engine(parallel: tuple[bool, ...] = (True, False)) -> float:
+    """Compile (or load from the cache) every engine kernel; returns the seconds taken.
+
+    Parameters
+    ----------
+    parallel : tuple of bool
+        The engine's forms to compile: over the cores (``True``), on one (``False``).
+    """
     from pfcdob.finger import FingerParams
     from pfcdob.models import FOPDT
     from pfcdob.pfc_dob import PFCDOB
@@ -953,7 +959,7 @@ def compile_engine() -> float:
     FP = fk.finger_params(FingerParams())[None, :]
     ref = np.ones(4)
     win = metric_windows(ref, 0.002, None, 0.0, None)
-    for par in (True, False):
+    for par in parallel:
         for rec in (True, False):
             run_vectors(S[None, :].copy(), P[None, :], FP, np.zeros(1), np.zeros((1, 5)), ref,
                         win, record=rec, parallel=par)
