@@ -559,6 +559,26 @@ def test_an_interrupt_python_cannot_raise_is_delivered_again_quietly(capsys, mon
     assert one_line_error(capsys, ["simulate"], status=130) == "pfcdob simulate: interrupted"
 
 
+def test_a_library_warning_is_one_line_of_the_command(capsys, monkeypatch):
+    """Python prints a warning in two lines (the file, the line number and the category,
+    then the code); the command says it in one, as its own, and gives the hook back."""
+    import warnings
+
+    def command(args):
+        warnings.warn("delay 0.068 s is not a whole number of samples\n at ts=0.4 s",
+                      UserWarning, stacklevel=1)
+        return 0
+
+    _simulate_runs(monkeypatch, command)
+    shown = warnings.showwarning
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        assert main(["simulate"]) == 0
+    assert capsys.readouterr().err == ("pfcdob simulate: warning: delay 0.068 s is not a "
+                                       "whole number of samples at ts=0.4 s\n")
+    assert warnings.showwarning is shown
+
+
 def test_an_interrupt_that_c_code_prints_and_replaces_is_one_line(capsys, monkeypatch):
     """C code can print an exception itself (``PyErr_Print``, through ``sys.excepthook``) and
     raise another: numba's ``_dispatcher`` module does so when its import of

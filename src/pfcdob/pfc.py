@@ -67,6 +67,24 @@ def default_coincidence_points(tclrt: float, ts: float) -> list[int]:
     return pts
 
 
+def check_horizon(ts: float, tclrt: float) -> tuple[float, float]:
+    """``(ts, tclrt)`` as floats, each finite and positive, T_CLRT longer than one sample;
+    else a one-line ValueError naming the value.
+
+    Parameters
+    ----------
+    ts : float
+        Sample time [s].
+    tclrt : float
+        Closed-loop response time T_CLRT [s].
+    """
+    ts = check_positive("ts", ts)
+    tclrt = check_positive("tclrt", tclrt)
+    if tclrt <= ts:
+        raise ValueError(f"tclrt ({tclrt!r} s) must be > ts ({ts!r} s)")
+    return ts, tclrt
+
+
 @dataclass(frozen=True)
 class PFCGains:
     """The offline gains of the PFC law (see :class:`PFC`).
@@ -197,10 +215,7 @@ class PFC:
         u_max: float | None = None,
         rate_limit: float | None = None,
     ) -> None:
-        ts = check_positive("ts", ts)
-        tclrt = check_positive("tclrt", tclrt)
-        if tclrt <= ts:
-            raise ValueError(f"tclrt ({tclrt!r} s) must be > ts ({ts!r} s)")
+        ts, tclrt = check_horizon(ts, tclrt)
         if isinstance(n_basis, bool) or int(n_basis) != n_basis or n_basis < 1:
             raise ValueError(f"n_basis must be an integer >= 1, got {n_basis!r}")
         n_basis = int(n_basis)

@@ -18,7 +18,7 @@ from pfcdob.dob import (
     resolve_cutoff,
 )
 from pfcdob.models import DiscreteModel, ModelMap, check_positive, delay_samples, discretize
-from pfcdob.pfc import PFC, clip_input
+from pfcdob.pfc import PFC, check_horizon, clip_input
 
 __all__ = ["PFCDOB"]
 
@@ -134,6 +134,7 @@ class PFCDOB:
             raise TypeError(f"dob must be True or False, got {dob!r}")
         if isinstance(model, DiscreteModel) and delay is not None:
             raise ValueError("delay must not be given with a DiscreteModel (it has its own)")
+        check_horizon(ts, tclrt)  # before the discretisation says anything of ts
         # discretise once; PFC and DOB share the discrete nominal model
         dm = model if isinstance(model, DiscreteModel) else discretize(
             model, check_positive("ts", ts), delay)

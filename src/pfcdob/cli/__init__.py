@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 import typing
+import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -369,6 +370,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     command = "pfcdob"
     interrupts = _InterruptFlag()
+    shown = warnings.showwarning
+
+    def one_line(message: Any, category: Any, filename: str, lineno: int, file: Any = None,
+                 line: str | None = None) -> None:
+        # a library warning, said as the command's own: one line, not Python's form (the
+        # source file, its line number and its code on a second line)
+        text = " ".join(str(message).split())
+        print(f"{command}: warning: {text}", file=sys.stderr if file is None else file)
+
+    warnings.showwarning = one_line
     try:
         parser = build_parser()
         try:
@@ -416,6 +427,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 130
         raise
     finally:
+        warnings.showwarning = shown
         interrupts.restore(ending=_is_the_command())
 
 
