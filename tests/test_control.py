@@ -217,3 +217,94 @@ def test_a_run_that_skips_periods_publishes_each_sample_at_its_own_time(tmp_path
     np.testing.assert_allclose(t, res.result.t, atol=1e-6)
     np.testing.assert_allclose(y, res.result.y, atol=1e-6)
     assert np.isfinite(y).all()
+
+
+# -- a multi-channel run's channel ------------------------------------------------------
+
+def _bank_run_in_thread(channel, backend, duration, **cfg):
+    from pfcdob.hw.multichannel import run_bank_realtime
+
+    model = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    bank = pfcdob.ControllerBank([pfcdob.PFCDOB(model, TS, 0.1, u_min=-0.3, u_max=0.054)]
+                                 * backend.channels)
+    out = {}
+
+    def go():
+        out["res"] = run_bank_realtime(bank, backend, [1.0, 1.5, 2.0], rt.RunConfig(
+            ts=TS, duration=duration, u_min=-0.3, u_max=0.054, **cfg), control=channel)
+
+    return threading.Thread(target=go), out
+
+
+def test_a_hands_samples_are_published_per_channel_and_a_safe_stop_stops_every_one(tmp_path):
+    """Independent truth: the run's own result (every sample of every channel, in order);
+    a safe stop puts every channel safe and is acknowledged."""
+    from pfcdob.hand import Hand
+    from pfcdob.hw.multichannel import VirtualHandBackend
+
+    path = tmp_path / "c.sock"
+    ch = ControlChannel(path)
+    ch.open()
+    client = Client(path)
+    be = VirtualHandBackend(Hand(3, seed=1))
+    t, out = _bank_run_in_thread(ch, be, 30.0)
+    time.sleep(0.1)  # connected before the first sample
+    t.start()
+    hello = client.wait("hello")
+    while sum(len(m["t"]) for m in client.messages if m["type"] == "samples") < 300:
+        time.sleep(0.01)
+    client.send(b'{"cmd": "safe_stop"}\n')
+    ack = client.wait("ack", timeout=5.0)
+    t.join(30)
+    end = client.wait("end")
+    res = out["res"]
+    assert hello["channels"] == 3 and ack["state"] == "safe"
+    assert res.report["stop_reason"] == end["stop_reason"] == ack["stop_reason"]
+    assert res.report["safe_command_written"] is True is ack["safe_command_written"]
+    assert np.all(be.last_command == 0.0)  # the safe command on every channel of the hand
+    samples = [m for m in client.messages if m["type"] == "samples"]
+    k = np.concatenate([m["k0"] + np.arange(len(m["t"])) for m in samples])
+    np.testing.assert_array_equal(k, np.arange(len(res.t)))  # none lost, none repeated
+    np.testing.assert_allclose([v for m in samples for v in m["t"]], res.t, atol=1e-6)
+    for key, col in (("y", res.y), ("u", res.u), ("r", res.r)):
+        assert all(len(m[key]) == 3 for m in samples)  # a list per channel
+        got = np.array([[np.nan if v is None else v for m in samples for v in m[key][c]]
+                        for c in range(3)]).T
+        np.testing.assert_allclose(got, col, rtol=0, atol=1e-6)  # sent to 6 decimals
+    assert end["channels"] == 3 and end["stopped_by"] == []
+    assert end["held_per_channel"] == [0, 0, 0] and end["faults_per_channel"] == [{}, {}, {}]
+
+
+def test_a_hands_end_says_which_channel_stopped_it_and_each_ones_counts(tmp_path):
+    from pfcdob.hand import Hand
+    from pfcdob.hw.multichannel import VirtualHandBackend
+
+    class Flaky(VirtualHandBackend):  # channel 1 reads NaN from sample 300 on
+        k = -1
+
+        def read(self, timeout=0.0):
+            self.k += 1
+            y = super().read(timeout)
+            if self.k >= 300:
+                y = y.copy()
+                y[1] = np.nan
+            return y
+
+    path = tmp_path / "c.sock"
+    ch = ControlChannel(path)
+    ch.open()
+    client = Client(path)
+    t, out = _bank_run_in_thread(ch, Flaky(Hand(3, seed=1)), 10.0, hold_samples=4)
+    time.sleep(0.1)
+    t.start()
+    t.join(30)
+    end = client.wait("end")
+    rep = out["res"].report
+    assert end["stop_reason"] == rep["stop_reason"]
+    assert end["stop_reason"].startswith("channel 1: fault: nonfinite (held 4 samples)")
+    assert end["stopped_by"] == rep["stopped_by"] == [1]
+    assert end["faults_per_channel"] == [{}, {"nonfinite": 5}, {}] == rep["faults"]
+    assert end["faults"] == {"nonfinite": 5}
+    # held: channel 1's four, then the safe sample of every channel
+    held = out["res"].held.sum(axis=0).tolist()
+    assert end["held_per_channel"] == held and held[1] == 5 and held[0] == held[2] == 1

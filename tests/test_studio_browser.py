@@ -270,6 +270,70 @@ def test_live_view_shows_a_run_and_safe_stop_brings_it_to_safe(page, tmp_path):
         "Failed to load resource: the server responded with a status of 400 (Bad Request)"]
 
 
+def test_live_view_of_a_hand_shows_each_channel_and_which_one_stopped_the_run(page, tmp_path):
+    """A 3-channel run on the virtual hand whose channel 1 reads NaN from 8 s on: the page
+    picks the channel it draws, and at the end says each channel's counts and which
+    channel stopped the run (the run's own stop reason)."""
+    import threading
+
+    import numpy as np
+
+    from pfcdob.hand import Hand
+    from pfcdob.hw.control import ControlChannel
+    from pfcdob.hw.multichannel import VirtualHandBackend, run_bank_realtime
+    from pfcdob.hw.runner import RunConfig
+
+    class Flaky(VirtualHandBackend):
+        k = -1
+
+        def read(self, timeout=0.0):
+            self.k += 1
+            y = super().read(timeout)
+            if self.k >= 4000:
+                y = y.copy()
+                y[1] = np.nan
+            return y
+
+    model = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    bank = pfcdob.ControllerBank([pfcdob.PFCDOB(model, 0.002, 0.1, u_min=-0.3, u_max=0.054)]
+                                 * 3)
+    sock = tmp_path / "hand.sock"
+    channel = ControlChannel(sock)
+    channel.open()
+    out = {}
+    run = threading.Thread(target=lambda: out.update(res=run_bank_realtime(
+        bank, Flaky(Hand(3, seed=1)), [1.0, 1.5, 2.0],
+        RunConfig(duration=30.0, u_min=-0.3, u_max=0.054, hold_samples=4),
+        control=channel)), daemon=True)
+    run.start()
+    page.get_by_role("tab", name="Live").click()
+    page.get_by_label("control socket (pfcdob run --control PATH)").fill(str(sock))
+    page.get_by_role("button", name="Attach").click()
+    page.wait_for_function("studio.liveSamples > 200", timeout=60_000)
+    assert "3 channels" in page.locator("#live-info").inner_text()
+    picker = page.get_by_label("channel shown")
+    assert picker.locator("option").all_inner_texts() == ["channel 0", "channel 1",
+                                                           "channel 2"]
+    picker.select_option("2")
+    assert page.locator("#live-caption").inner_text().startswith("channel 2 of 3: ")
+    # the plot draws channel 2's setpoint (2 N), not channel 0's
+    page.wait_for_function("studio.plots['plot-live'].data[1].at(-1) === 2", timeout=10_000)
+    _shot(page, "studio-live-hand.png")
+    run.join(60)
+    page.wait_for_function("document.body.dataset.ended !== undefined", timeout=15_000)
+    rep = out["res"].report
+    end = page.locator("#live-end").inner_text()
+    assert end.startswith(f"run ended: {rep['stop_reason']};"), end
+    assert rep["stop_reason"].startswith("channel 1: fault: nonfinite (held 4 samples)")
+    per = page.locator("#live-channels").inner_text()
+    assert per == ("channel 0: 1 held, faults: none; "
+                   "channel 1: 5 held, faults: nonfinite x5 (stopped the run); "
+                   "channel 2: 1 held, faults: none"), per
+    assert page.evaluate("document.body.dataset.stoppedBy") == "1"
+    assert page.get_by_role("button", name="Safe stop").is_disabled()
+    assert page.console_errors == []
+
+
 def test_with_a_token_a_request_without_it_is_403(browser):
     import urllib.error
     import urllib.request

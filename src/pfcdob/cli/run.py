@@ -454,7 +454,7 @@ def _run_with(args: argparse.Namespace, references: list[Any], log: Path, faults
     try:
         if getattr(backend, "channels", None) is not None:
             ran = True
-            return _run_channels(args, backend, references, log, say)
+            return _run_channels(args, backend, references, log, say, control)
         reference = _one_channel(args, references)
         u_min, u_max = plant_limits(args, plant)
         cfg = _config(args, u_min, u_max)
@@ -528,13 +528,14 @@ def _one_channel(args: argparse.Namespace, references: list[Any]) -> Any:
 
 
 def _run_channels(args: argparse.Namespace, backend: Any, references: list[Any], log: Path,
-                  say: Any) -> int:
+                  say: Any, control: Any) -> int:
     """A multi-channel plant: every channel in one loop (:mod:`pfcdob.cli.run_bank`)."""
     from pfcdob.cli.run_bank import run_bank
 
     limits = plant_limits(args, backend if hasattr(backend, "u_min") else None,
                           channels=True)
-    return run_bank(args, backend, references, log, say, limits, _config(args, *limits))
+    return run_bank(args, backend, references, log, say, limits, _config(args, *limits),
+                    control)
 
 
 #: the shortest sample time pfcdob run paces (a controller step costs tens of us in Python)

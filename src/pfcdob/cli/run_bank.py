@@ -15,12 +15,11 @@ from typing import Any
 from pfcdob.cli import CLIError, refuse_inert, run_outcome
 
 #: run's options the multi-channel loop does not take (yet): refused, never ignored
-NOT_PER_CHANNEL = ("inject", "control", "design", "schedule", "no_baseline", "bench",
-                   "force_model")
+NOT_PER_CHANNEL = ("inject", "design", "schedule", "no_baseline", "bench", "force_model")
 
 
 def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log: Path,
-             say: Any, limits: tuple[float, float], cfg: Any) -> int:
+             say: Any, limits: tuple[float, float], cfg: Any, control: Any = None) -> int:
     """Design one controller per channel, run them paced, print the report; the exit code.
 
     Parameters
@@ -39,6 +38,8 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
         ``(u_min, u_max)`` of every channel, MPa.
     cfg : pfcdob.hw.runner.RunConfig
         The run's settings.
+    control : pfcdob.hw.control.ControlChannel, optional
+        The opened ``--control`` channel (the studio's Live view attaches to it).
     """
     from pfcdob.bank import ControllerBank
     from pfcdob.hw.multichannel import format_bank_report, run_bank_realtime
@@ -72,7 +73,7 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
     try:
         res = run_bank_realtime(bank, backend, references, cfg, log=log, model=info,
                                 extra_config=extra, overwrite=args.overwrite,
-                                on_watchdog=_watchdog_printer(args))
+                                on_watchdog=_watchdog_printer(args), control=control)
     except FileExistsError as exc:
         raise CLIError(str(exc)) from None
     return run_outcome(res.report, format_bank_report, args.report)

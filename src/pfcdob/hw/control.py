@@ -16,6 +16,13 @@ the user's own processes only). Every connected client receives JSON lines:
 - ``{"type": "end", "stop_reason", "samples", "held", "faults", "log"}`` when the run
   ends (the held samples, the fault counts by kind, the log's path).
 
+A multi-channel run (:func:`pfcdob.hw.multichannel.run_bank_realtime`) says
+``"channels": N`` in its hello; its samples' ``r``, ``y``, ``u`` and ``d_hat`` are each
+a list of N lists (channel by channel; ``t`` is one list), and its ``end`` adds
+``channels``, ``held_per_channel``, ``faults_per_channel`` and ``stopped_by`` (the
+channels whose fault or watchdog stopped the run; empty for the end, a signal or a
+safe stop).
+
 A client sends one command per line: ``{"cmd": "safe_stop"}``; anything else
 gets ``{"type": "error", "message"}``.
 
@@ -136,11 +143,12 @@ class ControlChannel:
                 self._answer_acks()
                 run = self._run
                 log = getattr(getattr(run, "runlog", None), "path", None)
+                counts = (run.end_message() if hasattr(run, "end_message") else
+                          {"held": int(sum(getattr(run, "held_flags", ()))),
+                           "faults": dict(getattr(run.policy, "counts", {}))
+                           if hasattr(run, "policy") else {}})
                 self._broadcast({"type": "end", "stop_reason": stop_reason,
-                                 "samples": self._done(),
-                                 "held": int(sum(getattr(run, "held_flags", ()))),
-                                 "faults": dict(getattr(run.policy, "counts", {}))
-                                 if hasattr(run, "policy") else {},
+                                 "samples": self._done(), **counts,
                                  "log": None if log is None else str(log)})
                 self._flush_all(timeout=0.5)
         for c in self._clients:
@@ -189,8 +197,11 @@ class ControlChannel:
         self._buffers[c] = b""
         self.stats["clients"] += 1
         run = self._run
-        self._send(c, {"type": "hello", "ts": run.config.ts, "n_samples": run.config.n_samples,
-                       "safe_command": run.config.safe_command, "pid": os.getpid()})
+        hello = {"type": "hello", "ts": run.config.ts, "n_samples": run.config.n_samples,
+                 "safe_command": run.config.safe_command, "pid": os.getpid()}
+        if hasattr(run, "n_ch"):  # a multi-channel run
+            hello["channels"] = int(run.n_ch)
+        self._send(c, hello)
 
     def _read(self, c: socket.socket) -> None:
         try:
@@ -252,12 +263,15 @@ class ControlChannel:
             return
         # the j-th sample run is at grid index ks[j] (a skipped period has no sample)
         grid = list(run.ks[k0:k1]) if hasattr(run, "ks") else list(range(k0, k1))
-        rows = [run.rec.row(k) for k in grid]
-        ts = run.config.ts
-        msg = {"type": "samples", "k0": k0, "t": [round(k * ts, 6) for k in grid],
-               "r": [_num(run.r_all[k]) for k in grid],
-               "y": [_num(r[0]) for r in rows], "u": [_num(r[1]) for r in rows],
-               "d_hat": [_num(r[2]) for r in rows]}
+        if hasattr(run, "samples_message"):  # a multi-channel run: a list per channel
+            msg = {"type": "samples", "k0": k0, **run.samples_message(grid)}
+        else:
+            rows = [run.rec.row(k) for k in grid]
+            ts = run.config.ts
+            msg = {"type": "samples", "k0": k0, "t": [round(k * ts, 6) for k in grid],
+                   "r": [_num(run.r_all[k]) for k in grid],
+                   "y": [_num(r[0]) for r in rows], "u": [_num(r[1]) for r in rows],
+                   "d_hat": [_num(r[2]) for r in rows]}
         self._sent = k1
         self._broadcast(msg)
 

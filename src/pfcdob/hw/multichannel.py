@@ -27,6 +27,7 @@ exception), and the log is finished in every case.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -282,6 +283,7 @@ def run_bank_realtime(
     overwrite: bool = False,
     progress: Callable[[int], None] | None = None,
     on_watchdog: Callable[[int, WatchdogEvent], None] | None = None,
+    control: Any = None,
 ) -> BankRunResult:
     """Run ``bank`` against an N-channel ``backend`` in real time (module docstring).
 
@@ -313,6 +315,9 @@ def run_bank_realtime(
         ``progress(k)`` after each sample.
     on_watchdog : callable, optional
         ``on_watchdog(channel, event)`` when a channel's watchdog trips.
+    control : pfcdob.hw.control.ControlChannel, optional
+        Publishes the samples (each signal a list per channel) and takes a safe stop,
+        as for one channel (:mod:`pfcdob.hw.control`).
 
     Returns
     -------
@@ -336,13 +341,21 @@ def run_bank_realtime(
     error: BaseException | None = None
     with _Signals():
         try:
-            run.loop(pacer, paced, progress)
-        except BaseException as exc:  # the actuators go safe whatever happened
-            run.stop_reason, error = f"error: {type(exc).__name__}: {exc}", exc
-        if not run.safe_written:
-            run.safe_written = run.final_safe()
-        report = None if error is not None else run.report(paced)
-        _finish(runlog, backend, report, run.warnings)
+            try:
+                if control is not None:
+                    control.start(run)
+                run.loop(pacer, paced, progress)
+            except BaseException as exc:  # the actuators go safe whatever happened
+                run.stop_reason, error = f"error: {type(exc).__name__}: {exc}", exc
+            if not run.safe_written:
+                run.safe_written = run.final_safe()
+            run.safe_reached.set()  # a safe stop asked for as the loop ended: answered
+            report = None if error is not None else run.report(paced)
+            _finish(runlog, backend, report, run.warnings)
+        finally:
+            run.stopped.set()
+            if control is not None:
+                control.close(run.stop_reason)
     if error is not None:
         raise error
     return run.result(report)
@@ -405,6 +418,24 @@ class _BankRun:
         self.safe_vec = np.full(n_ch, config.safe_command)
         self.no_hold = np.zeros(n_ch, dtype=bool)
         self.all_held = np.ones(n_ch, dtype=bool)
+        #: set from another thread (the control channel) to stop on the safe command
+        self.stop_request: str | None = None
+        self.safe_tried = False
+        #: set once the loop has ended and the safe command is written
+        self.stopped = threading.Event()
+        #: set when a requested stop has written the safe command (before the report)
+        self.safe_reached = threading.Event()
+
+    def request_stop(self, reason: str) -> None:
+        """Ask the loop, from any thread, to write the safe command on every channel and
+        stop (as :meth:`pfcdob.hw.runner._Run.request_stop`)."""
+        self.stop_request = reason
+
+    def _stop_requested(self) -> bool:
+        if self.stop_request is None:
+            return False
+        self._safe_stop(self.stop_request, [])
+        return True
 
     # -- the loop --------------------------------------------------------------
     def _prepare(self) -> None:
@@ -422,7 +453,7 @@ class _BankRun:
             self.t_start = self.clock()
             pacer.start(self.t_start)
             self.skipped, received = drive(pacer, paced, self.config.n_samples, self.clock,
-                                           self.sample, progress)
+                                           self.sample, progress, self._stop_requested)
         if received:
             self.stop_reason = received
 
@@ -495,6 +526,7 @@ class _BankRun:
         u, held, safe_now = self._control(k, r, y, faults)
         if safe_now:
             u, held, action = self.safe_vec.copy(), self.all_held, "safe"
+            self.safe_tried = True
         else:
             action = "control" if faults is None else "hold"
         try:
@@ -546,7 +578,36 @@ class _BankRun:
             self.safe_written = confirm_safe(self.backend)
         except BackendError:
             self.safe_written = False
+        self.safe_tried = True
+        self.safe_reached.set()
         return False
+
+    # -- the control channel's view (pfcdob.hw.control) -----------------------------
+    def samples_message(self, grid: list[int]) -> dict[str, Any]:
+        """The samples at grid indices ``grid``: ``t``, and ``r``, ``y``, ``u``, ``d_hat``
+        each a list per channel (non-finite values as None)."""
+        ts = self.config.ts
+        ks = np.asarray(grid, dtype=int)
+
+        def per_channel(a: np.ndarray) -> list[list[float | None]]:
+            return [[x if math.isfinite(x) else None for x in row]
+                    for row in np.round(a, 6).tolist()]
+
+        return {"t": [round(k * ts, 6) for k in grid],
+                "r": per_channel(self.r_all[:, ks]), "y": per_channel(self.Y[ks].T),
+                "u": per_channel(self.U[ks].T), "d_hat": per_channel(self.D[ks].T)}
+
+    def end_message(self) -> dict[str, Any]:
+        """The ``end`` message's counts: held samples and faults, in all and per channel,
+        and the channels that stopped the run."""
+        held = [int(h) for h in self.H[self._rows()].sum(axis=0).tolist()]
+        per = [dict(p.counts) for p in self.policies]
+        total: Counter = Counter()
+        for c in per:
+            total.update(c)
+        return {"held": sum(held), "faults": dict(total), "channels": self.n_ch,
+                "held_per_channel": held, "faults_per_channel": per,
+                "stopped_by": list(self.stopped_by)}
 
     def final_safe(self) -> bool:
         """The safe command on every channel at the end (its acknowledgement)."""

@@ -251,30 +251,63 @@ function exportFigures() {
 
 // -- the live view ---------------------------------------------------------------------
 
-const live = { t: [], r: [], y: [], u: [], d: [], dirty: false, source: null };
+// the samples of the last WINDOW_S s: t, and per channel r, y, u, d^ (a multi-channel
+// run's messages carry each signal as a list per channel; one channel's, flat)
+const live = { t: [], ch: [], n: 1, shown: 0, dirty: false, source: null };
 const WINDOW_S = 10;
+const SIGNALS = ["r", "y", "u", "d"];
+
+function resetLive(n) {
+  live.t.length = 0;
+  live.n = n;
+  live.ch = Array.from({ length: n }, () => ({ r: [], y: [], u: [], d: [] }));
+  live.shown = 0;
+  const pick = $("live-channel");
+  pick.replaceChildren(...live.ch.map((_, i) => new Option(`channel ${i}`, String(i))));
+  $("channel-picker").hidden = n < 2;
+  $("live-channels").textContent = "";
+  captionLive();
+}
+
+function captionLive() {
+  $("live-caption").textContent = (live.n > 1 ? `channel ${live.shown} of ${live.n}: ` : "") +
+    "force y, setpoint r [N]; input u, d^ [MPa] (last 10 s)";
+}
 
 function onLiveMessages(msgs) {
   for (const m of msgs) {
     if (m.type === "samples") {
-      for (let i = 0; i < m.t.length; i++) {
-        live.t.push(m.t[i]); live.r.push(m.r[i]); live.y.push(m.y[i]);
-        live.u.push(m.u[i]); live.d.push(m.d_hat[i]);
+      const n = Array.isArray(m.y[0]) ? m.y.length : 1;  // a list per channel, or flat
+      if (live.ch.length !== n) resetLive(n);  // (its hello no longer kept)
+      const many = n > 1;
+      const src = { r: m.r, y: m.y, u: m.u, d: m.d_hat };
+      for (let c = 0; c < live.n; c++) {
+        const ch = live.ch[c];
+        for (const k of SIGNALS) {
+          const v = many ? src[k][c] : src[k];
+          for (let i = 0; i < m.t.length; i++) ch[k].push(v[i]);
+        }
       }
+      for (let i = 0; i < m.t.length; i++) live.t.push(m.t[i]);
       studio.liveSamples += m.t.length;
       const tmin = live.t[live.t.length - 1] - WINDOW_S;
       let cut = 0;
       while (cut < live.t.length && live.t[cut] < tmin) cut++;
-      if (cut) for (const k of ["t", "r", "y", "u", "d"]) live[k].splice(0, cut);
+      if (cut) {
+        live.t.splice(0, cut);
+        for (const ch of live.ch) for (const k of SIGNALS) ch[k].splice(0, cut);
+      }
       live.dirty = true;
     } else if (m.type === "hello") {
       // a new run: nothing of the last one's acknowledgement or end stays on the page
-      for (const k of ["t", "r", "y", "u", "d"]) live[k].length = 0;
+      resetLive(m.channels || 1);
       $("ack").textContent = "";
       delete document.body.dataset.ack;
+      delete document.body.dataset.ended;
       $("live-end").textContent = "";
       $("safe-stop").disabled = false;
-      $("live-info").textContent = `attached: run pid ${m.pid}, ts ${m.ts * 1000} ms, ` +
+      $("live-info").textContent = `attached: run pid ${m.pid}, ` +
+        (m.channels ? `${m.channels} channels, ` : "") + `ts ${m.ts * 1000} ms, ` +
         `${m.n_samples} samples, safe command ${m.safe_command} MPa`;
     } else if (m.type === "ack") {
       showAck(m);
@@ -284,11 +317,22 @@ function onLiveMessages(msgs) {
   }
 }
 
+function faultText(f) {
+  return Object.entries(f || {}).map(([k, v]) => `${k} x${v}`).join(", ") || "none";
+}
+
 function showEnd(m) {
   $("safe-stop").disabled = true;
-  const faults = Object.entries(m.faults || {}).map(([k, v]) => `${k} x${v}`).join(", ");
   $("live-end").textContent = `run ended: ${m.stop_reason}; ${m.samples} samples, ` +
-    `${m.held ?? 0} held, faults: ${faults || "none"}` + (m.log ? `; log ${m.log}` : "");
+    `${m.held ?? 0} held, faults: ${faultText(m.faults)}` + (m.log ? `; log ${m.log}` : "");
+  if (m.channels) {  // a multi-channel run: each channel's counts, and which stopped it
+    const stopped = new Set(m.stopped_by || []);
+    $("live-channels").textContent = Array.from({ length: m.channels }, (_, i) =>
+      `channel ${i}: ${(m.held_per_channel || [])[i] ?? 0} held, faults: ` +
+      faultText((m.faults_per_channel || [])[i]) +
+      (stopped.has(i) ? " (stopped the run)" : "")).join("; ");
+    document.body.dataset.stoppedBy = [...stopped].join(",");
+  }
   document.body.dataset.ended = m.stop_reason;
 }
 
@@ -318,9 +362,11 @@ let lastFrame = 0;
 
 function decimated() {
   const n = live.t.length, k = Math.max(1, Math.ceil(n / LIVE_POINTS));
-  if (k === 1) return [live.t, live.r, live.y, live.u, live.d];
+  const ch = live.ch[live.shown] || { r: [], y: [], u: [], d: [] };
+  const series = [live.t, ch.r, ch.y, ch.u, ch.d];
+  if (k === 1) return series;
   const pick = (a) => { const o = []; for (let i = 0; i < n; i += k) o.push(a[i]); return o; };
-  return [pick(live.t), pick(live.r), pick(live.y), pick(live.u), pick(live.d)];
+  return series.map(pick);
 }
 
 function liveFrame(now) {
@@ -415,6 +461,11 @@ async function init() {
   $("export-figures").addEventListener("click", exportFigures);
   $("tab-design").addEventListener("click", () => selectTab("design"));
   $("tab-live").addEventListener("click", () => selectTab("live"));
+  $("live-channel").addEventListener("change", () => {
+    live.shown = Number($("live-channel").value);
+    captionLive();
+    live.dirty = true;
+  });
   $("attach").addEventListener("click", () =>
     liveCommand("/api/live/attach", { path: $("control-path").value }));
   $("start-run").addEventListener("click", () => {
