@@ -321,8 +321,9 @@ def test_a_bad_model_bank_is_one_clear_error(tmp_path, text, match):
     (["--virtual", "--channels", "1"], "--channels must be from 2"),
     (["--virtual", "--channels", "3", "--plot", "x.png"], "--plot: no effect with --channels"),
     (["--virtual", "--channels", "3", "--ts", "0.001"], "--ts: no effect with --channels"),
-    (["--plant", "udp://127.0.0.1:9", "--u-min", "-0.1", "--u-max", "0.1", "--channels", "3"],
-     "--channels: no effect with a step test from --plant"),
+    (["--plant", "udp://127.0.0.1:9", "--u-min", "-0.1", "--u-max", "0.1", "--channels", "3",
+      "--plot", "x.png"], "--plot: no effect with --channels"),
+    (["data.csv", "--channels", "3"], "--channels: no effect with a step test from DATA.csv"),
     (["--virtual", "--staircase", "0.02,0.04", "--channels", "2"],
      "--channels: no effect with --staircase"),
 ])

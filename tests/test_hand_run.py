@@ -429,3 +429,104 @@ def test_the_documented_hand_example_runs_with_a_verdict_ok(tmp_path, capsys, mo
     assert main([*EXAMPLE, "--log", "h.csv", "--no-status", "--quiet", "--report",
                  str(rep)]) == 0, capsys.readouterr().out
     assert json.loads(rep.read_text())["verdict"]["ok"]
+
+
+# -- identify --channels on a plant --------------------------------------------------
+
+class _Clock:
+    """A clock that moves only when slept on (a paced test run at once)."""
+
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self):
+        self.now += 1e-6
+        return self.now
+
+    def sleep(self, s):
+        self.now += s
+
+
+def _paced_fits(backend, **kw):
+    from pfcdob.hand.experiment import identify_channels
+    from pfcdob.hw.steptest import PacedHand
+
+    hand = PacedHand(backend, TS, **kw)
+    fits = identify_channels(hand, 0.05, held=[0.02] * backend.channels, rest=0.5, pulse=2.5)
+    return fits, hand
+
+
+@pytest.mark.parametrize("serve_plant", [["--free-run-after", "60", "--channels", "3"]],
+                         indirect=True)
+def test_a_hands_step_tests_over_udp_are_the_in_process_hands(serve_plant, machine_load):
+    """Lock-step (the served hand steps once per command frame): with every sample read,
+    the step tests over UDP fit the models and coupling the same procedure fits on the
+    in-process hand, to the last bit. A sample a busy machine did not read in time is
+    left out (at most 10 %); the fit then moves by about its own standard error, far
+    under 1 % (each fit has about 2750 samples of a 2.4 N response in 0.01 N noise)."""
+    from pfcdob.hw.backends import UDPBackend
+    from pfcdob.hw.multichannel import virtual_hand
+
+    _, port = serve_plant
+    backend = UDPBackend.from_url(f"//127.0.0.1:{port}", reset=True, channels=3)
+    try:
+        got, paced = _paced_fits(backend)
+    finally:
+        backend.close()
+    clk = _Clock()
+    ref, _ = _paced_fits(VirtualHandBackend(virtual_hand(3)), clock=clk, sleep=clk.sleep)
+    for g, r in zip(got, ref, strict=True):
+        if paced.unread == 0:
+            assert g == r
+        else:
+            assert g.model.delay == r.model.delay
+            assert g.model.gain == pytest.approx(r.model.gain, rel=0.01)
+            assert g.model.time_constant == pytest.approx(r.model.time_constant, rel=0.01)
+    # the others held in contact: each pulse moves them (the shared supply), well above
+    # the sensor's noise (0.01 N)
+    assert all(abs(c["peak"]) > 0.02 for f in ref for c in f.coupling)
+
+
+def test_a_paced_hand_that_does_not_come_to_rest_is_refused_naming_the_channel():
+    from pfcdob.hw.steptest import PacedHand
+
+    class Drifting(VirtualHandBackend):  # channel 1's force creeps up 0.5 N/s
+        k = 0
+
+        def read(self, timeout=0.0):
+            self.k += 1
+            y = super().read(timeout).copy()
+            y[1] += 0.5 * self.k * TS
+            return y
+
+    clk = _Clock()
+    h = Hand(2, seed=1)
+    hand = PacedHand(Drifting(h), TS, rest_timeout=2.0, clock=clk, sleep=clk.sleep)
+    with pytest.raises(ValueError, match=r"^channel 1: .*not at rest.*drifts \+0\.50\d N/s"):
+        hand.reset(h.u_init)  # channel 0 rests there from the start
+
+
+@pytest.mark.parametrize("serve_plant", [["--free-run-after", "60", "--channels", "2"]],
+                         indirect=True)
+def test_cli_identifies_a_served_hand_per_channel_and_run_takes_its_bank(serve_plant,
+                                                                         tmp_path, capsys):
+    _, port = serve_plant
+    url = f"udp://127.0.0.1:{port}"
+    bank = tmp_path / "bank.toml"
+    assert main(["identify", "--plant", url, "--channels", "2", "--no-progress"]) == 2
+    assert "--u-min and --u-max" in capsys.readouterr().err  # a real plant's limits
+    rc = main(["identify", "--plant", url, "--channels", "2", "--u-min", "-0.3", "--u-max",
+               "0.1", "--u0", "0.02", "--save", str(bank), "--no-progress"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    assert f"step tests on {url} (2 channels)" in out and "model bank written" in out
+    assert "channel 0: K = " in out and "channel 1: K = " in out
+    from pfcdob.modelio import load_model_bank
+
+    models, coupling = load_model_bank(bank)
+    assert len(models) == 2 and all(40 < m.gain < 60 for m in models)
+    assert [[c["channel"] for c in cs] for cs in coupling] == [[1], [0]]  # each the other's
+    rc = main(["run", "--plant", url, "--channels", "2", "--model", str(bank), "--u-min",
+               "-0.3", "--u-max", "0.05", "--duration", "1", "--no-status", "--quiet",
+               "--log", str(tmp_path / "r.csv")])
+    assert rc in (0, 1)  # it ran (a verdict), the bank accepted

@@ -125,6 +125,45 @@ def wait_for_rest(plant: Any, u: float, *, window: float = 0.5, timeout: float =
     return Rest(limit * ts, d / (n * ts / 2.0), sd, False)
 
 
+def wait_for_rest_channels(plant: Any, u: Any, *, window: float = 0.5, timeout: float = 10.0
+                           ) -> list[Rest]:
+    """:func:`wait_for_rest` for every channel of a multi-channel plant at once.
+
+    Holds the N inputs ``u`` until every channel's force is at rest by the criterion of
+    :func:`wait_for_rest` (each judged on its own noise), at most ``timeout`` s.
+
+    Parameters
+    ----------
+    plant : object
+        ``ts`` and ``step(u) -> N values`` (e.g. :class:`pfcdob.hw.steptest.PacedHand`).
+    u : array_like
+        The N inputs to hold (MPa).
+    window, timeout : float
+        As :func:`wait_for_rest`.
+
+    Returns
+    -------
+    list of Rest
+        One per channel: each at rest, or how far from it when the time ran out.
+    """
+    ts = float(plant.ts)
+    n = max(20, int(round(window / ts)))
+    limit = max(n, int(round(timeout / ts)))
+    ys: list[np.ndarray] = []
+    judged: list[Rest] = []
+    for k in range(1, limit + 1):
+        ys.append(np.asarray(plant.step(u), dtype=float))
+        if k >= n and k % 5 == 0:
+            judged = []
+            for y in np.asarray(ys[-n:]).T:
+                y = y[np.isfinite(y)]
+                ok, d, sd = _settled(y) if len(y) >= 20 else (False, math.nan, math.nan)
+                judged.append(Rest(k * ts, d / (n * ts / 2.0), sd, ok))
+            if all(r.at_rest for r in judged):
+                return judged
+    return judged or [Rest(limit * ts, math.nan, math.nan, False)] * len(ys[-1])
+
+
 def not_at_rest(rest: Rest, u: float, option: str = "--rest-timeout") -> str:
     """The one-line reason for a plant that did not come to rest (see :func:`wait_for_rest`).
 

@@ -182,7 +182,8 @@ USES: dict[tuple[str, str], set[str]] = {
     ("--staircase", "--plant"): {"staircase", "hold", "save_data", "strict"} | _PLANT | _OUT,
     ("a step test", "DATA.csv"): _CSV | _FIT | _OUT,
     ("a step test", "--virtual"): {"virtual", "seed", "channels"} | _STEP | _FIT | _OUT,
-    ("a step test", "--plant"): {"seed", "rest_timeout"} | _PLANT | _STEP | _FIT | _OUT,
+    ("a step test", "--plant"): {"seed", "rest_timeout", "channels"} | _PLANT | _STEP | _FIT
+    | _OUT,
 }
 COMMON = {"json"}
 
@@ -256,7 +257,8 @@ CHANNEL_PULSE = 2.5
 
 
 def _channels(args: argparse.Namespace) -> int:
-    """``--virtual --channels N``: one step test per finger of a virtual hand, the coupling."""
+    """``--channels N``: one step test per channel (a pulse, the others held), the coupling;
+    on a virtual hand (``--virtual``) or on a multi-channel plant (``--plant``)."""
     from dataclasses import replace
 
     from pfcdob.cli import refuse_inert
@@ -267,29 +269,35 @@ def _channels(args: argparse.Namespace) -> int:
     from pfcdob.modelio import save_model_bank
 
     refuse_inert([o for o, v in (("--plot", args.plot), ("--save-data", args.save_data),
-                                 ("--u-min", args.u_min), ("--u-max", args.u_max),
-                                 ("--y-min", args.y_min), ("--y-max", args.y_max),
-                                 ("--ts", None if args.ts == FingerParams().ts else args.ts))
-                  if v is not None],
-                 "with --channels (not yet per channel; the hand samples at the finger's ts)")
+                                 ("--y-min", args.y_min), ("--y-max", args.y_max))
+                  if v is not None]
+                 + ([o for o, v in (("--u-min", args.u_min), ("--u-max", args.u_max),
+                                    ("--ts", None if args.ts == FingerParams().ts
+                                     else args.ts)) if v is not None]
+                    if args.virtual else []),
+                 "with --channels (not yet per channel"
+                 + ("; the hand samples at the finger's ts)" if args.virtual else ")"))
     if not 2 <= args.channels <= MAX_CHANNELS:
         raise CLIError(f"--channels must be from 2 to {MAX_CHANNELS}, got {args.channels}")
     if not args.amplitude > 0:
         raise CLIError(f"--amplitude must be > 0 with --channels, got {args.amplitude:g}")
-    hand = Hand(args.channels, seed=args.seed)
-    held = [BalloonFinger(replace(p, noise_std=0.0)).equilibrium_input(HOLD)
-            for p in hand.params]
     # the one-channel default (3 s) is too short for a pulse's two halves to settle
     pulse = (args.duration - args.t_step) / 2 if "duration" in getattr(args, "given", {}) \
         else CHANNEL_PULSE
-    try:
-        fits = identify_channels(hand, args.amplitude, held=held, start=args.u0,
-                                 rest=args.t_step, pulse=pulse)
-    except (IdentificationError, ValueError) as exc:
-        raise CLIError(str(exc)) from None
-    source = (f"virtual hand of {args.channels} fingers (seed {args.seed}): a "
-              f"{args.amplitude:g} MPa pulse per channel from {args.u0:g} MPa, the others "
-              f"held at {HOLD:g} N")
+    if args.plant:
+        fits, source = _plant_channels(args, pulse)
+    else:
+        hand = Hand(args.channels, seed=args.seed)
+        held = [BalloonFinger(replace(p, noise_std=0.0)).equilibrium_input(HOLD)
+                for p in hand.params]
+        try:
+            fits = identify_channels(hand, args.amplitude, held=held, start=args.u0,
+                                     rest=args.t_step, pulse=pulse)
+        except (IdentificationError, ValueError) as exc:
+            raise CLIError(str(exc)) from None
+        source = (f"virtual hand of {args.channels} fingers (seed {args.seed}): a "
+                  f"{args.amplitude:g} MPa pulse per channel from {args.u0:g} MPa, the "
+                  f"others held at {HOLD:g} N")
     if args.save:
         try:
             save_model_bank(args.save, [f.model for f in fits], [f.coupling for f in fits],
@@ -311,6 +319,62 @@ def _channels(args: argparse.Namespace) -> int:
     if args.save:
         print(f"model bank written to {args.save}")
     return 0
+
+
+def _plant_channels(args: argparse.Namespace, pulse: float) -> tuple[list[Any], str]:
+    """The step tests of ``--channels`` on ``--plant``, paced: every channel held at
+    ``--u0`` until at rest (``--rest-timeout``), then each in turn pulsed by
+    ``--amplitude``; the safe command written at the end."""
+    from pfcdob.cli._plant_progress import plant_progress
+    from pfcdob.cli.run import open_backend, plant_limits
+    from pfcdob.hand.experiment import identify_channels
+    from pfcdob.hw.backends import BackendError, release
+    from pfcdob.hw.steptest import PacedHand
+    from pfcdob.identify import IdentificationError
+
+    local = _in_process_hand(args.plant)
+    if not local:  # a real plant's limits, before it is opened
+        lo, hi = plant_limits(args, None, channels=True)
+    timeout = float(args.rest_timeout)
+    if not (math.isfinite(timeout) and timeout > 0):
+        raise CLIError(f"--rest-timeout must be > 0 s, got {args.rest_timeout!r}")
+    backend, _ = open_backend(args.plant, args.ts, seed=args.seed, bench=args.bench_obj,
+                              given=getattr(args, "given", None), channels=True,
+                              n_channels=None if local else args.channels)
+    try:
+        n = getattr(backend, "channels", None)
+        if n != args.channels:
+            raise CLIError(f"--channels {args.channels}: --plant {args.plant} has "
+                           f"{n or 'one'} channel(s)")
+        if local:  # the in-process hand's own range (every finger's), unless given
+            lo, hi = plant_limits(args, backend, channels=True)
+        for name, v in (("--u0", args.u0), ("--u0 + --amplitude", args.u0 + args.amplitude)):
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise CLIError(f"{name} = {v:g} MPa is outside the plant's limits "
+                               f"[{lo:g}, {hi:g}]")
+        rest = args.t_step
+        planned = n * (0.5 + rest + 2 * pulse)  # the least rest wait is its 0.5 s window
+        with plant_progress("identify", planned, enabled=not args.no_progress) as tick:
+            hand = PacedHand(backend, args.ts, rest_timeout=timeout,
+                             tick=lambda done: tick(done, f"step tests of {n} channels "
+                                                    f"(at most {timeout:g} s of rest wait "
+                                                    "each)", total=max(planned, done)))
+            fits = identify_channels(hand, args.amplitude, held=[args.u0] * n, rest=rest,
+                                     pulse=pulse)
+    except (IdentificationError, ValueError, BackendError) as exc:
+        raise CLIError(f"--plant {args.plant}: {exc}") from None
+    finally:
+        release(backend, args.safe_command)
+    source = (f"step tests on {args.plant} ({n} channels): a {args.amplitude:g} MPa pulse "
+              f"per channel of {pulse:g} s up and {pulse:g} s back, every channel held at "
+              f"{args.u0:g} MPa, paced at {args.ts:g} s")
+    return fits, source
+
+
+def _in_process_hand(spec: str) -> bool:
+    from pfcdob.cli.run import in_process_hand
+
+    return in_process_hand(spec)
 
 
 def _staircase(args: argparse.Namespace) -> int:

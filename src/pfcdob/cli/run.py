@@ -170,8 +170,8 @@ def plant_limits(args: argparse.Namespace, plant: Any, what: str = "--plant", *,
 
 def _channels_message(spec: str, n: Any) -> str:
     return (f"--plant {spec}: a plant of {n} channels; this command takes one channel "
-            "(pfcdob run runs every channel; pfcdob identify --virtual --channels N "
-            "identifies a virtual hand)")
+            "(pfcdob run runs every channel; pfcdob identify --channels N "
+            "identifies each)")
 
 
 def refuse_channels(spec: Any) -> None:

@@ -76,8 +76,10 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
 
     Parameters
     ----------
-    hand : Hand
-        The hand (left at rest at ``held``).
+    hand : Hand or pfcdob.hw.steptest.PacedHand
+        The hand (left at rest at ``held``), or a multi-channel plant paced in real
+        time (its ``reset`` waits for rest; samples it could not read are left out
+        of the fits, at most 10 %).
     amplitude : float
         The pulse in MPa (> 0: the force rises).
     held : float or array_like, optional
@@ -112,14 +114,20 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
         for k in range(n):
             y[k] = y0  # y(t_k), measured before u(t_k) acts (as identify.step_test)
             y0 = hand.step(u[k])
-        fit = fit_fopdt(t, u[:, j], y[:, j])
+        good = np.isfinite(y).all(axis=1)  # a paced plant's unread samples: left out
+        if good.sum() < 0.9 * n:
+            raise ValueError(f"channel {j}'s step test: only {int(good.sum())} of {n} "
+                             "samples read")
+        fit = fit_fopdt(t[good], u[good, j], y[good, j])
         fit.check(strict=True)
         coupling = []
+        before, after = good[:n_rest], good[n_rest:]
         for i in range(hand.n):
             if i != j:
-                dev = _smooth(y[:, i] - np.mean(y[:n_rest, i]), smooth)[n_rest:]
+                dev = _smooth(y[n_rest:, i][after] - np.mean(y[:n_rest, i][before]), smooth)
                 at = int(np.argmax(np.abs(dev)))
-                coupling.append({"channel": i, "peak": float(dev[at]), "time": at * ts})
+                coupling.append({"channel": i, "peak": float(dev[at]),
+                                 "time": int(np.flatnonzero(after)[at]) * ts})
         out.append(ChannelFit(j, fit.rounded_model(ts), coupling))
     hand.reset(u_init=held)
     return out

@@ -29,8 +29,8 @@ from pfcdob.rest import (  # the rest judgement is the core's (tune uses it too)
     wait_for_rest,
 )
 
-__all__ = ["REST_FLOOR", "REST_SIGMAS", "PacedPlant", "Rest", "judge_rest", "not_at_rest",
-           "step_test_realtime", "wait_for_rest"]
+__all__ = ["REST_FLOOR", "REST_SIGMAS", "PacedHand", "PacedPlant", "Rest", "judge_rest",
+           "not_at_rest", "step_test_realtime", "wait_for_rest"]
 
 
 class PacedPlant:
@@ -174,6 +174,99 @@ def step_test_realtime(backend: Backend, ts: float, amplitude: float, duration: 
         data = step_test(plant, amplitude, duration=duration, t_step=t_step, u0=u0,
                          reset=False)
     return _samples_read(data, "identification step test")
+
+
+class PacedHand:
+    """A multi-channel backend seen as a hand (as :class:`pfcdob.Hand` for
+    :func:`pfcdob.hand.experiment.identify_channels`): ``ts``, ``n``, ``output`` (N),
+    ``step(u) -> N values`` paced at ``ts``, and ``reset(u_init)``, which holds the N
+    inputs until every channel is at rest (:func:`pfcdob.rest.wait_for_rest_channels`).
+
+    Parameters
+    ----------
+    backend : Backend
+        The connection to the plant (its ``channels``; ``read`` returns N values,
+        ``write`` takes N).
+    ts : float
+        Sample time in s.
+    rest_timeout : float
+        The longest wait for rest in one ``reset`` (s); a ValueError naming the channel
+        that drifts after it.
+    spin : float
+        Busy-wait before each deadline in s.
+    tick : callable, optional
+        ``tick(seconds)`` after every 25th sample (progress).
+    clock, sleep : callable
+        The pacing clock and sleep (injected by tests).
+
+    Notes
+    -----
+    A sample that cannot be read is N NaNs; the fit leaves such samples out.
+    """
+
+    def __init__(self, backend: Backend, ts: float, rest_timeout: float = 10.0,
+                 spin: float = 0.0003, tick: Callable[[float], None] | None = None, *,
+                 clock: Callable[[], float] = time.perf_counter,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self.backend = backend
+        self.ts = float(ts)
+        self.n = int(backend.channels)  # type: ignore[attr-defined]
+        self.rest_timeout = float(rest_timeout)
+        self._pacer = Pacer(self.ts, spin, clock=clock, sleep=sleep)
+        self._started = False
+        self.output = np.full(self.n, math.nan)
+        self.tick = tick
+        self.samples = 0
+        #: samples that could not be read (each N NaNs)
+        self.unread = 0
+
+    def _read(self) -> np.ndarray:
+        try:
+            y = np.asarray(self.backend.read(0.3 * self.ts), dtype=float)
+        except (BackendError, TypeError, ValueError):
+            y = None
+        if y is None or y.shape != (self.n,):
+            self.unread += 1
+            return np.full(self.n, math.nan)
+        return y
+
+    def step(self, u: Any) -> np.ndarray:
+        """Write the N inputs now, wait for the next period, return the N samples then.
+
+        Parameters
+        ----------
+        u : array_like
+            The N inputs in MPa.
+        """
+        self.backend.write(np.asarray(u, dtype=float))
+        self._pacer.wait()
+        self.output = self._read()
+        self.samples += 1
+        if self.tick is not None and self.samples % 25 == 0:
+            self.tick(self.samples * self.ts)
+        return self.output
+
+    def reset(self, u_init: Any) -> None:
+        """Hold ``u_init`` (N inputs, MPa) until every channel is at rest.
+
+        Raises
+        ------
+        ValueError
+            If a channel is not at rest within ``rest_timeout`` (the message names it
+            and its drift).
+        """
+        from pfcdob.rest import wait_for_rest_channels
+
+        u_init = np.asarray(u_init, dtype=float)
+        if not self._started:
+            self._pacer.start()
+            self._pacer.wait()
+            self.output = self._read()
+            self._started = True
+        rests = wait_for_rest_channels(self, u_init, timeout=self.rest_timeout)
+        for i, r in enumerate(rests):
+            if not r.at_rest:
+                raise ValueError(f"channel {i}: {not_at_rest(r, float(u_init[i]))}")
 
 
 class _Nothing:
