@@ -190,7 +190,13 @@ def test_plot_of_a_faulty_multi_channel_log_counts_each_channels_held_samples(tm
 
 
 @pytest.mark.parametrize("argv, expect", [
-    (["--plant", "virtual-hand:2", "--inject", "nan@1"], "--inject: no effect with a multi"),
+    (["--plant", "virtual-hand:2", "--no-baseline"], "--no-baseline: no effect with a multi"),
+    (["--plant", "virtual-hand:3", "--gain", "50", "--time-constant", "0.4", "--delay", "0.07",
+      "--inject", "nan@0.5#3"], "--inject nan...#3: --plant virtual-hand:3 has channels 0 to 2"),
+    (["--plant", "virtual-hand:3", "--inject", "timeout@0.5:3#1"],
+     "a timeout is of the whole frame: it takes no channel"),
+    (["--plant", "virtual", "--gain", "50", "--time-constant", "0.4", "--delay", "0.07",
+      "--inject", "nan@0.5#0"], "--inject ...#CH: --plant virtual has one channel"),
     (["--plant", "virtual-hand:2", "--channels", "3"], "virtual-hand:2 has 2 channel(s), "
      "not 3"),
     (["--plant", "serial:/dev/pfcdob-none", "--channels", "2", "--u-min", "0", "--u-max",
@@ -530,3 +536,66 @@ def test_cli_identifies_a_served_hand_per_channel_and_run_takes_its_bank(serve_p
                "-0.3", "--u-max", "0.05", "--duration", "1", "--no-status", "--quiet",
                "--log", str(tmp_path / "r.csv")])
     assert rc in (0, 1)  # it ran (a verdict), the bank accepted
+
+
+# -- faults injected per channel -----------------------------------------------------
+
+def test_an_injected_fault_replaces_its_channels_reading_alone():
+    """Independent truth: the hand's own readings, read beside the injector's."""
+    from pfcdob.hw.backends import FaultInjector, InjectedFault
+
+    class Ramp(VirtualBackend):  # three channels reading k, 10 k, 100 k at read k
+        def __init__(self):
+            self.k, self.channels = -1, 3
+
+        def read(self, timeout=0.0):
+            self.k += 1
+            return np.array([1.0, 10.0, 100.0]) * self.k
+
+    inj = FaultInjector(Ramp(), [InjectedFault("nan", 2, 2, channel=1),
+                                 InjectedFault("stuck", 3, 3, channel=0),
+                                 InjectedFault("range", 3, 1),  # every channel, listed later
+                                 InjectedFault("timeout", 7, 1)])
+    got = []
+    for _ in range(9):
+        try:
+            got.append(inj.read(0.0).tolist())
+        except ReadTimeout:
+            got.append("timeout")
+    nan = float("nan")
+    expect = [[0, 0, 0], [1, 10, 100], [2, nan, 200],
+              [2, nan, 1e3],  # channel 0 stuck at its last good reading, 1 NaN (first listed)
+              [2, 40, 400], [2, 50, 500], [6, 60, 600], "timeout", [8, 80, 800]]
+    for g, e in zip(got, expect, strict=True):
+        if e == "timeout":
+            assert g == e
+        else:
+            np.testing.assert_array_equal(g, e)
+    # a one-channel reading keeps its kinds, a whole-frame fault wins where it overlaps
+    one = FaultInjector(VirtualBackend(pfcdob.BalloonFinger(seed=0)),
+                        [InjectedFault("nan", 0, 2), InjectedFault("timeout", 1, 1)])
+    assert np.isnan(one.read(0.0))
+    with pytest.raises(ReadTimeout):
+        one.read(0.0)
+    with pytest.raises(ValueError, match="takes no channel"):
+        InjectedFault("disconnect", 0, channel=1)
+    with pytest.raises(ValueError, match="integer >= 0"):
+        InjectedFault("nan", 0, channel=-1)
+
+
+def test_cli_injects_a_fault_on_one_channel_of_a_hand(tmp_path, capsys):
+    rep = tmp_path / "r.json"
+    rc = main(["run", "--plant", "virtual-hand:3", "--gain", "52.8", "--time-constant",
+               "0.385", "--delay", "0.068", "--duration", "1", "--no-status", "--quiet",
+               "--inject", "nan@0.5:3#1", "--log", str(tmp_path / "r.csv"), "--report",
+               str(rep)])
+    d = json.loads(rep.read_text())
+    assert rc in (0, 1) and d["stop_reason"] == "completed"
+    assert d["faults"] == [{}, {"nonfinite": 3}, {}]
+    # the injector counts reads: a period the loop skipped (a busy machine) has none
+    (event,) = d["fault_events"]
+    assert event["channel"] == 1 and event["k"] >= 250
+    from pfcdob.hw.runner import read_log_header
+
+    assert read_log_header(tmp_path / "r.csv")["config"]["backend"]["injected_faults"] == [
+        {"kind": "nan", "start": 250, "samples": 3, "channel": 1}]  # the log says what it ran

@@ -79,9 +79,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="max wait for a fresh sample [us] (default 0.3 ts)")
     p.add_argument("--no-baseline", action="store_true",
                    help="do not run the empty-loop comparison")
-    p.add_argument("--inject", action="append", default=[], metavar="KIND@T[:N]",
+    p.add_argument("--inject", action="append", default=[], metavar="KIND@T[:N][#CH]",
                    help="inject a fault (nan, inf, range, timeout, stuck, disconnect) at T s "
-                   "for N samples (demonstration; repeatable)")
+                   "for N samples, on channel CH of a multi-channel plant (default every "
+                   "channel; a timeout or disconnect is of the whole frame) (demonstration; "
+                   "repeatable)")
     p.add_argument("--seed", type=seed_int, default=0, help="virtual finger noise seed")
     p.add_argument("--reset-plant", action="store_true",
                    help="udp: ask a simulated plant to reset to its initial state first")
@@ -454,8 +456,11 @@ def _run_with(args: argparse.Namespace, references: list[Any], log: Path, faults
     try:
         if getattr(backend, "channels", None) is not None:
             ran = True
-            return _run_channels(args, backend, references, log, say, control)
+            return _run_channels(args, backend, references, log, say, control, faults)
         reference = _one_channel(args, references)
+        if any(f.channel is not None for f in faults):
+            raise CLIError(f"--inject ...#CH: --plant {args.plant} has one channel (give the "
+                           "fault without #CH)")
         u_min, u_max = plant_limits(args, plant)
         cfg = _config(args, u_min, u_max)
         model, model_info = _model(args, backend, plant, (u_min, u_max))
@@ -528,14 +533,14 @@ def _one_channel(args: argparse.Namespace, references: list[Any]) -> Any:
 
 
 def _run_channels(args: argparse.Namespace, backend: Any, references: list[Any], log: Path,
-                  say: Any, control: Any) -> int:
+                  say: Any, control: Any, faults: list) -> int:
     """A multi-channel plant: every channel in one loop (:mod:`pfcdob.cli.run_bank`)."""
     from pfcdob.cli.run_bank import run_bank
 
     limits = plant_limits(args, backend if hasattr(backend, "u_min") else None,
                           channels=True)
     return run_bank(args, backend, references, log, say, limits, _config(args, *limits),
-                    control)
+                    control, faults)
 
 
 #: the shortest sample time pfcdob run paces (a controller step costs tens of us in Python)

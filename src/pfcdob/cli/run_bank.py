@@ -15,11 +15,12 @@ from typing import Any
 from pfcdob.cli import CLIError, refuse_inert, run_outcome
 
 #: run's options the multi-channel loop does not take (yet): refused, never ignored
-NOT_PER_CHANNEL = ("inject", "design", "schedule", "no_baseline", "bench", "force_model")
+NOT_PER_CHANNEL = ("design", "schedule", "no_baseline", "bench", "force_model")
 
 
 def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log: Path,
-             say: Any, limits: tuple[float, float], cfg: Any, control: Any = None) -> int:
+             say: Any, limits: tuple[float, float], cfg: Any, control: Any = None,
+             faults: list | None = None) -> int:
     """Design one controller per channel, run them paced, print the report; the exit code.
 
     Parameters
@@ -40,6 +41,8 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
         The run's settings.
     control : pfcdob.hw.control.ControlChannel, optional
         The opened ``--control`` channel (the studio's Live view attaches to it).
+    faults : list of pfcdob.hw.backends.InjectedFault, optional
+        ``--inject``: injected on their channels (every channel without one).
     """
     from pfcdob.bank import ControllerBank
     from pfcdob.hw.multichannel import format_bank_report, run_bank_realtime
@@ -52,6 +55,10 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
     refuse_inert([given[d] for d in NOT_PER_CHANNEL if d in given]
                  + (["--status"] if args.status else []),
                  f"with a multi-channel plant ({n} channels; not yet per channel)")
+    for f in faults or ():
+        if f.channel is not None and f.channel >= n:
+            raise CLIError(f"--inject {f.kind}...#{f.channel}: --plant {args.plant} has "
+                           f"channels 0 to {n - 1}")
     if len(references) not in (1, n):
         raise CLIError(f"--reference: give one (for every channel) or {n} (one per channel), "
                        f"got {len(references)}")
@@ -70,6 +77,10 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
         f"({n} channels, one loop); log {log}")
     extra = {"command": sys.argv, "plant": args.plant, "reference": args.reference,
              "tclrt": args.tclrt, "cutoff_hz": args.cutoff_hz, "dob": not args.no_dob}
+    if faults:
+        from pfcdob.hw.backends import FaultInjector
+
+        backend = FaultInjector(backend, faults)
     try:
         res = run_bank_realtime(bank, backend, references, cfg, log=log, model=info,
                                 extra_config=extra, overwrite=args.overwrite,

@@ -1083,6 +1083,8 @@ class SerialBackend:
 # fault injection
 # ---------------------------------------------------------------------------
 FAULT_KINDS = ("nan", "inf", "range", "timeout", "stuck", "disconnect")
+#: the kinds that are of a whole read (every channel of a frame), not of one reading
+WHOLE_FRAME = ("timeout", "disconnect")
 
 
 @dataclass(frozen=True)
@@ -1099,16 +1101,22 @@ class InjectedFault:
         Index of the first faulty read (reads count from 0), >= 0.
     samples : int
         Number of faulty reads, >= 1 (default: practically forever).
+    channel : int, optional
+        On a multi-channel backend, the one channel whose reading is replaced
+        (``nan``, ``inf``, ``range``, ``stuck``); None: every channel. A ``timeout`` or
+        a ``disconnect`` is of the whole frame and takes no channel.
 
     Raises
     ------
     ValueError
-        For an unknown kind, ``start < 0`` or ``samples < 1``.
+        For an unknown kind, ``start < 0``, ``samples < 1``, a negative channel or a
+        channel given to a whole-frame fault.
     """
 
     kind: str
     start: int
     samples: int = 1_000_000_000
+    channel: int | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in FAULT_KINDS:
@@ -1116,16 +1124,25 @@ class InjectedFault:
                              f"got {self.kind!r}")
         if self.start < 0 or self.samples < 1:
             raise ValueError("fault start must be >= 0 and samples >= 1")
+        if self.channel is not None:
+            if isinstance(self.channel, bool) or int(self.channel) != self.channel \
+                    or self.channel < 0:
+                raise ValueError(f"fault channel must be an integer >= 0, got "
+                                 f"{self.channel!r}")
+            if self.kind in WHOLE_FRAME:
+                raise ValueError(f"a {self.kind} is of the whole frame: it takes no channel")
 
 
 def parse_fault(text: str, ts: float) -> InjectedFault:
-    """``KIND@T`` or ``KIND@T:N``: fault from time T (s) for N samples (default: forever).
+    """``KIND@T[:N][#CH]``: fault from time T (s) for N samples (default: forever), on
+    channel CH of a multi-channel plant (default: every channel).
 
     Parameters
     ----------
     text : str
         The specification, e.g. ``"timeout@1.5:3"`` (three missed samples from
-        1.5 s); KIND is one of :class:`InjectedFault`'s kinds.
+        1.5 s) or ``"nan@2#1"`` (channel 1 reads NaN from 2 s on); KIND is one of
+        :class:`InjectedFault`'s kinds.
     ts : float
         Sample time in s: the fault starts at read ``round(T / ts)``.
 
@@ -1139,12 +1156,14 @@ def parse_fault(text: str, ts: float) -> InjectedFault:
         If the text does not parse or names an unknown kind.
     """
     try:
-        kind, _, rest = text.partition("@")
+        spec, hash_, ch = text.partition("#")
+        kind, _, rest = spec.partition("@")
         t, _, n = rest.partition(":")
         start = int(round(float(t) / ts))
-        return InjectedFault(kind.strip(), start, int(n) if n else 1_000_000_000)
-    except ValueError as exc:
-        raise ValueError(f"bad fault {text!r} (expected KIND@T[:N], KIND one of "
+        return InjectedFault(kind.strip(), start, int(n) if n else 1_000_000_000,
+                             int(ch) if hash_ else None)
+    except (ValueError, OverflowError) as exc:
+        raise ValueError(f"bad fault {text!r} (expected KIND@T[:N][#CH], KIND one of "
                          f"{', '.join(FAULT_KINDS)}): {exc}") from None
 
 
@@ -1160,7 +1179,8 @@ class FaultInjector:
     backend : Backend
         The backend wrapped; it keeps counting ``events``.
     faults : sequence of InjectedFault
-        The faults; where they overlap the first listed wins.
+        The faults. Where they overlap, an active timeout or disconnect wins (it is of
+        the whole read); else, on each channel, the first listed that covers it.
     """
 
     def __init__(self, backend: Backend, faults: Sequence[InjectedFault]) -> None:
@@ -1175,10 +1195,28 @@ class FaultInjector:
         return getattr(self.backend, "events", Counter())
 
     def _active(self) -> str | None:
+        """The active fault's kind: a whole-frame one (timeout, disconnect) if any is
+        active, else the first listed."""
+        active = [f.kind for f in self.faults if f.start <= self.k < f.start + f.samples]
+        return next((k for k in active if k in WHOLE_FRAME), active[0] if active else None)
+
+    def _channels(self, y: Any) -> np.ndarray:
+        """A multi-channel reading with the active faults of each channel applied (the
+        first listed of those covering a channel wins there)."""
+        y = np.array(y, dtype=float)
+        done = np.zeros(y.shape, dtype=bool)
         for f in self.faults:
-            if f.start <= self.k < f.start + f.samples:
-                return f.kind
-        return None
+            if not f.start <= self.k < f.start + f.samples or f.kind in WHOLE_FRAME:
+                continue
+            at = np.ones(y.shape, dtype=bool) if f.channel is None else \
+                (np.arange(y.size) == f.channel)
+            at &= ~done
+            value = self._last if f.kind == "stuck" else \
+                {"nan": math.nan, "inf": math.inf, "range": 1e3}[f.kind]
+            y[at] = np.broadcast_to(value, y.shape)[at]
+            done |= at
+        self._last = np.where(done, self._last, y)  # each channel's last good reading
+        return y
 
     def read(self, timeout: float) -> float:
         """The wrapped backend's reading, replaced by the active fault's.
@@ -1207,6 +1245,10 @@ class FaultInjector:
         if kind == "disconnect":
             raise BackendError("injected: device disconnected")
         y = self.backend.read(timeout)
+        if np.ndim(y):  # N channels: each channel's faults on its own reading
+            if kind == "timeout":
+                raise ReadTimeout("injected: no fresh sample")
+            return self._channels(y)
         if kind is None:
             self._last = y
             return y
