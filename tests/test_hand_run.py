@@ -200,7 +200,7 @@ def test_plot_of_a_faulty_multi_channel_log_counts_each_channels_held_samples(tm
     (["--plant", "virtual-hand:2", "--channels", "3"], "virtual-hand:2 has 2 channel(s), "
      "not 3"),
     (["--plant", "serial:/dev/pfcdob-none", "--channels", "2", "--u-min", "0", "--u-max",
-      "0.1"], "--channels 2: --plant serial:/dev/pfcdob-none has one channel"),
+      "0.1"], "cannot open serial port '/dev/pfcdob-none'"),  # a hand's port, looked for
     (["--plant", "virtual", "--channels", "2"], "--channels 2: --plant virtual has one"),
     (["--plant", "virtual", "--reference", "1", "--reference", "2"], "--reference given 2 "
      "times"),
@@ -469,7 +469,9 @@ def test_a_hands_step_tests_over_udp_are_the_in_process_hands(serve_plant, machi
     the step tests over UDP fit the models and coupling the same procedure fits on the
     in-process hand, to the last bit. A sample a busy machine did not read in time is
     left out (at most 10 %); the fit then moves by about its own standard error, far
-    under 1 % (each fit has about 2750 samples of a 2.4 N response in 0.01 N noise)."""
+    under 1 % (each fit has about 2750 samples of a 2.4 N response in 0.01 N noise), and
+    its dead time, estimated in whole samples, by at most one sample when a sample about
+    the response's onset is the one missing."""
     from pfcdob.hw.backends import UDPBackend
     from pfcdob.hw.multichannel import virtual_hand
 
@@ -485,7 +487,7 @@ def test_a_hands_step_tests_over_udp_are_the_in_process_hands(serve_plant, machi
         if paced.unread == 0:
             assert g == r
         else:
-            assert g.model.delay == r.model.delay
+            assert abs(g.model.delay - r.model.delay) <= TS * (1 + 1e-9)
             assert g.model.gain == pytest.approx(r.model.gain, rel=0.01)
             assert g.model.time_constant == pytest.approx(r.model.time_constant, rel=0.01)
     # the others held in contact: each pulse moves them (the shared supply), well above
@@ -599,3 +601,151 @@ def test_cli_injects_a_fault_on_one_channel_of_a_hand(tmp_path, capsys):
 
     assert read_log_header(tmp_path / "r.csv")["config"]["backend"]["injected_faults"] == [
         {"kind": "nan", "start": 250, "samples": 3, "channel": 1}]  # the log says what it ran
+
+
+# -- a hand on a serial line (protocol version 2) ------------------------------------
+
+def _serial_line(kind, seq, *nums):
+    from pfcdob.hw.backends import serial_checksum
+
+    payload = ",".join([kind, str(seq), *(repr(float(v)) for v in nums)])
+    return f"{payload}*{serial_checksum(payload)}\n".encode()
+
+
+class HandBoard:
+    """A fake board of N channels on the master side of a pty: the served hand
+    (``virtual_hand(n)``) behind version-2 lines, one M2 line per C2/S2 line, the S2 line
+    echoed; with garbage and version-1 lines mixed in."""
+
+    def __init__(self, fd, n, version=2):
+        import threading
+
+        from pfcdob.hw.multichannel import virtual_hand
+
+        self.fd, self.n, self.version = fd, n, version
+        self.hand = virtual_hand(n)
+        self.seq, self.started, self.received = 0, False, []
+        self.stop_flag = threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+
+    def send(self, y):
+        import os
+
+        self.seq += 1
+        if self.version == 1:  # a one-channel board
+            data = _serial_line("M", self.seq, 0, y[0])
+        else:
+            data = _serial_line("M2", self.seq, 0, *y)
+            if self.seq % 50 == 0:  # noise a host must skip: version 1, wrong N, garbage
+                data = (_serial_line("M", self.seq, 0, 1.0) + b"\xff junk\n"
+                        + _serial_line("M2", self.seq, 0, *y[:-1]) + data)
+        os.write(self.fd, data)
+
+    def run(self):
+        import os
+        import select
+
+        buf = b""
+        while not self.stop_flag.is_set():
+            r, _, _ = select.select([self.fd], [], [], 0.01)
+            if not r:
+                if not self.started:
+                    self.send(self.hand.output)
+                continue
+            try:
+                buf += os.read(self.fd, 4096)
+            except OSError:
+                return
+            while b"\n" in buf:
+                line, buf = buf.split(b"\n", 1)
+                self.received.append(line)
+                if line.startswith((b"C2,", b"S2,")):
+                    self.started = True
+                    u = [float(v) for v in line.split(b"*")[0].split(b",")[2:]]
+                    self.send(self.hand.step(np.array(u)))
+                    if line.startswith(b"S2,"):
+                        os.write(self.fd, line + b"\n")
+
+
+@pytest.fixture
+def hand_board(request):
+    import os
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    board = HandBoard(master, *getattr(request, "param", (3,)))
+    board.thread.start()
+    try:
+        yield board, os.ttyname(slave)
+    finally:
+        board.stop_flag.set()
+        board.thread.join(2)
+        os.close(slave)
+        try:
+            os.close(master)
+        except OSError:
+            pass
+
+
+def test_a_hand_on_a_serial_line_is_the_in_process_hand_until_a_fault(hand_board,
+                                                                       machine_load):
+    """Lock-step (one M2 line per C2 line): until the first fault (a line late on a busy
+    machine) the samples are the in-process hand's, bit for bit; the noise lines are
+    counted and skipped; the run ends on the safe commands, echoed by the board."""
+    from pfcdob.hw.backends import SerialBackend
+    from pfcdob.hw.multichannel import virtual_hand
+
+    board, path = hand_board
+    backend = SerialBackend.from_url(path, channels=3)
+    assert backend.channels == 3 and backend.describe()["protocol_version"] == 2
+    refs = [Step(1.0), Step(2.0), Step(1.5)]
+    _, bank = _bank(3)
+    res = run_bank_realtime(bank, backend, refs, _config(duration=0.6, read_timeout=0.0019),
+                            paced=False)
+    _, bank2 = _bank(3)
+    ref = run_bank_realtime(bank2, VirtualHandBackend(virtual_hand(3)), refs,
+                            _config(duration=0.6), paced=False)
+    rep = res.report
+    assert rep["stop_reason"] == "completed" or "fault: " in rep["stop_reason"], rep
+    faults = sum(sum(c.values()) for c in rep["faults"])
+    first = int(np.flatnonzero(res.held.any(axis=1))[0]) if faults else len(res.t)
+    np.testing.assert_array_equal(res.y[:first], ref.y[:first])
+    np.testing.assert_array_equal(res.u[:first], ref.u[:first])
+    ev = rep["backend_events"]
+    n_noise = first // 50
+    assert ev.get("unexpected_kind", 0) >= n_noise and ev.get("malformed", 0) >= 2 * n_noise
+    assert rep["safe_command_written"] is True  # the board echoed the S2 line
+    import time
+
+    time.sleep(0.05)
+    last = board.received[-1].decode()
+    assert last.startswith("S2,") and [float(v) for v in last.split("*")[0].split(",")[2:]] \
+        == [0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("hand_board", [(3, 1)], indirect=True)
+def test_a_one_channel_board_asked_for_channels_is_told_in_one_line(hand_board, tmp_path,
+                                                                     capsys):
+    _, path = hand_board
+    rc = main(["run", "--plant", f"serial:{path}", "--channels", "3", "--gain", "52.8",
+               "--time-constant", "0.385", "--delay", "0.068", "--u-min", "-0.3", "--u-max",
+               "0.05", "--duration", "0.2", "--no-status", "--log", str(tmp_path / "r.csv")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1, err
+    assert "no measurement from" in err and "a one-channel board speaks version 1" in err
+
+
+def test_cli_runs_a_hand_on_a_serial_line(hand_board, tmp_path, capsys):
+    _, path = hand_board
+    rep = tmp_path / "r.json"
+    rc = main(["run", "--plant", f"serial:{path}?channels=3", "--gain", "52.8",
+               "--time-constant", "0.385", "--delay", "0.068", "--u-min", "-0.3", "--u-max",
+               "0.05", "--duration", "0.5", "--no-status", "--quiet", "--reference", "1",
+               "--log", str(tmp_path / "r.csv"), "--report", str(rep)])
+    d = json.loads(rep.read_text())
+    assert rc in (0, 1) and d["channels"] == 3 and d["safe_command_written"] is True
+    from pfcdob.hw.runner import read_log_header
+
+    backend = read_log_header(tmp_path / "r.csv")["config"]["backend"]
+    assert backend["protocol_version"] == 2 and backend["channels"] == 3

@@ -52,6 +52,7 @@ __all__ = [
     "PlantServer",
     "ReadTimeout",
     "SerialBackend",
+    "SerialHandBackend",
     "UDPBackend",
     "UDPHandBackend",
     "VirtualBackend",
@@ -806,6 +807,15 @@ bytes are invalid. The board samples the sensor and sends an M line each
 sample period (free-running, or once per C line) and applies each C/S line at
 once; it should also apply the safe command by itself when no C line arrives
 for a few sample periods (its own watchdog).
+
+Version 2, a board of N channels (a hand): the same rules, with N values a line
+
+board -> host   M2,<seq>,<t_us>,<force_0_N>,...,<force_N-1_N>*HH
+host  -> board  C2,<seq>,<u_0_MPa>,...,<u_N-1_MPa>*HH
+host  -> board  S2,<seq>,<u_0_MPa>,...,<u_N-1_MPa>*HH   (the safe commands, latched)
+
+Lines up to 32 + 16 N bytes. A line of the other version, or of another N, is not
+a measurement (counted as unexpected_kind or malformed, and ignored).
 """
 #: bytes asked of the port per poll (all that is there, up to this)
 _READ_CHUNK = 4096
@@ -895,6 +905,7 @@ class SerialBackend:
             raise BackendError(f"cannot open serial port {port!r}: {exc}") from None
         self.port = port
         self.events: Counter = Counter()
+        self._max_line = _MAX_LINE
         self._clock = clock
         self._buf = bytearray()
         self._safe_seq: int | None = None  # seq of the S line, if it was the last sent
@@ -903,16 +914,25 @@ class SerialBackend:
         self._last_rx = -1
         self._pending: float | None = None
         self._closed = False
+        self._connect(port, connect_timeout)
+
+    def _connect(self, port: str, connect_timeout: float) -> None:
         try:
             self._pending = self._wait(connect_timeout)
         except ReadTimeout:
             self.dev.close()
             raise BackendError(f"no measurement from {port!r} within {connect_timeout:g} s"
-                               ) from None
+                               f"{self._no_answer_hint()}") from None
+
+    def _no_answer_hint(self) -> str:
+        if self.events.get("unexpected_kind"):
+            return (" (it sends lines of another kind: a board of N channels speaks version "
+                    "2, M2 lines; give --channels N)")
+        return ""
 
     @classmethod
-    def from_url(cls, address: str, *, baudrate: int = 115200, connect_timeout: float = 1.0
-                 ) -> SerialBackend:
+    def from_url(cls, address: str, *, baudrate: int = 115200, connect_timeout: float = 1.0,
+                 channels: int | None = None) -> SerialBackend:
         """``serial:DEVICE``: a device path or a pyserial URL (``socket://H:P``).
 
         Parameters
@@ -923,9 +943,16 @@ class SerialBackend:
             Line speed, baud.
         connect_timeout : float
             Longest wait for the board's first measurement, s.
+        channels : int, optional
+            A board of this many channels, spoken to in version-2 lines
+            (:class:`SerialHandBackend`; ``--channels``, or ``?channels=N``); default
+            one channel, version 1.
         """
         if not address:
             raise ValueError("expected serial:DEVICE")
+        if channels is not None:
+            return SerialHandBackend(address, channels, int(baudrate),
+                                     connect_timeout=float(connect_timeout))
         return cls(address, int(baudrate), connect_timeout=float(connect_timeout))
 
     def _drain(self) -> None:
@@ -948,7 +975,7 @@ class SerialBackend:
         while True:
             i = self._buf.find(b"\n")
             if i < 0:
-                if len(self._buf) > _MAX_LINE:
+                if len(self._buf) > self._max_line:
                     ev["oversized"] += 1
                     self._buf.clear()
                 return
@@ -956,7 +983,7 @@ class SerialBackend:
             del self._buf[: i + 1]
             if not line.strip():
                 continue
-            if len(line) > _MAX_LINE:
+            if len(line) > self._max_line:
                 ev["oversized"] += 1
                 continue
             parsed = _parse_line(line)
@@ -964,11 +991,12 @@ class SerialBackend:
                 ev[parsed] += 1
                 continue
             kind, seq, nums = parsed
-            if kind == "S" and len(nums) == 1:  # the board's echo of a safe command
+            m, s, n = self._kinds
+            if kind == s and len(nums) == n:  # the board's echo of a safe command
                 self._safe_echo = max(self._safe_echo, seq)
                 continue
-            if kind != "M" or len(nums) != 2:
-                ev["unexpected_kind" if kind != "M" else "malformed"] += 1
+            if kind != m or len(nums) != n + 1:
+                ev["unexpected_kind" if kind != m else "malformed"] += 1
                 continue
             if seq == self._last_rx:
                 ev["duplicate"] += 1
@@ -981,7 +1009,16 @@ class SerialBackend:
             self._last_rx = seq
             if self._pending is not None:
                 ev["superseded"] += 1
-            self._pending = nums[1]
+            self._pending = self._value(nums[1:])
+
+    #: the measurement and safe-echo kinds, and the values a command carries
+    _kinds = ("M", "S", 1)
+
+    def _value(self, forces: list[float]) -> Any:
+        return forces[0]
+
+    def _payload(self, u: Any, safe: bool) -> str:
+        return f"{'S' if safe else 'C'},{self._seq},{u:.6f}"
 
     def _wait(self, timeout: float) -> float:
         deadline = self._clock() + timeout
@@ -1041,7 +1078,7 @@ class SerialBackend:
         if self._closed:
             raise BackendError("serial backend is closed")
         self._seq += 1
-        payload = f"{'S' if safe else 'C'},{self._seq},{u:.6f}"
+        payload = self._payload(u, safe)
         line = f"{payload}*{serial_checksum(payload)}\n".encode("ascii")
         try:
             self.dev.write(line)
@@ -1077,6 +1114,86 @@ class SerialBackend:
     def describe(self) -> dict[str, Any]:
         """The port and the protocol version."""
         return {"type": "serial", "port": self.port, "protocol_version": 1}
+
+
+class SerialHandBackend(SerialBackend):
+    """A board of N channels on a serial port: version-2 lines (:data:`SERIAL_PROTOCOL`).
+
+    As :class:`SerialBackend` (the same sequencing, events and safe echo), with ``read``
+    returning the N measurements and ``write`` taking N commands (docs/hand.md).
+
+    Parameters
+    ----------
+    port : str
+        Device or pyserial URL.
+    channels : int
+        The board's channels, 1 to :data:`pfcdob.hw.wire.MAX_CHANNELS`.
+    baudrate, connect_timeout, clock
+        As :class:`SerialBackend`.
+    """
+
+    def __init__(self, port: str, channels: int, baudrate: int = 115200, *,
+                 connect_timeout: float = 1.0,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        if isinstance(channels, bool) or not isinstance(channels, int | np.integer) \
+                or not 1 <= channels <= proto.MAX_CHANNELS:
+            raise ValueError(f"channels must be an integer from 1 to {proto.MAX_CHANNELS}, "
+                             f"got {channels!r}")
+        self._n = int(channels)
+        self._kinds = ("M2", "S2", self._n)
+        super().__init__(port, baudrate, connect_timeout=connect_timeout, clock=clock)
+
+    def _connect(self, port: str, connect_timeout: float) -> None:
+        self._max_line = 32 + 16 * self._n
+        super()._connect(port, connect_timeout)
+
+    def _no_answer_hint(self) -> str:
+        ev = self.events
+        if ev.get("unexpected_kind") or ev.get("malformed"):
+            return (f" of {self._n} channels (it sends lines of another version or of "
+                    "another number of channels: a one-channel board speaks version 1, "
+                    "M lines)")
+        return ""
+
+    @property
+    def channels(self) -> int:
+        """Number of channels."""
+        return self._n
+
+    def _value(self, forces: list[float]) -> Any:
+        return np.array(forces, dtype=float)
+
+    def _payload(self, u: Any, safe: bool) -> str:
+        values = np.broadcast_to(np.asarray(u, dtype=float), (self._n,))
+        return (f"{'S2' if safe else 'C2'},{self._seq},"
+                + ",".join(f"{v:.6f}" for v in values.tolist()))
+
+    def read(self, timeout: float) -> np.ndarray:  # type: ignore[override]
+        """The newest fresh M2 line's N forces (as :meth:`SerialBackend.read`).
+
+        Parameters
+        ----------
+        timeout : float
+            Seconds to wait, on ``clock``.
+        """
+        return np.array(super().read(timeout), dtype=float)
+
+    def write(self, u: Any, safe: bool = False) -> None:  # type: ignore[override]
+        """Send a C2 line (``S2`` if ``safe``) with the N commands to 6 decimals.
+
+        Parameters
+        ----------
+        u : float or array_like
+            The N commands in MPa (a scalar: the same for all).
+        safe : bool
+            The safe commands (latched by the board until reset).
+        """
+        super().write(u, safe)
+
+    def describe(self) -> dict[str, Any]:
+        """The port, the protocol version (2) and the channels."""
+        return {"type": "serial", "port": self.port, "protocol_version": 2,
+                "channels": self._n}
 
 
 # ---------------------------------------------------------------------------
