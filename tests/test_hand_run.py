@@ -749,3 +749,40 @@ def test_cli_runs_a_hand_on_a_serial_line(hand_board, tmp_path, capsys):
 
     backend = read_log_header(tmp_path / "r.csv")["config"]["backend"]
     assert backend["protocol_version"] == 2 and backend["channels"] == 3
+
+
+@pytest.mark.parametrize("scheduled", [False, True])
+def test_cli_runs_a_hand_from_one_design_file_for_every_channel(scheduled, tmp_path, capsys):
+    """Independent truth: that design's own controller (``Design.controller``), one per
+    channel, fed the readings the run logged, gives the commands the run logged, to the
+    last bit (the log keeps every float's repr)."""
+    from pfcdob.hw.runner import read_log_header
+    from pfcdob.modelio import Design, load_design, save_design
+    from pfcdob.models import ModelMap
+
+    model = (ModelMap([1.0, 2.0], [MODEL, pfcdob.FOPDT(45.0, 0.4, 0.068)]) if scheduled
+             else MODEL)
+    path = tmp_path / "d.toml"
+    save_design(path, Design(model, TS, 0.12, dob=True, cutoff_hz=5.0, u_min=-0.3,
+                             u_max=0.054, rate_limit=2.0,
+                             schedule="measurement" if scheduled else "setpoint"))
+    log = tmp_path / "r.csv"
+    rc = main(["run", "--plant", "virtual-hand:3", "--design", str(path), "--duration", "0.3",
+               "--no-status", "--log", str(log), "--reference", "1.5"])
+    err = capsys.readouterr().err
+    assert rc in (0, 1), err
+    assert f"design file {path} (every channel)" in err
+    header = read_log_header(log)
+    assert header["config"]["design"] == str(path)
+    assert header["config"]["tclrt"] == 0.12 and header["config"]["cutoff_hz"] == 5.0
+    with log.open() as fh:
+        rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
+    u = np.array([[float(r[f"u{i}"]) for i in range(3)] for r in rows])
+    # the same design's controllers on the same hand, un-paced, fed the readings the run
+    # logged: the commands are the run's, sample for sample
+    d = load_design(path)
+    bank = pfcdob.ControllerBank([d.controller() for _ in range(3)])
+    y = np.array([[float(r[f"y{i}"]) for i in range(3)] for r in rows])
+    bank.reset(u0=0.0, y0=y[0])  # the run's bumpless start (safe command 0)
+    ref = np.array([bank.step(np.full(3, 1.5), row).copy() for row in y])
+    np.testing.assert_array_equal(u, np.clip(ref, -0.3, 0.054))

@@ -15,7 +15,7 @@ from typing import Any
 from pfcdob.cli import CLIError, refuse_inert, run_outcome
 
 #: run's options the multi-channel loop does not take (yet): refused, never ignored
-NOT_PER_CHANNEL = ("design", "schedule", "no_baseline", "bench", "force_model")
+NOT_PER_CHANNEL = ("schedule", "no_baseline", "bench", "force_model")
 
 
 def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log: Path,
@@ -63,20 +63,34 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
         raise CLIError(f"--reference: give one (for every channel) or {n} (one per channel), "
                        f"got {len(references)}")
     u_min, u_max = limits
-    models, info = _models(args, backend, n)
+    design_map = getattr(args, "design_map", None)  # --design of a scheduled controller
+    if design_map is not None:
+        models = [design_map] * n
+        info = {"source": f"design file {args.design} (every channel)",
+                "map": {"forces": list(design_map.forces), "schedule": args.schedule}}
+    else:
+        models, info = _models(args, backend, n)
     try:
         bank = ControllerBank([
             PFCDOB(m, args.ts, args.tclrt, cutoff_hz=args.cutoff_hz, dob=not args.no_dob,
-                   u_min=u_min, u_max=u_max) for m in models])
+                   u_min=u_min, u_max=u_max, rate_limit=getattr(args, "rate_limit", None),
+                   schedule=args.schedule or "setpoint") for m in models])
     except ValueError as exc:
         raise CLIError(f"controller design: {exc}") from None
-    for i, m in enumerate(models):
+    if design_map is not None:
+        say(f"every channel: scheduled on the {args.schedule} over {len(design_map.forces)} "
+            f"levels ({info['source']})")
+    else:
+        say(f"models: {info['source']}")
+    for i, m in enumerate(models if design_map is None else ()):
         say(f"channel {i}: K={m.gain:.4g} N/MPa, T={m.time_constant:.4g} s, "
             f"L={m.delay:.4g} s")
     say(f"running {args.duration:g} s at ts = {args.ts * 1e3:g} ms against {args.plant} "
         f"({n} channels, one loop); log {log}")
     extra = {"command": sys.argv, "plant": args.plant, "reference": args.reference,
              "tclrt": args.tclrt, "cutoff_hz": args.cutoff_hz, "dob": not args.no_dob}
+    if args.design:
+        extra["design"] = str(args.design)
     if faults:
         from pfcdob.hw.backends import FaultInjector
 
@@ -106,7 +120,8 @@ def _models(args: argparse.Namespace, backend: Any, n: int) -> tuple[list[Any], 
             models = [FOPDT(args.gain, args.time_constant, args.delay)] * n
         except ValueError as exc:
             raise CLIError(str(exc)) from None
-        source = "command line (every channel)"
+        source = (f"design file {args.design} (every channel)" if args.design
+                  else "command line (every channel)")
     else:
         models, source = _step_tests(args, backend), "a step test per channel"
     models = [m.rounded(args.ts) for m in models]
