@@ -308,3 +308,4 @@ def test_a_hands_end_says_which_channel_stopped_it_and_each_ones_counts(tmp_path
     # held: channel 1's four, then the safe sample of every channel
     held = out["res"].held.sum(axis=0).tolist()
     assert end["held_per_channel"] == held and held[1] == 5 and held[0] == held[2] == 1
+    assert end["held"] == 5  # samples with a channel held: channel 1's four, the safe one

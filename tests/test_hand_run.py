@@ -581,6 +581,11 @@ def test_an_injected_fault_replaces_its_channels_reading_alone():
         one.read(0.0)
     with pytest.raises(ValueError, match="takes no channel"):
         InjectedFault("disconnect", 0, channel=1)
+    with pytest.raises(ValueError, match="the backend has channels 0 to 2"):
+        FaultInjector(Ramp(), [InjectedFault("nan", 0, channel=3)])
+    with pytest.raises(ValueError, match="the backend has one channel"):
+        FaultInjector(VirtualBackend(pfcdob.BalloonFinger(seed=0)),
+                      [InjectedFault("nan", 0, channel=0)])
     with pytest.raises(ValueError, match="integer >= 0"):
         InjectedFault("nan", 0, channel=-1)
 

@@ -141,8 +141,11 @@ def warm_up_parallel() -> float:
 
     The processes write different entries of the on-disk cache; a kernel both compile
     (one the other's part calls) is written whole by either, as numba writes each entry
-    to a temporary file and renames it. If the second process fails, its part is
-    compiled here, where its error shows.
+    to a temporary file and renames it. Numba does not lock a function's index, so two
+    processes adding *different* signatures of one function at once could lose one of
+    them (compiled again at its first use): the parts of a stage that share a function
+    compile it at the same signatures (keep it so when moving a part). If the second
+    process fails, its part is compiled here, where its error shows.
     """
     t0 = time.perf_counter()
     if _cores() < 2:

@@ -376,8 +376,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                  line: str | None = None) -> None:
         # a library warning, said as the command's own: one line, not Python's form (the
         # source file, its line number and its code on a second line)
+        out = sys.stderr if file is None else file
+        if out is None:  # no stderr (closed): nowhere to say it, as Python's own
+            return
         text = " ".join(str(message).split())
-        print(f"{command}: warning: {text}", file=sys.stderr if file is None else file)
+        with contextlib.suppress(OSError):  # a closed pipe: as Python's own, say nothing
+            print(f"{command}: warning: {text}", file=out)
 
     warnings.showwarning = one_line
     try:
@@ -500,7 +504,7 @@ class _InterruptFlag:
         (self._old_excepthook or sys.__excepthook__)(kind, value, tb)
 
     def restore(self, ending: bool = False) -> None:
-        """Put back the SIGINT handler and the unraisable hook.
+        """Put back the SIGINT handler, the unraisable hook and ``sys.excepthook``.
 
         Parameters
         ----------

@@ -284,6 +284,9 @@ def _channels(args: argparse.Namespace) -> int:
     # the one-channel default (3 s) is too short for a pulse's two halves to settle
     pulse = (args.duration - args.t_step) / 2 if "duration" in getattr(args, "given", {}) \
         else CHANNEL_PULSE
+    if not (math.isfinite(args.t_step) and args.t_step >= 0 and pulse > 0):
+        raise CLIError(f"--duration {args.duration:g} s must exceed --t-step {args.t_step:g} s "
+                       "(>= 0): each channel's pulse is half of what follows --t-step")
     if args.plant:
         fits, source = _plant_channels(args, pulse)
     else:

@@ -44,9 +44,7 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
     faults : list of pfcdob.hw.backends.InjectedFault, optional
         ``--inject``: injected on their channels (every channel without one).
     """
-    from pfcdob.bank import ControllerBank
     from pfcdob.hw.multichannel import format_bank_report, run_bank_realtime
-    from pfcdob.pfc_dob import PFCDOB
 
     n = int(backend.channels)
     given = getattr(args, "given", {})
@@ -62,29 +60,7 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
     if len(references) not in (1, n):
         raise CLIError(f"--reference: give one (for every channel) or {n} (one per channel), "
                        f"got {len(references)}")
-    u_min, u_max = limits
-    design_map = getattr(args, "design_map", None)  # --design of a scheduled controller
-    if design_map is not None:
-        models = [design_map] * n
-        info = {"source": f"design file {args.design} (every channel)",
-                "map": {"forces": list(design_map.forces), "schedule": args.schedule}}
-    else:
-        models, info = _models(args, backend, n)
-    try:
-        bank = ControllerBank([
-            PFCDOB(m, args.ts, args.tclrt, cutoff_hz=args.cutoff_hz, dob=not args.no_dob,
-                   u_min=u_min, u_max=u_max, rate_limit=getattr(args, "rate_limit", None),
-                   schedule=args.schedule or "setpoint") for m in models])
-    except ValueError as exc:
-        raise CLIError(f"controller design: {exc}") from None
-    if design_map is not None:
-        say(f"every channel: scheduled on the {args.schedule} over {len(design_map.forces)} "
-            f"levels ({info['source']})")
-    else:
-        say(f"models: {info['source']}")
-    for i, m in enumerate(models if design_map is None else ()):
-        say(f"channel {i}: K={m.gain:.4g} N/MPa, T={m.time_constant:.4g} s, "
-            f"L={m.delay:.4g} s")
+    bank, info = _bank(args, backend, n, limits, say)
     say(f"running {args.duration:g} s at ts = {args.ts * 1e3:g} ms against {args.plant} "
         f"({n} channels, one loop); log {log}")
     extra = {"command": sys.argv, "plant": args.plant, "reference": args.reference,
@@ -102,6 +78,39 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
     except FileExistsError as exc:
         raise CLIError(str(exc)) from None
     return run_outcome(res.report, format_bank_report, args.report)
+
+
+def _bank(args: argparse.Namespace, backend: Any, n: int, limits: tuple[float, float],
+          say: Any) -> tuple[Any, dict[str, Any]]:
+    """The bank of N controllers (one design for every channel with ``--design``, else
+    one per channel's model) and the log header's model section."""
+    from pfcdob.bank import ControllerBank
+    from pfcdob.pfc_dob import PFCDOB
+
+    u_min, u_max = limits
+    design_map = getattr(args, "design_map", None)  # --design of a scheduled controller
+    if design_map is not None:
+        models = [design_map] * n
+        info = {"source": f"design file {args.design} (every channel)",
+                "map": design_map.to_dict(), "schedule": args.schedule}
+    else:
+        models, info = _models(args, backend, n)
+    try:
+        bank = ControllerBank([
+            PFCDOB(m, args.ts, args.tclrt, cutoff_hz=args.cutoff_hz, dob=not args.no_dob,
+                   u_min=u_min, u_max=u_max, rate_limit=getattr(args, "rate_limit", None),
+                   schedule=args.schedule or "setpoint") for m in models])
+    except ValueError as exc:
+        raise CLIError(f"controller design: {exc}") from None
+    if design_map is not None:
+        say(f"every channel: scheduled on the {args.schedule} over {len(design_map.forces)} "
+            f"levels ({info['source']})")
+    else:
+        say(f"models: {info['source']}")
+        for i, m in enumerate(models):
+            say(f"channel {i}: K={m.gain:.4g} N/MPa, T={m.time_constant:.4g} s, "
+                f"L={m.delay:.4g} s")
+    return bank, info
 
 
 def _models(args: argparse.Namespace, backend: Any, n: int) -> tuple[list[Any], dict[str, Any]]:

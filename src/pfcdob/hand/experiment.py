@@ -79,7 +79,7 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
     hand : Hand or pfcdob.hw.steptest.PacedHand
         The hand (left at rest at ``held``), or a multi-channel plant paced in real
         time (its ``reset`` waits for rest; samples it could not read are left out
-        of the fits, at most 10 %).
+        of the fits, at most 10 %; it is left holding ``held``, which it needs given).
     amplitude : float
         The pulse in MPa (> 0: the force rises).
     held : float or array_like, optional
@@ -96,6 +96,9 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
     from pfcdob.identify import fit_fopdt
 
     ts = hand.ts
+    if held is None and not hasattr(hand, "u_init"):
+        raise ValueError("held: give the inputs the other channels hold (a paced plant has "
+                         "no resting inputs of its own)")
     held = hand.u_init if held is None else per_channel(held, hand.n, "held", what="finger")
     n_rest, n_half = int(round(rest / ts)), int(round(pulse / ts))
     n = n_rest + 2 * n_half
@@ -129,7 +132,10 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
                 coupling.append({"channel": i, "peak": float(dev[at]),
                                  "time": int(np.flatnonzero(after)[at]) * ts})
         out.append(ChannelFit(j, fit.rounded_model(ts), coupling))
-    hand.reset(u_init=held)
+    if isinstance(hand, Hand):
+        hand.reset(u_init=held)
+    else:  # a paced plant: left holding them (the caller writes its safe command next)
+        hand.step(held)
     return out
 
 

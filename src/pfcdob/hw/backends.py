@@ -925,9 +925,9 @@ class SerialBackend:
                                f"{self._no_answer_hint()}") from None
 
     def _no_answer_hint(self) -> str:
-        if self.events.get("unexpected_kind"):
-            return (" (it sends lines of another kind: a board of N channels speaks version "
-                    "2, M2 lines; give --channels N)")
+        if self.events.get("unexpected_kind") or self.events.get("oversized"):
+            return (" (it sends lines of another kind or too long: a board of N channels "
+                    "speaks version 2, M2 lines; give --channels N)")
         return ""
 
     @classmethod
@@ -1301,6 +1301,11 @@ class FaultInjector:
     """
 
     def __init__(self, backend: Backend, faults: Sequence[InjectedFault]) -> None:
+        n = getattr(backend, "channels", None)
+        for f in faults:
+            if f.channel is not None and (n is None or f.channel >= n):
+                raise ValueError(f"a {f.kind} fault on channel {f.channel}: the backend has "
+                                 + ("one channel" if n is None else f"channels 0 to {n - 1}"))
         self.backend = backend
         self.faults = list(faults)
         self.k = -1

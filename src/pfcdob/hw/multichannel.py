@@ -338,27 +338,36 @@ def run_bank_realtime(
     run = _BankRun(bank, backend, config, r_all, runlog, clock)
     run.on_watchdog = on_watchdog
     pacer = Pacer(ts, config.spin, clock=clock, sleep=sleep)
-    error: BaseException | None = None
     with _Signals():
-        try:
-            try:
-                if control is not None:
-                    control.start(run)
-                run.loop(pacer, paced, progress)
-            except BaseException as exc:  # the actuators go safe whatever happened
-                run.stop_reason, error = f"error: {type(exc).__name__}: {exc}", exc
-            if not run.safe_written:
-                run.safe_written = run.final_safe()
-            run.safe_reached.set()  # a safe stop asked for as the loop ended: answered
-            report = None if error is not None else run.report(paced)
-            _finish(runlog, backend, report, run.warnings)
-        finally:
-            run.stopped.set()
-            if control is not None:
-                control.close(run.stop_reason)
+        report, error = _guarded(run, pacer, paced, progress, control)
     if error is not None:
         raise error
     return run.result(report)
+
+
+def _guarded(run: _BankRun, pacer: Pacer, paced: bool,
+             progress: Callable[[int], None] | None, control: Any
+             ) -> tuple[dict[str, Any] | None, BaseException | None]:
+    """The loop, the safe command whatever happened, the report and the log's end; the
+    control channel served throughout and closed last."""
+    error: BaseException | None = None
+    try:
+        try:
+            if control is not None:
+                control.start(run)
+            run.loop(pacer, paced, progress)
+        except BaseException as exc:  # the actuators go safe whatever happened
+            run.stop_reason, error = f"error: {type(exc).__name__}: {exc}", exc
+        if not run.safe_written:
+            run.safe_written = run.final_safe()
+        run.safe_reached.set()  # a safe stop asked for as the loop ended: answered
+        report = None if error is not None else run.report(paced)
+        _finish(run.runlog, run.backend, report, run.warnings)
+    finally:
+        run.stopped.set()
+        if control is not None:
+            control.close(run.stop_reason)
+    return report, error
 
 
 def _check_channels(bank: Any, backend: Any, ts: float) -> None:
@@ -598,14 +607,16 @@ class _BankRun:
                 "u": per_channel(self.U[ks].T), "d_hat": per_channel(self.D[ks].T)}
 
     def end_message(self) -> dict[str, Any]:
-        """The ``end`` message's counts: held samples and faults, in all and per channel,
-        and the channels that stopped the run."""
+        """The ``end`` message's counts: the samples in which a channel was held, and the
+        faults in all; each channel's held samples and faults; the channels that stopped
+        the run."""
         held = [int(h) for h in self.H[self._rows()].sum(axis=0).tolist()]
         per = [dict(p.counts) for p in self.policies]
         total: Counter = Counter()
         for c in per:
             total.update(c)
-        return {"held": sum(held), "faults": dict(total), "channels": self.n_ch,
+        rows = int(self.H[self._rows()].any(axis=1).sum())  # samples with a channel held
+        return {"held": rows, "faults": dict(total), "channels": self.n_ch,
                 "held_per_channel": held, "faults_per_channel": per,
                 "stopped_by": list(self.stopped_by)}
 

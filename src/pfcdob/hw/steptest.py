@@ -201,7 +201,10 @@ class PacedHand:
 
     Notes
     -----
-    A sample that cannot be read is N NaNs; the fit leaves such samples out.
+    A sample that cannot be read is N NaNs; the fit leaves such samples out. As
+    :class:`PacedPlant`, a wait more than a period late skips the missed deadlines
+    (:class:`pfcdob.hw.pacing.Pacer`), and the samples after it are a period later than
+    their index says (the same in a lock-step plant, which steps once a command).
     """
 
     def __init__(self, backend: Backend, ts: float, rest_timeout: float = 10.0,
@@ -248,6 +251,11 @@ class PacedHand:
 
     def reset(self, u_init: Any) -> None:
         """Hold ``u_init`` (N inputs, MPa) until every channel is at rest.
+
+        Parameters
+        ----------
+        u_init : array_like
+            The N inputs to hold, MPa.
 
         Raises
         ------

@@ -277,9 +277,9 @@ function captionLive() {
 function onLiveMessages(msgs) {
   for (const m of msgs) {
     if (m.type === "samples") {
-      const n = Array.isArray(m.y[0]) ? m.y.length : 1;  // a list per channel, or flat
+      const many = Array.isArray(m.y[0]);  // a list per channel (even of one), or flat
+      const n = many ? m.y.length : 1;
       if (live.ch.length !== n) resetLive(n);  // (its hello no longer kept)
-      const many = n > 1;
       const src = { r: m.r, y: m.y, u: m.u, d: m.d_hat };
       for (let c = 0; c < live.n; c++) {
         const ch = live.ch[c];
@@ -304,6 +304,7 @@ function onLiveMessages(msgs) {
       $("ack").textContent = "";
       delete document.body.dataset.ack;
       delete document.body.dataset.ended;
+      delete document.body.dataset.stoppedBy;
       $("live-end").textContent = "";
       $("safe-stop").disabled = false;
       $("live-info").textContent = `attached: run pid ${m.pid}, ` +
