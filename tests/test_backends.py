@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 import pfcdob
+from _boards import LineBoard, line, on_a_pty
 from pfcdob.hw import runner as rt
 from pfcdob.hw import wire as proto
 from pfcdob.hw.backends import (
@@ -275,25 +276,23 @@ def test_cli_unknown_plant_and_udp_without_server(capsys):
 
 
 # -- serial ------------------------------------------------------------------
-def _line(kind: str, seq: int, *nums: float) -> bytes:
-    payload = ",".join([kind, str(seq), *(repr(float(v)) for v in nums)])
-    return f"{payload}*{serial_checksum(payload)}\n".encode()
+_line = line
 
 
-class Board(threading.Thread):
-    """A fake microcontroller on the master side of a pty: the virtual finger behind
-    the serial line protocol, one M line per C line, with garbage mixed in."""
+class Board(LineBoard):
+    """A fake microcontroller: the virtual finger behind the serial line protocol, one
+    M line per C line, with garbage mixed in."""
 
     def __init__(self, fd: int, garbage: bool = True, echo_safe: bool = True) -> None:
-        super().__init__(daemon=True)
-        self.fd = fd
-        self.echo_safe = echo_safe  # acknowledge an S line by sending it back
+        super().__init__(fd, echo_safe)  # acknowledge an S line by sending it back
         self.finger = pfcdob.BalloonFinger(seed=0)
         self.garbage = garbage
-        self.seq = 0
-        self.received: list[bytes] = []
-        self.stop_flag = threading.Event()
-        self.started = False
+
+    def output(self) -> float:
+        return self.finger.output
+
+    def step(self, values: list[float]) -> float:
+        return self.finger.step(values[0])
 
     def send(self, y: float) -> None:
         self.seq += 1
@@ -303,49 +302,11 @@ class Board(threading.Thread):
                     + _line("M", self.seq - 2, 0, 99.0) + data)
         os.write(self.fd, data)
 
-    def run(self) -> None:
-        import select
-
-        buf = b""
-        while not self.stop_flag.is_set():
-            r, _, _ = select.select([self.fd], [], [], 0.01)
-            if not r:
-                if not self.started:  # stream the initial reading until the host talks
-                    self.send(self.finger.output)
-                continue
-            try:
-                buf += os.read(self.fd, 4096)
-            except OSError:
-                return
-            while b"\n" in buf:
-                line, buf = buf.split(b"\n", 1)
-                self.received.append(line)
-                if line.startswith((b"C,", b"S,")):
-                    self.started = True
-                    u = float(line.split(b"*")[0].split(b",")[2])
-                    self.send(self.finger.step(u))
-                    if line.startswith(b"S,") and self.echo_safe:
-                        os.write(self.fd, line + b"\n")
-
 
 @pytest.fixture
 def pty_board():
-    import tty
-
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    board = Board(master)
-    board.start()
-    try:
-        yield board, os.ttyname(slave)
-    finally:
-        board.stop_flag.set()
-        board.join(2)
-        os.close(slave)
-        try:
-            os.close(master)
-        except OSError:
-            pass
+    with on_a_pty(Board) as board_and_path:
+        yield board_and_path
 
 
 def test_serial_backend_on_a_pty_matches_the_simulation(pty_board, machine_load):

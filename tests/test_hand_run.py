@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import pfcdob
+from _boards import LineBoard, line, on_a_pty
 from pfcdob.cli import main
 from pfcdob.hand import Hand
 from pfcdob.hw.backends import ReadTimeout, VirtualBackend
@@ -610,87 +611,46 @@ def test_cli_injects_a_fault_on_one_channel_of_a_hand(tmp_path, capsys):
 
 # -- a hand on a serial line (protocol version 2) ------------------------------------
 
-def _serial_line(kind, seq, *nums):
-    from pfcdob.hw.backends import serial_checksum
+class HandBoard(LineBoard):
+    """A fake board of N channels: the served hand (``virtual_hand(n)``) behind
+    version-2 lines, one M2 line per C2/S2 line, the S2 line echoed; with garbage, a
+    version-1 line and a line of N - 1 channels mixed in (``version=1``: a one-channel
+    board, M lines of channel 0)."""
 
-    payload = ",".join([kind, str(seq), *(repr(float(v)) for v in nums)])
-    return f"{payload}*{serial_checksum(payload)}\n".encode()
-
-
-class HandBoard:
-    """A fake board of N channels on the master side of a pty: the served hand
-    (``virtual_hand(n)``) behind version-2 lines, one M2 line per C2/S2 line, the S2 line
-    echoed; with garbage and version-1 lines mixed in."""
+    commands = (b"C2,", b"S2,")
+    repeat_initial = True  # lock-step from the first sample (_boards.LineBoard)
 
     def __init__(self, fd, n, version=2):
-        import threading
-
         from pfcdob.hw.multichannel import virtual_hand
 
-        self.fd, self.n, self.version = fd, n, version
+        super().__init__(fd)
+        self.n, self.version = n, version
         self.hand = virtual_hand(n)
-        self.seq, self.started, self.received = 0, False, []
-        self.stop_flag = threading.Event()
-        self.thread = threading.Thread(target=self.run, daemon=True)
+
+    def output(self):
+        return self.hand.output
+
+    def step(self, values):
+        return self.hand.step(np.array(values))
 
     def send(self, y):
         import os
 
         self.seq += 1
-        if self.version == 1:  # a one-channel board
-            data = _serial_line("M", self.seq, 0, y[0])
+        if self.version == 1:
+            data = line("M", self.seq, 0, y[0])
         else:
-            data = _serial_line("M2", self.seq, 0, *y)
+            data = line("M2", self.seq, 0, *y)
             if self.seq % 50 == 0:  # noise a host must skip: version 1, wrong N, garbage
-                data = (_serial_line("M", self.seq, 0, 1.0) + b"\xff junk\n"
-                        + _serial_line("M2", self.seq, 0, *y[:-1]) + data)
+                data = (line("M", self.seq, 0, 1.0) + b"\xff junk\n"
+                        + line("M2", self.seq, 0, *y[:-1]) + data)
         os.write(self.fd, data)
-
-    def run(self):
-        import os
-        import select
-
-        buf = b""
-        while not self.stop_flag.is_set():
-            r, _, _ = select.select([self.fd], [], [], 0.01)
-            if not r:
-                if not self.started:
-                    self.send(self.hand.output)
-                continue
-            try:
-                buf += os.read(self.fd, 4096)
-            except OSError:
-                return
-            while b"\n" in buf:
-                line, buf = buf.split(b"\n", 1)
-                self.received.append(line)
-                if line.startswith((b"C2,", b"S2,")):
-                    self.started = True
-                    u = [float(v) for v in line.split(b"*")[0].split(b",")[2:]]
-                    self.send(self.hand.step(np.array(u)))
-                    if line.startswith(b"S2,"):
-                        os.write(self.fd, line + b"\n")
 
 
 @pytest.fixture
 def hand_board(request):
-    import os
-    import tty
-
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    board = HandBoard(master, *getattr(request, "param", (3,)))
-    board.thread.start()
-    try:
-        yield board, os.ttyname(slave)
-    finally:
-        board.stop_flag.set()
-        board.thread.join(2)
-        os.close(slave)
-        try:
-            os.close(master)
-        except OSError:
-            pass
+    with on_a_pty(HandBoard, *getattr(request, "param", (3,))) as board_and_path:
+        yield board_and_path
 
 
 def test_a_hand_on_a_serial_line_is_the_in_process_hand_until_a_fault(hand_board,
