@@ -386,3 +386,27 @@ def test_ctrl_c_with_an_event_stream_open_is_one_line(tmp_path):
         p.stdout.close()
     assert rc == 130, rest
     assert rest.strip() == "pfcdob studio: interrupted", rest
+
+
+def test_live_start_runs_a_virtual_hand_with_the_design_for_every_finger(studio):
+    """Start on ``virtual-hand:N`` needs no limits (the fingers' own, as ``virtual``): the
+    run's hello and samples are of N channels, its end counts each channel's."""
+    import time
+
+    from pfcdob.studio.live import Live
+
+    live = Live()
+    c = TestClient(create_app(studio, live=live))
+    r = c.post("/api/live/start", json={"plant": "virtual-hand:2", "duration": 1,
+                                         "reference": "1.5"})
+    assert r.status_code == 200, r.text
+    assert r.json()["hello"]["channels"] == 2
+    end = time.monotonic() + 30
+    while live.ended is None and time.monotonic() < end:
+        time.sleep(0.05)
+    _, msgs = live.messages_after(0)
+    samples = [m for m in msgs if m["type"] == "samples"]
+    assert samples and all(len(m["y"]) == 2 for m in samples)
+    assert live.ended["channels"] == 2 and len(live.ended["held_per_channel"]) == 2
+    assert live.process.wait(30) in (0, 1)  # it ran to its verdict
+    live.close()

@@ -331,6 +331,10 @@ def test_live_view_of_a_hand_shows_each_channel_and_which_one_stopped_the_run(pa
                    "channel 2: 1 held, faults: none"), per
     assert page.evaluate("document.body.dataset.stoppedBy") == "1"
     assert page.get_by_role("button", name="Safe stop").is_disabled()
+    # Start on the in-process hand needs no limits: the fingers' own
+    page.get_by_label("plant (virtual, udp://HOST:PORT, serial:DEVICE, python:MODULE:CLASS)"
+                      ).fill("virtual-hand:3")
+    assert "input limits the virtual hand's own" in page.locator("#start-summary").inner_text()
     assert page.console_errors == []
 
 

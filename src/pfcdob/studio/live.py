@@ -209,7 +209,8 @@ class Live:
             ``pfcdob run --reference``.
         u_limits : (float, float), optional
             The plant's input limits in MPa (``--u-min/--u-max``): required on any plant
-            but the in-process virtual finger, whose own they are.
+            but the in-process virtual finger and hand (``virtual-hand:N``: the design
+            for every finger), whose own they are.
         """
         from pfcdob.hw.registry import PlantURLError, load_backend_class, parse_plant_url
 
@@ -218,7 +219,9 @@ class Live:
             load_backend_class(scheme, address, plant)
         except PlantURLError as exc:
             raise LiveError(str(exc)) from None
-        if u_limits is None and plant.partition("?")[0] != "virtual":
+        from pfcdob.cli.run import in_process, in_process_hand
+
+        if u_limits is None and not (in_process(plant) or in_process_hand(plant)):
             raise LiveError(f"plant {plant}: give the plant's input limits u_min and u_max "
                             "(MPa): there is no default for a real plant")
         if u_limits is not None:

@@ -341,9 +341,11 @@ function startSummary() {
   const b = requestBody(), d = b.design, m = b.model;
   const plant = $("live-plant").value.trim();
   const lo = $("live-umin").value, hi = $("live-umax").value;
-  const virtual = plant.split("?")[0] === "virtual";
+  const base = plant.split("?")[0];
+  const virtual = base === "virtual" || /^virtual-hand(:\d+)?$/.test(base);
   const lims = lo !== "" && hi !== "" ? `[${lo}, ${hi}] MPa (given here)`
-    : virtual ? "the virtual finger's own" : "MISSING: give the plant's input limits";
+    : virtual ? `the virtual ${base === "virtual" ? "finger" : "hand"}'s own`
+    : "MISSING: give the plant's input limits";
   $("start-summary").textContent = `Start runs ` +
     (d.dob ? `PFC+DOB (Q ${d.cutoff_hz} Hz)` : "PFC") + `, T_CLRT ${d.tclrt} s, model ` +
     `K ${m.gain} N/MPa, T ${m.time_constant} s, L ${m.delay} s, on ${plant || "?"} for ` +
