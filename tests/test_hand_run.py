@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import signal
 
 import numpy as np
@@ -454,12 +455,11 @@ class _Clock:
         self.now += s
 
 
-def _paced_fits(backend, **kw):
+def _paced_fits(hand):
+    """``identify_channels`` on a paced plant (``PacedHand``): every channel at 0.02 MPa."""
     from pfcdob.hand.experiment import identify_channels
-    from pfcdob.hw.steptest import PacedHand
 
-    hand = PacedHand(backend, TS, **kw)
-    fits = identify_channels(hand, 0.05, held=[0.02] * backend.channels, rest=0.5, pulse=2.5)
+    fits = identify_channels(hand, 0.05, held=[0.02] * hand.n, rest=0.5, pulse=2.5)
     return fits, hand
 
 
@@ -472,18 +472,29 @@ def test_a_hands_step_tests_over_udp_are_the_in_process_hands(serve_plant, machi
     left out (at most 10 %); the fit then moves by about its own standard error, far
     under 1 % (each fit has about 2750 samples of a 2.4 N response in 0.01 N noise), and
     its dead time, estimated in whole samples, by at most one sample when a sample about
-    the response's onset is the one missing."""
+    the response's onset is the one missing. Beside busy processes the server's replies
+    can miss their 0.6 ms more often than that (15 % of a channel's samples, seen in a
+    loaded suite): more than 10 % unread is refused in one line with the count, as
+    promised, and the refusal is checked against what the paced plant counted."""
     from pfcdob.hw.backends import UDPBackend
     from pfcdob.hw.multichannel import virtual_hand
+    from pfcdob.hw.steptest import PacedHand
 
     _, port = serve_plant
     backend = UDPBackend.from_url(f"//127.0.0.1:{port}", reset=True, channels=3)
+    paced = PacedHand(backend, TS)
     try:
-        got, paced = _paced_fits(backend)
+        got, _ = _paced_fits(paced)
+    except ValueError as exc:
+        m = re.fullmatch(r"channel \d's step test: only (\d+) of 2750 samples read", str(exc))
+        assert m and int(m.group(1)) < 0.9 * 2750, exc
+        assert paced.unread > 0.1 * 2750  # the refusal counts the samples it missed
+        return
     finally:
         backend.close()
     clk = _Clock()
-    ref, _ = _paced_fits(VirtualHandBackend(virtual_hand(3)), clock=clk, sleep=clk.sleep)
+    ref, _ = _paced_fits(PacedHand(VirtualHandBackend(virtual_hand(3)), TS, clock=clk,
+                                   sleep=clk.sleep))
     for g, r in zip(got, ref, strict=True):
         if paced.unread == 0:
             assert g == r
@@ -527,6 +538,10 @@ def test_cli_identifies_a_served_hand_per_channel_and_run_takes_its_bank(serve_p
     rc = main(["identify", "--plant", url, "--channels", "2", "--u-min", "-0.3", "--u-max",
                "0.1", "--u0", "0.02", "--save", str(bank), "--no-progress"])
     out, err = capsys.readouterr()
+    if rc == 2:  # a busy machine: the served hand missed over 10 % of its replies, refused
+        assert re.search(r"step test: only \d+ of 2750 samples read$", err.strip()), err
+        assert len(err.strip().splitlines()) == 1 and not bank.exists()
+        return
     assert rc == 0, err
     assert f"step tests on {url} (2 channels)" in out and "model bank written" in out
     assert "channel 0: K = " in out and "channel 1: K = " in out
