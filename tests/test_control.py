@@ -276,25 +276,16 @@ def test_a_hands_samples_are_published_per_channel_and_a_safe_stop_stops_every_o
 
 
 def test_a_hands_end_says_which_channel_stopped_it_and_each_ones_counts(tmp_path):
+    from _flaky import Flaky
     from pfcdob.hand import Hand
     from pfcdob.hw.multichannel import VirtualHandBackend
-
-    class Flaky(VirtualHandBackend):  # channel 1 reads NaN from sample 300 on
-        k = -1
-
-        def read(self, timeout=0.0):
-            self.k += 1
-            y = super().read(timeout)
-            if self.k >= 300:
-                y = y.copy()
-                y[1] = np.nan
-            return y
 
     path = tmp_path / "c.sock"
     ch = ControlChannel(path)
     ch.open()
     client = Client(path)
-    t, out = _bank_run_in_thread(ch, Flaky(Hand(3, seed=1)), 10.0, hold_samples=4)
+    t, out = _bank_run_in_thread(ch, Flaky(VirtualHandBackend(Hand(3, seed=1)), 1, 300),
+                                 10.0, hold_samples=4)  # channel 1 NaN from read 300 on
     time.sleep(0.1)
     t.start()
     t.join(30)

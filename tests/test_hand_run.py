@@ -15,6 +15,7 @@ import pytest
 
 import pfcdob
 from _boards import LineBoard, line, on_a_pty
+from _flaky import Flaky as _Flaky
 from pfcdob.cli import main
 from pfcdob.hand import Hand
 from pfcdob.hw.backends import ReadTimeout, VirtualBackend
@@ -59,34 +60,6 @@ def test_an_uncoupled_hand_in_one_loop_is_each_finger_run_alone(dob, tmp_path):
     assert tuple(rows[0]) == bank_log_columns(3)
     assert len(rows) - 1 == res.report["samples"] == 750
     assert float(rows[200][rows[0].index("y2")]) == res.y[199, 2]
-
-
-class _Flaky:
-    """A hand backend whose channel ``ch`` reads NaN for samples [k0, k0 + n), or whose
-    whole read times out there (``ch=None``)."""
-
-    def __init__(self, inner, ch, k0, n):
-        self.inner, self.ch, self.k0, self.n, self.k = inner, ch, k0, n, -1
-        self.channels = inner.channels
-
-    def read(self, timeout):
-        self.k += 1
-        y = self.inner.read(timeout)
-        if self.k0 <= self.k < self.k0 + self.n:
-            if self.ch is None:
-                raise ReadTimeout("no sample")
-            y = y.copy()
-            y[self.ch] = np.nan
-        return y
-
-    def write(self, u, safe=False):
-        self.inner.write(u, safe)
-
-    def confirm_safe(self, timeout):
-        return self.inner.confirm_safe(timeout)
-
-    def close(self):
-        self.inner.close()
 
 
 def test_a_short_fault_on_one_channel_holds_that_channel_alone():

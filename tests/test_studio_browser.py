@@ -276,23 +276,11 @@ def test_live_view_of_a_hand_shows_each_channel_and_which_one_stopped_the_run(pa
     channel stopped the run (the run's own stop reason)."""
     import threading
 
-    import numpy as np
-
+    from _flaky import Flaky
     from pfcdob.hand import Hand
     from pfcdob.hw.control import ControlChannel
     from pfcdob.hw.multichannel import VirtualHandBackend, run_bank_realtime
     from pfcdob.hw.runner import RunConfig
-
-    class Flaky(VirtualHandBackend):
-        k = -1
-
-        def read(self, timeout=0.0):
-            self.k += 1
-            y = super().read(timeout)
-            if self.k >= 4000:
-                y = y.copy()
-                y[1] = np.nan
-            return y
 
     model = pfcdob.FOPDT(52.8, 0.385, 0.068)
     bank = pfcdob.ControllerBank([pfcdob.PFCDOB(model, 0.002, 0.1, u_min=-0.3, u_max=0.054)]
@@ -302,7 +290,7 @@ def test_live_view_of_a_hand_shows_each_channel_and_which_one_stopped_the_run(pa
     channel.open()
     out = {}
     run = threading.Thread(target=lambda: out.update(res=run_bank_realtime(
-        bank, Flaky(Hand(3, seed=1)), [1.0, 1.5, 2.0],
+        bank, Flaky(VirtualHandBackend(Hand(3, seed=1)), 1, 4000), [1.0, 1.5, 2.0],
         RunConfig(duration=30.0, u_min=-0.3, u_max=0.054, hold_samples=4),
         control=channel)), daemon=True)
     run.start()

@@ -329,13 +329,13 @@ def _plant_channels(args: argparse.Namespace, pulse: float) -> tuple[list[Any], 
     ``--u0`` until at rest (``--rest-timeout``), then each in turn pulsed by
     ``--amplitude``; the safe command written at the end."""
     from pfcdob.cli._plant_progress import plant_progress
-    from pfcdob.cli.run import open_backend, plant_limits
+    from pfcdob.cli.run import in_process_hand, open_backend, plant_limits
     from pfcdob.hand.experiment import identify_channels
     from pfcdob.hw.backends import BackendError, release
     from pfcdob.hw.steptest import PacedHand
     from pfcdob.identify import IdentificationError
 
-    local = _in_process_hand(args.plant)
+    local = in_process_hand(args.plant)
     if not local:  # a real plant's limits, before it is opened
         lo, hi = plant_limits(args, None, channels=True)
     timeout = float(args.rest_timeout)
@@ -372,12 +372,6 @@ def _plant_channels(args: argparse.Namespace, pulse: float) -> tuple[list[Any], 
               f"per channel of {pulse:g} s up and {pulse:g} s back, every channel held at "
               f"{args.u0:g} MPa, paced at {args.ts:g} s")
     return fits, source
-
-
-def _in_process_hand(spec: str) -> bool:
-    from pfcdob.cli.run import in_process_hand
-
-    return in_process_hand(spec)
 
 
 def _staircase(args: argparse.Namespace) -> int:
