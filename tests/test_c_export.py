@@ -715,7 +715,7 @@ def test_cli_argument_errors(tmp_path, capsys):
         (["--model", str(tmp_path / "m.toml"), "--tclrt", "0.1", "--u-min", "1", "--u-max",
           "0", "--out", "o"], "u_min"),
         (["--design", str(tmp_path / "d.toml"), "--tclrt", "0.2", "--out", "o"],
-         "--tclrt: not with --design"),
+         "--tclrt: no effect with --design"),
         (["--model", str(tmp_path / "missing.toml"), "--tclrt", "0.1", "--out", "o"],
          "no such model or model map file"),
     ]
@@ -946,4 +946,4 @@ def test_cli_exports_a_map_and_a_scheduled_design(tmp_path, capsys):
     assert rc == 2 and "holds one model, not a model map" in err and err.count("\n") == 1
     rc, _, err = _cli(capsys, "--design", str(tmp_path / "d.toml"), "--schedule", "setpoint",
                       "--out", str(tmp_path / "c"))
-    assert rc == 2 and "--schedule: not with --design" in err
+    assert rc == 2 and "--schedule: no effect with --design" in err

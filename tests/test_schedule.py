@@ -263,7 +263,7 @@ def test_run_refuses_schedule_with_design_and_a_single_model_design_reads_back_e
     assert main(["run", "--design", str(tmp_path / "d.toml"), "--schedule", "measurement",
                  "--duration", "0.2", "--log", str(tmp_path / "r.csv"), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "--schedule: not with --design" in err and err.count("\n") == 1
+    assert "--schedule: no effect with --design" in err and err.count("\n") == 1
     assert not (tmp_path / "r.csv").exists()
     one = Design(A, cutoff_hz=2.0, schedule="measurement")  # nothing to schedule
     save_design(tmp_path / "one.toml", one)

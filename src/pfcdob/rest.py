@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["REST_FLOOR", "REST_SIGMAS", "Rest", "judge_rest", "not_at_rest", "wait_for_rest"]
+__all__ = ["REST_FLOOR", "REST_SIGMAS", "WINDOW", "Rest", "check_timeout", "judge_rest",
+           "not_at_rest", "wait_for_rest"]
 
 
 #: the force has settled when the mean of the last half-window differs from the first
@@ -25,6 +26,23 @@ __all__ = ["REST_FLOOR", "REST_SIGMAS", "Rest", "judge_rest", "not_at_rest", "wa
 REST_SIGMAS = 4.0
 #: ... or by at most this much (N): a quantized, noiseless sensor's constant reading
 REST_FLOOR = 1e-3
+#: the judged window's default length, s: the shortest wait that can say "at rest"
+WINDOW = 0.5
+
+
+def check_timeout(timeout: float, window: float = WINDOW, ts: float | None = None) -> float:
+    """``timeout`` as a wait for rest takes it: finite and at least the judged window
+    (``window`` s, or 20 samples of ``ts`` when that is longer), else ValueError.
+
+    A shorter timeout would still wait one whole window (rest cannot be judged on less),
+    so it would silently do nothing.
+    """
+    timeout = float(timeout)
+    shortest = window if ts is None else max(20, int(round(window / ts))) * ts
+    if not (math.isfinite(timeout) and timeout >= shortest * (1 - 1e-9)):
+        raise ValueError(f"rest timeout {timeout:g} s is shorter than the window that judges "
+                         f"rest ({shortest:g} s): give at least {shortest:g} s")
+    return timeout
 
 
 @dataclass(frozen=True)
@@ -109,6 +127,7 @@ def wait_for_rest(plant: Any, u: float, *, window: float = 0.5, timeout: float =
     Rest
     """
     ts = float(plant.ts)
+    check_timeout(timeout, window, ts)
     n = max(20, int(round(window / ts)))
     limit = max(n, int(round(timeout / ts)))
     ys: list[float] = []
@@ -147,6 +166,7 @@ def wait_for_rest_channels(plant: Any, u: Any, *, window: float = 0.5, timeout: 
         One per channel: each at rest, or how far from it when the time ran out.
     """
     ts = float(plant.ts)
+    check_timeout(timeout, window, ts)
     n = max(20, int(round(window / ts)))
     limit = max(n, int(round(timeout / ts)))
     ys: list[np.ndarray] = []

@@ -132,6 +132,18 @@ def finite_float(text: str) -> float:
     return v
 
 
+def rest_timeout(text: str) -> float:
+    """A ``--rest-timeout``: finite and at least the window that judges rest
+    (:data:`pfcdob.rest.WINDOW`; a shorter one would wait that long anyway)."""
+    v = finite_float(text)
+    from pfcdob.rest import WINDOW
+
+    if v < WINDOW:
+        raise argparse.ArgumentTypeError(f"must be at least {WINDOW:g} s (the window that "
+                                         f"judges rest), got {text!r}")
+    return v
+
+
 _NUM = (r"(?:(?:\d(?:_?\d)*)?\.\d(?:_?\d)*|\d(?:_?\d)*\.?)(?:e[-+]?\d(?:_?\d)*)?"
         r"|inf(?:inity)?|nan")
 #: An argument that starts with ``-`` and is a number as :func:`float` reads it, or a

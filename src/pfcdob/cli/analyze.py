@@ -216,6 +216,10 @@ PLANT_USES = {"the virtual finger": {"plant", "force", "seed"},
               "--plant-model": {"plant_model", "force"},
               "--plant-frf": {"plant_frf", "force"}}
 COMMON = {"out", "overwrite"}
+#: every pair of sources, as refused (an option added to analyze must be placed in one of
+#: the tables above: tests/test_options_act.py)
+USES: dict[str, set[str]] = {f"{d} on {p}": DESIGN_USES[d] | PLANT_USES[p] | COMMON
+                             for d in DESIGN_USES for p in PLANT_USES}
 
 
 def _modes(args: argparse.Namespace) -> tuple[str, str]:
@@ -229,9 +233,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from pfcdob._outdir import OutputExists, existing_results, staged_output
     from pfcdob.cli import refuse_unused
 
-    design, plant = _modes(args)
-    refuse_unused(args, DESIGN_USES[design] | PLANT_USES[plant] | COMMON,
-                  f"{design} on {plant}")
+    mode = "{} on {}".format(*_modes(args))
+    refuse_unused(args, USES[mode], mode)
     out = Path(args.out)
     check_output_dir(out, "--out", create=False)
     names = ("analysis.json", "analysis.html")

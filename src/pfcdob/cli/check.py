@@ -16,7 +16,7 @@ import json
 import math
 from typing import Any
 
-from pfcdob.cli import CLIError, seed_int
+from pfcdob.cli import CLIError, rest_timeout, seed_int
 from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 
 __all__ = ["register", "run"]
@@ -46,13 +46,22 @@ def register(sub: Any) -> None:
     add_bench_option(p)
     p.add_argument("--loop-seconds", type=float, default=10.0,
                    help="length of the paced loop, s (default 10)")
-    p.add_argument("--rest-timeout", type=float, default=10.0,
+    p.add_argument("--rest-timeout", type=rest_timeout, default=10.0,
                    help="longest wait for the force to come to rest, s (default 10)")
     p.add_argument("--baud", type=int, default=115200, help="serial baud rate")
     p.add_argument("--seed", type=seed_int, default=0, help="virtual: the finger's noise seed")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress line")
     p.set_defaults(func=run)
+
+
+#: one mode on every plant (the plant's own options, --baud and --seed, are the plant
+#: table's: cli.run.PLANT_CONTEXT); an option added to check must be placed here
+#: (tests/test_options_act.py)
+USES: dict[str, set[str]] = {
+    "a plant": {"plant", "u_min", "u_max", "safe_command", "pulse", "ts", "bench",
+                "loop_seconds", "rest_timeout", "baud", "seed", "json", "no_progress"},
+}
 
 
 def _positive(name: str, v: float) -> float:

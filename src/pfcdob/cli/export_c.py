@@ -21,6 +21,38 @@ from pfcdob.cli import CLIError
 #: options that describe the design, given with --model (a design file has its own)
 _DESIGN_OPTIONS = ("tclrt", "ts", "cutoff_hz", "u_min", "u_max", "rate_limit")
 
+_OUTPUT = {"single", "out", "overwrite"}
+_FROM_MODEL = {"model", *_DESIGN_OPTIONS, "no_dob", "schedule", "save_design"}
+#: the options each mode uses (the rest are refused in one line: cli.refuse_unused);
+#: an option added to export-c must be placed here (tests/test_options_act.py)
+USES: dict[str, set[str]] = {
+    "--design": {"design"} | _OUTPUT,
+    "--design and --channels": {"design", "channels"} | _OUTPUT,
+    "--model": _FROM_MODEL | _OUTPUT,
+    "--model and --channels": _FROM_MODEL | {"channels"} | _OUTPUT,
+    "--bank": {"bank"} | _OUTPUT,
+}
+#: why a mode leaves the others' options without effect (said in the refusal)
+_WHY = {"--design": "the design file holds the design; edit it or use --model",
+        "--bank": "each design file holds its channel's design"}
+
+
+def mode_of(args: argparse.Namespace) -> str:
+    """The row of :data:`USES` that ``args`` select."""
+    if args.bank:
+        return "--bank"
+    source = "--design" if args.design is not None else "--model"
+    return source + (" and --channels" if args.channels is not None else "")
+
+
+def refuse_unused_options(args: argparse.Namespace) -> None:
+    """Every option the mode does not use: one line naming them (never ignored)."""
+    from pfcdob.cli import refuse_unused
+
+    mode = mode_of(args)
+    why = _WHY.get(mode.split(" and ")[0])
+    refuse_unused(args, USES[mode], f"{mode} ({why})" if why else mode)
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -72,17 +104,6 @@ def _design(args: argparse.Namespace) -> tuple[Any, dict[str, str]]:
     from pfcdob.modelio import Design, ModelFileError, load_design, load_model_map
 
     if args.design is not None:
-        given = [f"--{k.replace('_', '-')}" for k in _DESIGN_OPTIONS
-                 if getattr(args, k) is not None]
-        if args.no_dob:
-            given.append("--no-dob")
-        if args.save_design:
-            given.append("--save-design")
-        if args.schedule:
-            given.append("--schedule")
-        if given:
-            raise CLIError(f"{', '.join(given)}: not with --design (the design file holds the "
-                           "design; edit it or use --model)")
         try:
             return load_design(args.design), {"design file": str(args.design)}
         except ModelFileError as exc:
@@ -106,22 +127,35 @@ def _design(args: argparse.Namespace) -> tuple[Any, dict[str, str]]:
     return design, {"model file": str(args.model)}
 
 
+def _check_save_design(args: argparse.Namespace) -> None:
+    """``--save-design``'s directory exists (or is the ``--out`` being made)."""
+    from pathlib import Path
+
+    if args.save_design:
+        parent = Path(args.save_design).resolve().parent
+        if not (parent.is_dir() or parent == Path(args.out).resolve()):
+            raise CLIError(f"--save-design {args.save_design}: no such directory")
+
+
+def _save_design(args: argparse.Namespace, design: Any) -> None:
+    from pfcdob.modelio import save_design
+
+    try:
+        save_design(args.save_design, design)
+    except OSError as exc:
+        raise CLIError(f"--save-design {args.save_design}: {exc.strerror or exc}") from None
+
+
 def _run_bank(args: argparse.Namespace) -> int:
     """``--bank`` or ``--channels``: N channels' exports and the bank's entry points."""
     from pathlib import Path
 
-    from pfcdob.cli import check_outputs, refuse_inert
+    from pfcdob.cli import check_outputs
     from pfcdob.hw.c_bank import MAX_BANK, render_bank_c
     from pfcdob.hw.c_export import write_export
     from pfcdob.modelio import ModelFileError, load_design
 
     if args.bank:
-        refuse_inert([f"--{k.replace('_', '-')}" for k in _DESIGN_OPTIONS
-                      if getattr(args, k) is not None]
-                     + [o for o, v in (("--no-dob", args.no_dob), ("--schedule", args.schedule),
-                                       ("--save-design", args.save_design),
-                                       ("--channels", args.channels)) if v],
-                     "with --bank (each design file holds its channel's design)")
         designs = []
         for f in args.bank:
             try:
@@ -141,13 +175,17 @@ def _run_bank(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     out_dir = Path(args.out)
-    if out_dir.is_dir():
-        check_outputs({f"--out {name}": out_dir / name for name in ex.files()}, inputs=inputs,
-                      overwrite=args.overwrite)
+    _check_save_design(args)
+    outputs = {f"--out {name}": out_dir / name for name in ex.files()} if out_dir.is_dir() \
+        else {}
+    check_outputs({**outputs, "--save-design": args.save_design}, inputs=inputs,
+                  overwrite=args.overwrite)
     try:
         paths = write_export(ex, args.out)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
+    if args.save_design:  # (--model and --channels: the one design of every channel)
+        _save_design(args, designs[0])
     for k, d in enumerate(designs):
         print(f"channel {k}: {d.describe()}")
     print(f"wrote {len(paths)} files into {args.out}: pfcdob_bank.h and pfcdob_bank.c "
@@ -162,13 +200,11 @@ def run(args: argparse.Namespace) -> int:
     from pfcdob.cli import check_outputs
     from pfcdob.hw.c_export import FILES, render_c, write_export
 
+    refuse_unused_options(args)
     if args.bank or args.channels is not None:
         return _run_bank(args)
     design, provenance = _design(args)
-    if args.save_design:
-        parent = Path(args.save_design).resolve().parent
-        if not (parent.is_dir() or parent == Path(args.out).resolve()):
-            raise CLIError(f"--save-design {args.save_design}: no such directory")
+    _check_save_design(args)
     out_dir = Path(args.out)
     if out_dir.is_dir():
         check_outputs({**{f"--out {name}": out_dir / name for name in FILES},
@@ -187,12 +223,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     if args.save_design:
-        from pfcdob.modelio import save_design
-
-        try:
-            save_design(args.save_design, design)
-        except OSError as exc:
-            raise CLIError(f"--save-design {args.save_design}: {exc.strerror or exc}") from None
+        _save_design(args, design)
     real = "float" if args.single else "double"
     size = ex.state_reals * (4 if args.single else 8) + ex.state_ints * 4
     print(design.describe())

@@ -33,6 +33,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_hand)
 
 
+#: one mode, every option acts (tests/test_options_act.py); an option added to hand must
+#: be placed here
+USES: dict[str, set[str]] = {"the coupling experiment": {"channels", "seed", "spread", "out",
+                                                         "overwrite"}}
+
+
 def cmd_hand(args: argparse.Namespace) -> int:
     from pfcdob._outdir import OutputExists, staged_output
     from pfcdob.hand.experiment import coupling_experiment

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from pfcdob.cli import CLIError, check_outputs, seed_int
+from pfcdob.cli import CLIError, check_outputs, rest_timeout, seed_int
 from pfcdob.cli._bench import add_bench_option
 from pfcdob.identify import MIN_SAMPLES, FitResult, IdentificationError, fit_fopdt, step_test
 from pfcdob.modelio import ModelFileError, load_model, save_model
@@ -62,7 +62,7 @@ def register(subparsers: Any) -> None:
                    "held at 1 N; --save writes a model bank (docs/hand.md)")
     g.add_argument("--ts", type=float, default=None, help="sample time, s (default 0.002)")
     g.add_argument("--save-data", metavar="FILE.csv", help="write the recorded step test")
-    g.add_argument("--rest-timeout", type=float, default=10.0,
+    g.add_argument("--rest-timeout", type=rest_timeout, default=10.0,
                    help="--plant: hold --u0 until the force is at rest, at most this long "
                    "(s, default 10), before the step")
     g.add_argument("--no-progress", action="store_true", help="--plant: no progress line")
@@ -186,6 +186,8 @@ USES: dict[tuple[str, str], set[str]] = {
     | _OUT,
 }
 COMMON = {"json"}
+#: what chooses the mode and its source (their conflicts have their own messages)
+MODE_OPTIONS = {"show", "static_map", "staircase", "data", "virtual", "plant", "bench"}
 
 
 def _mode(args: argparse.Namespace) -> tuple[str, str]:

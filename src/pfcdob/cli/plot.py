@@ -22,6 +22,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.set_defaults(func=cmd_plot)
 
 
+#: a one-channel log or a log of N channels: every option acts in both
+#: (tests/test_options_act.py); an option added to plot must be placed here
+USES: dict[str, set[str]] = {"a run log": {"run", "out", "overwrite"},
+                             "a multi-channel log": {"run", "out", "overwrite"}}
+
+
 def _flags(path: Path, n: int) -> tuple[Any, Any]:
     """``(held, faulty)`` per sample from a run log's ``action`` and ``fault`` columns (all
     False for a log without them, e.g. a simulation's CSV)."""

@@ -70,6 +70,19 @@ def _experiments(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
+#: what every reproduce uses
+COMMON = {"out", "overwrite", "config", "tclrt", "seed", "noise", "references", "no_dob",
+          "no_pid", "preview", "quick", "no_variation", "json"}
+#: the options each kind of experiment uses (the rest are refused in one line); an option
+#: added to reproduce must be placed here (tests/test_options_act.py)
+USES: dict[str, set[str]] = {
+    "the DOB and an identification": COMMON | {"cutoff_hz", "population", "force_model"},
+    "the DOB and the config's model": COMMON | {"cutoff_hz", "population"},
+    "no DOB and an identification": COMMON | {"force_model"},
+    "no DOB and the config's model": COMMON,
+}
+
+
 def _refuse_inert(args: argparse.Namespace, cfg: Any) -> None:
     """Options the described experiment would not use: one line, exit 2.
 
@@ -77,15 +90,21 @@ def _refuse_inert(args: argparse.Namespace, cfg: Any) -> None:
     PFC+DOB runs, so no Q cutoff and no plant-variation population (both study the DOB);
     with the model given in ``--config`` there is no identification to force.
     """
+    given = getattr(args, "given", {})
+    model = "an identification" if cfg.model is None else "the config's model"
+    kind = f"{'the DOB' if cfg.dob else 'no DOB'} and {model}"
     if not cfg.dob:
-        refuse_inert([o for o, v in (("--cutoff-hz", args.cutoff_hz),
-                                     ("--population", args.population)) if v is not None],
+        refuse_inert([given[d] for d in ("cutoff_hz", "population")
+                      if d in given and d not in USES[kind]],
                      "without the DOB (" + ("--no-dob" if args.no_dob else
                                             f"dob = false in {args.config}")
                      + ": no PFC+DOB runs)")
-    if cfg.model is not None and args.force_model:
-        refuse_inert(["--force-model"], f"with the model given in {args.config} (no "
-                     "identification)")
+    if cfg.model is not None:
+        refuse_inert([given[d] for d in ("force_model",) if d in given and d not in USES[kind]],
+                     f"with the model given in {args.config} (no identification)")
+    from pfcdob.cli import refuse_unused
+
+    refuse_unused(args, USES[kind], kind)  # (anything else a later option leaves unused)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError, check_outputs, refuse_inert, run_outcome, seed_int
+from pfcdob.cli import CLIError, check_outputs, refuse_inert, refuse_unused, run_outcome, seed_int
 from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 from pfcdob.dob import PAPER_CUTOFF_HZ
 
@@ -280,9 +280,15 @@ def _model(args: argparse.Namespace, backend: Any, plant: Any,
         if not mm.is_flat:  # scheduled over the map (docs/identification.md)
             return mm, {**mm.nominal().to_dict(), "map": mm.to_dict(),
                         "schedule": args.schedule, "source": f"model map file {args.model}"}
+        if "schedule" in getattr(args, "given", {}):
+            raise CLIError(f"--schedule: --model {args.model} holds one model, not a model "
+                           "map (nothing to schedule; leave it out)")
         m = mm.models[0]
         source = {"source": f"model file {args.model}"}
     elif any(v is not None for v in given):
+        if "schedule" in getattr(args, "given", {}) and args.design is None:
+            raise CLIError("--schedule: --gain/--time-constant/--delay give one model, not a "
+                           "model map (nothing to schedule; leave it out)")
         if any(v is None for v in given):
             raise CLIError("--gain, --time-constant and --delay must be given together")
         try:
@@ -393,28 +399,49 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 #: run's options that only a source of the design uses: with --design the file holds the
 #: design; the step test's options act only when no model is given
-DESIGN_HOLDS = ("tclrt", "cutoff_hz", "no_dob")
+DESIGN_HOLDS = ("tclrt", "cutoff_hz", "no_dob", "schedule")
 STEP_TEST_ONLY = ("step_amplitude", "force_model")
+MODEL_SOURCES = ("model", "gain", "time_constant", "delay")
+#: what every source of the design uses: the plant, the loop, its safety, its outputs
+COMMON = {"plant", "baud", "duration", "log", "overwrite", "report", "ts", "spin_us",
+          "reference", "channels", "u_min", "u_max", "safe_command", "hold_samples", "bench",
+          "y_min", "y_max", "stuck_samples", "read_timeout_us", "no_baseline", "inject",
+          "seed", "reset_plant", "force", "on_loss", "watch_grace", "watch_window",
+          "no_bumpless", "status", "control", "quiet"}
+#: the options each source of the design uses (the rest are refused in one line:
+#: cli.refuse_unused); an option added to run must be placed here
+#: (tests/test_options_act.py). The multi-channel loop refuses a few more
+#: (cli.run_bank.NOT_PER_CHANNEL).
+USES: dict[str, set[str]] = {
+    "--design": COMMON | {"design"},
+    "a model given": COMMON | {*MODEL_SOURCES, *DESIGN_HOLDS},
+    "a step test": COMMON | {*DESIGN_HOLDS, *STEP_TEST_ONLY} - {"schedule"},
+}
+_WHY = {"--design": "the design file holds the design and its model",
+        "a model given": "--model or --gain/--time-constant/--delay: no step test is run",
+        "a step test": "no model given: the step test identifies one model"}
+
+
+def design_source(args: argparse.Namespace) -> str:
+    """The row of :data:`USES` that ``args`` select."""
+    if args.design is not None:
+        return "--design"
+    if args.model or any(v is not None for v in (args.gain, args.time_constant, args.delay)):
+        return "a model given"
+    return "a step test"
 
 
 def _refuse_unused_design_options(args: argparse.Namespace) -> None:
     """Options the design's source makes inert, refused in one line (never ignored)."""
-    given = getattr(args, "given", {})
-    model_given = args.model or any(v is not None for v in (args.gain, args.time_constant,
-                                                             args.delay))
-    if args.design is not None:
-        refuse_inert([given[d] for d in (*DESIGN_HOLDS, *STEP_TEST_ONLY) if d in given],
-                     "with --design (the design file holds the design and its model)")
-    elif model_given:
-        refuse_inert([given[d] for d in STEP_TEST_ONLY if d in given],
-                     "with a model given (--model or --gain/--time-constant/--delay: no "
-                     "step test is run)")
+    source = design_source(args)
+    uses = USES[source]
+    if source == "--design":  # a model beside the design: its own message (_apply_design)
+        uses = uses | set(MODEL_SOURCES)
+    refuse_unused(args, uses, f"{source} ({_WHY[source]})" if source in _WHY else source)
 
 
 def _run(args: argparse.Namespace, references: list[Any], log: Path, faults: list, say: Any
          ) -> int:
-    if args.design is not None and args.schedule is not None:
-        raise CLIError("--schedule: not with --design (the design file holds its schedule)")
     _refuse_unused_design_options(args)
     _apply_design(args)
     if args.schedule is None:

@@ -20,7 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--port", type=int, required=True, help="UDP port (0: any free port)")
     s.add_argument("--ts", type=float, default=0.002, help="sample time [s]")
     s.add_argument("--seed", type=seed_int, default=0, help="noise seed")
-    s.add_argument("--noise", type=float, default=None, help="sensor noise std [N]")
+    s.add_argument("--noise", type=float, default=None,
+                   help="sensor noise std [N] (with --channels: every finger's)")
     s.add_argument("--free-run-after", type=float, default=None,
                    help="step on its own after this long without a command [s] (2.5 ts)")
     s.add_argument("--duration", type=float, default=None, help="stop after S seconds")
@@ -28,6 +29,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="serve a virtual hand of N fingers on one supply, in the protocol's "
                    "version-2 frames (docs/hand.md)")
     s.set_defaults(func=cmd_serve)
+
+
+#: every option acts in both modes (one finger; --channels N, the hand); an option added
+#: to serve-plant must be placed here (tests/test_options_act.py)
+USES: dict[str, set[str]] = {
+    "one finger": {"host", "port", "ts", "seed", "noise", "free_run_after", "duration"},
+    "--channels": {"host", "port", "ts", "seed", "noise", "free_run_after", "duration",
+                   "channels"},
+}
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -74,12 +84,9 @@ def _hand(args: argparse.Namespace) -> Any:
     from pfcdob.hw.multichannel import virtual_hand
     from pfcdob.hw.wire import MAX_CHANNELS
 
-    if args.noise is not None:
-        raise CLIError("--noise: no effect with --channels (each finger has its own noise; "
-                       "leave it out)")
     if not 1 <= args.channels <= MAX_CHANNELS:
         raise CLIError(f"--channels must be from 1 to {MAX_CHANNELS}, got {args.channels}")
-    return virtual_hand(args.channels, args.ts, args.seed)
+    return virtual_hand(args.channels, args.ts, args.seed, noise_std=args.noise)
 
 
 def _command_text(u: Any) -> str:

@@ -34,6 +34,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+#: one mode, every option acts (tests/test_options_act.py runs each); an option added to
+#: simulate must be placed here
+USES: dict[str, set[str]] = {
+    "simulate": {"gain", "time_constant", "delay", "true_gain_factor", "disturbance",
+                 "setpoint", "tclrt", "cutoff_hz", "ts", "duration", "json"},
+}
+
+
 def run(args: argparse.Namespace) -> int:
     import pfcdob
 

@@ -40,6 +40,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_studio)
 
 
+#: where the studio starts (one of the three), and the server's options, which act with
+#: each (tests/test_options_act.py); an option added to studio must be placed here
+_SERVER = {"host", "port", "token", "open"}
+USES: dict[str, set[str]] = {"--model": {"model"} | _SERVER, "--design": {"design"} | _SERVER,
+                             "--virtual": {"virtual"} | _SERVER}
+
+
 def _studio(args: argparse.Namespace) -> Any:
     """The :class:`pfcdob.studio.compute.Studio` of the chosen model or design."""
     import dataclasses

@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError, check_output_dir, comma_floats, seed_int
+from pfcdob.cli import CLIError, check_output_dir, comma_floats, rest_timeout, seed_int
 from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 
 
@@ -77,7 +77,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-trials", type=int, default=30, help="at most this many trials")
     p.add_argument("--rest", type=float, default=1.0,
                    help="rest at the safe input before each phase [s] (default 1)")
-    p.add_argument("--rest-timeout", type=float, default=10.0,
+    p.add_argument("--rest-timeout", type=rest_timeout, default=10.0,
                    help="before the step test, wait at most this much longer for the force "
                    "to come to rest [s] (default 10)")
     p.add_argument("--force-model", action="store_true",
@@ -240,16 +240,16 @@ ONLINE = COMMON | {"plant", "safe_command", "step_amplitude", "freqs", "sine_amp
                    "sine_settle", "sine_window", "tclrts", "trial_duration", "max_trials",
                    "rest", "rest_timeout", "population", "population_spread", "seed", "baud",
                    "reset_plant", "spin_us"}
+USES: dict[str, set[str]] = {"offline tuning (--step-csv/--freq-csv)": OFFLINE,
+                             "tuning on a plant (--plant)": ONLINE}
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
     from pfcdob.cli import refuse_unused
     from pfcdob.cli._bench import apply_bench
 
-    if args.step_csv or args.freq_csv:
-        refuse_unused(args, OFFLINE, "offline tuning (--step-csv/--freq-csv)")
-    else:
-        refuse_unused(args, ONLINE, "tuning on a plant (--plant)")
+    mode = [*USES][0 if args.step_csv or args.freq_csv else 1]
+    refuse_unused(args, USES[mode], mode)
     apply_bench(args, plant="virtual", safe_command=0.0)  # --ts: the record's offline
     forces = comma_floats(args.force, "--force")
     args.ts_given = args.ts is not None

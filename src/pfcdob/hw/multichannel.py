@@ -98,7 +98,8 @@ def bank_log_columns(n: int) -> tuple[str, ...]:
 # ---------------------------------------------------------------------------
 # the virtual hand as a backend
 # ---------------------------------------------------------------------------
-def virtual_hand(n: int, ts: float = 0.002, seed: int = 0) -> Any:
+def virtual_hand(n: int, ts: float = 0.002, seed: int = 0,
+                 noise_std: float | None = None) -> Any:
     """The virtual hand of ``n`` fingers at sample time ``ts``: ``Hand(n, seed=seed)``'s
     fingers (drawn about the calibrated finger, spread 0.1), sampled at ``ts``.
 
@@ -113,13 +114,21 @@ def virtual_hand(n: int, ts: float = 0.002, seed: int = 0) -> Any:
         Sample time, s.
     seed : int
         The seed of the draw and of the noise.
+    noise_std : float, optional
+        Every finger's sensor noise std, N, in place of its drawn one (the rest of the
+        draw is unchanged).
     """
+    import dataclasses
+
     from pfcdob.finger import FingerParams
     from pfcdob.hand import Hand
 
     rng = np.random.default_rng(int(seed))
     base = FingerParams(ts=float(ts))
-    return Hand(params=[base.sample(rng, 0.1) for _ in range(int(n))], seed=int(seed))
+    params = [base.sample(rng, 0.1) for _ in range(int(n))]
+    if noise_std is not None:
+        params = [dataclasses.replace(p, noise_std=float(noise_std)) for p in params]
+    return Hand(params=params, seed=int(seed))
 
 
 class VirtualHandBackend(VirtualBackend):
