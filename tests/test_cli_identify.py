@@ -167,7 +167,8 @@ def bad_cases(tmp_path: Path) -> list[tuple[list[str], str]]:
         (["--plant", "virtual", "--amplitude", "0.5"], "outside the plant's limits"),
         (["--plant", "virtual", "--u-min", "0", "--u-max", "0.1", "--u0", "-0.01"],
          "--u0 = -0.01 MPa is outside"),
-        (["--plant", "virtual", "--rest-timeout", "0"], "--rest-timeout must be > 0"),
+        (["--plant", "virtual", "--rest-timeout", "0"],
+         "argument --rest-timeout: must be at least 0.5 s"),
         (["--virtual", "--amplitude", "0"], "amplitude"),
         (["--virtual", "--duration", "-1"], "duration"),
     ]

@@ -8,7 +8,7 @@ import argparse
 
 import pytest
 
-from pfcdob.cli import build_parser, main, seed_int
+from pfcdob.cli import build_parser, main, rest_timeout, seed_int
 from pfcdob.cli import identify as identify_cli
 
 
@@ -27,6 +27,8 @@ def _give(a: argparse.Action) -> list[str]:
         return [opt, next(c for c in a.choices if c != a.default)]
     if a.type in (int, seed_int):
         return [opt, "7"]
+    if a.type is rest_timeout:  # (at least the 0.5 s window that judges rest)
+        return [opt, "3"]
     if a.type is not None and a.type is not str:
         return [opt, "0.0123"]
     return [opt, "/tmp/pfcdob-test-not-written"]

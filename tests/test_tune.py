@@ -175,7 +175,7 @@ def test_bad_inputs_are_one_clear_error():
     (["--cutoffs", "-1"], "--cutoffs must be frequencies"),
     (["--cutoffs", "x"], "--cutoffs 'x': expected numbers"),
     (["--rest", "-1"], "rest must be a time in s >= 0, got -1.0"),
-    (["--rest-timeout", "-0.5"], "rest_timeout must be a time in s >= 0"),
+    (["--rest-timeout", "-0.5"], "argument --rest-timeout: must be at least 0.5 s"),
     (["--trial-duration", "0"], "trial_duration must be a time in s > 0"),
     (["--step-amplitude", "-0.05"], "step_amplitude"),
 ])

@@ -113,6 +113,11 @@ class Pacer:
             now = clock()
         return self.k, deadline, now
 
+    @property
+    def last_skip(self) -> int:
+        """The deadlines the last :meth:`wait` skipped (0 when it was on time)."""
+        return self._last_skip
+
     def skipped_below(self, n: int) -> int:
         """The deadlines skipped before index ``n``: :attr:`skipped` less those the last
         wait jumped over at or beyond ``n`` (a loop of ``n`` deadlines that ends on a late

@@ -33,7 +33,32 @@ __all__ = ["REST_FLOOR", "REST_SIGMAS", "PacedHand", "PacedPlant", "Rest", "judg
            "not_at_rest", "step_test_realtime", "wait_for_rest"]
 
 
-class PacedPlant:
+class _OnGrid:
+    """The deadline grid of a paced plant: each ``step`` is one deadline, also when a late
+    wait skipped some (:class:`pfcdob.hw.pacing.Pacer`).
+
+    A wait that wakes ``s`` periods late owes ``s`` samples: that step and the next
+    ``s - 1`` return NaN at once (never read: their deadlines have passed), the ``s``-th
+    reads without waiting (its deadline is now). So the record stays ``ts`` apart with
+    the missed samples NaN, never stretched; the commands of those steps are still
+    written, one after another, so a lock-step plant (which steps once a command) takes
+    all its steps and a free-running one holds the newest.
+    """
+
+    _pacer: Pacer
+    _owed = 0
+
+    def _due(self) -> bool:
+        """Wait for the next deadline; whether its sample is to be read now."""
+        if self._owed:
+            self._owed -= 1
+            return self._owed == 0
+        self._pacer.wait()
+        self._owed = self._pacer.last_skip
+        return self._owed == 0
+
+
+class PacedPlant(_OnGrid):
     """A backend seen as a plant: ``step(u)`` writes ``u`` and returns the next sample.
 
     Parameters
@@ -51,8 +76,9 @@ class PacedPlant:
 
     Notes
     -----
-    A sample that cannot be read (timeout, bad packet, disconnection) is
-    ``nan``; :func:`step_test_realtime` drops those samples.
+    A sample that cannot be read (timeout, bad packet, disconnection), or whose
+    deadline a late wait skipped (:class:`_OnGrid`), is ``nan``;
+    :func:`step_test_realtime` drops those samples and keeps the others' times.
     """
 
     def __init__(self, backend: Backend, ts: float, spin: float = 0.0003,
@@ -77,6 +103,7 @@ class PacedPlant:
         """Start the pacing clock and take the first sample (the plant itself is not reset)."""
         self._pacer.start()
         self._pacer.wait()
+        self._owed = 0
         self.output = self._read()
 
     def step(self, u: float) -> float:
@@ -99,8 +126,7 @@ class PacedPlant:
             If the command cannot be written.
         """
         self.backend.write(float(u))
-        self._pacer.wait()
-        self.output = self._read()
+        self.output = self._read() if self._due() else math.nan
         self.samples += 1
         if self.tick is not None and self.samples % 25 == 0:
             self.tick(self.samples * self.ts)
@@ -176,7 +202,7 @@ def step_test_realtime(backend: Backend, ts: float, amplitude: float, duration: 
     return _samples_read(data, "identification step test")
 
 
-class PacedHand:
+class PacedHand(_OnGrid):
     """A multi-channel backend seen as a hand (as :class:`pfcdob.Hand` for
     :func:`pfcdob.hand.experiment.identify_channels`): ``ts``, ``n``, ``output`` (N),
     ``step(u) -> N values`` paced at ``ts``, and ``reset(u_init)``, which holds the N
@@ -201,10 +227,9 @@ class PacedHand:
 
     Notes
     -----
-    A sample that cannot be read is N NaNs; the fit leaves such samples out. As
-    :class:`PacedPlant`, a wait more than a period late skips the missed deadlines
-    (:class:`pfcdob.hw.pacing.Pacer`), and the samples after it are a period later than
-    their index says (the same in a lock-step plant, which steps once a command).
+    A sample that cannot be read, or whose deadline a late wait skipped
+    (:class:`_OnGrid`), is N NaNs and counted in :attr:`unread`; the fit leaves such
+    samples out, and the others keep their deadlines' times.
     """
 
     def __init__(self, backend: Backend, ts: float, rest_timeout: float = 10.0,
@@ -220,7 +245,7 @@ class PacedHand:
         self.output = np.full(self.n, math.nan)
         self.tick = tick
         self.samples = 0
-        #: samples that could not be read (each N NaNs)
+        #: samples that could not be read or were skipped (each N NaNs)
         self.unread = 0
 
     def _read(self) -> np.ndarray:
@@ -242,8 +267,11 @@ class PacedHand:
             The N inputs in MPa.
         """
         self.backend.write(np.asarray(u, dtype=float))
-        self._pacer.wait()
-        self.output = self._read()
+        if self._due():
+            self.output = self._read()
+        else:
+            self.unread += 1
+            self.output = np.full(self.n, math.nan)
         self.samples += 1
         if self.tick is not None and self.samples % 25 == 0:
             self.tick(self.samples * self.ts)
@@ -269,6 +297,7 @@ class PacedHand:
         if not self._started:
             self._pacer.start()
             self._pacer.wait()
+            self._owed = 0
             self.output = self._read()
             self._started = True
         rests = wait_for_rest_channels(self, u_init, timeout=self.rest_timeout)

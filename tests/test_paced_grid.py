@@ -1,0 +1,136 @@
+"""A paced step test keeps its samples on the deadlines' grid when a wait is late.
+
+A wait that woke ``s`` periods late skipped ``s`` deadlines (``Pacer``). Before, the next
+sample was recorded at the next index, so every later sample was ``s`` periods later than
+its time said (a free-running bench's record stretched at each skip). Now the skipped
+deadlines are NaN rows and every read sample is at its deadline's time. Checked against
+the truth of two fake plants on a fake clock: a free-running one whose reading is the
+clock's time, and a lock-step one whose reading is the count of commands it got.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pfcdob.hw.steptest import PacedHand, PacedPlant
+
+TS = 0.002
+
+
+class LateClock:
+    """A clock that moves only when slept on, and jumps ``late`` s at given sleeps."""
+
+    def __init__(self, late_at: dict[int, float]):
+        self.now = 10.0
+        self.sleeps = 0
+        self.late_at = late_at
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, s: float) -> None:
+        self.sleeps += 1
+        self.now += s + self.late_at.get(self.sleeps, 0.0)
+
+
+class FreeRunning:
+    """A plant on the wall clock: the reading is the time since the start, s."""
+
+    channels = None
+
+    def __init__(self, clock, n: int | None = None):
+        self.clock, self.t0, self.writes, self.n = clock, clock(), [], n
+
+    def write(self, u, safe: bool = False) -> None:
+        self.writes.append(u)
+
+    def read(self, timeout: float):
+        t = self.clock() - self.t0
+        return t if self.n is None else np.full(self.n, t)
+
+
+class LockStep(FreeRunning):
+    """A plant that steps once a command: the reading is how many commands it got."""
+
+    def read(self, timeout: float):
+        k = float(len(self.writes))
+        return k if self.n is None else np.full(self.n, k)
+
+
+def _record(plant, u, steps: int) -> np.ndarray:
+    plant.reset() if isinstance(plant, PacedPlant) else plant.reset(u)
+    return np.array([plant.step(u) for _ in range(steps)], dtype=float)
+
+
+# the 5th sleep wakes 2.5 periods late, the 12th 1.2 periods late
+LATE = {5: 2.5 * TS, 12: 1.2 * TS}
+
+
+def _on_grid(y: np.ndarray, first: float) -> None:
+    """Each read sample of a free-running plant against its deadline's time ``first +
+    i ts``: never early; late by less than a period except the samples read at a late
+    wake itself (by less than that lateness and a period); and the samples after the
+    last late wake on time, so no lateness carried into later samples."""
+    read = np.flatnonzero(np.isfinite(y))
+    lag = y[read] - (first + read * TS)
+    assert np.all(lag >= -1e-12), lag / TS
+    assert np.all(lag < max(LATE.values()) + TS), lag / TS
+    assert np.sum(lag >= TS) <= len(LATE), lag / TS
+    assert np.all(lag[-10:] < TS), lag / TS  # before: (the skipped periods) ts behind
+
+
+def test_a_free_running_plants_record_stays_on_the_grid_when_a_wait_is_late():
+    clock = LateClock(LATE)
+    plant = PacedPlant(FreeRunning(clock), TS, spin=0.0, clock=clock, sleep=clock.sleep)
+    y = _record(plant, 0.01, 30)
+    assert plant._pacer.skipped >= 1  # premise: a deadline was skipped
+    assert np.sum(np.isnan(y)) == plant._pacer.skipped  # and its sample is a NaN row
+    _on_grid(y, TS)
+    assert len(plant.backend.writes) == 30  # every step's command was written
+
+
+def test_a_lock_step_plant_takes_every_step_and_is_read_after_it():
+    clock = LateClock(LATE)
+    plant = PacedPlant(LockStep(clock), TS, spin=0.0, clock=clock, sleep=clock.sleep)
+    y = _record(plant, 0.01, 30)
+    read = np.flatnonzero(np.isfinite(y))
+    assert len(read) == 30 - plant._pacer.skipped < 30
+    assert np.array_equal(y[read], read + 1.0)  # sample i: after i + 1 commands, exactly
+
+
+def test_without_a_late_wait_nothing_is_left_out():
+    clock = LateClock({})
+    plant = PacedPlant(FreeRunning(clock), TS, spin=0.0, clock=clock, sleep=clock.sleep)
+    y = _record(plant, 0.01, 30)
+    assert np.all(np.isfinite(y)) and plant._pacer.skipped == 0
+    np.testing.assert_allclose(y, (np.arange(30) + 1) * TS, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("plant_cls", [FreeRunning, LockStep])
+def test_a_paced_hand_keeps_the_grid_and_counts_the_skipped_rows(plant_cls):
+    class Resting(plant_cls):  # at rest (a constant reading) until the test starts
+        resting = True
+        channels = 2
+
+        def read(self, timeout):
+            return np.zeros(2) if self.resting else super().read(timeout)
+
+    clock = LateClock({})
+    backend = Resting(clock, n=2)
+    hand = PacedHand(backend, TS, rest_timeout=1.0, spin=0.0, clock=clock, sleep=clock.sleep)
+    hand.reset(np.zeros(2))
+    backend.resting = False
+    writes, k0, unread0 = len(backend.writes), hand._pacer.k, hand.unread
+    clock.late_at = {clock.sleeps + 5 + d: late
+                     for d, late in zip((0, 7), LATE.values(), strict=True)}
+    y = np.array([hand.step(np.zeros(2)) for _ in range(30)])
+    rows = np.flatnonzero(np.isfinite(y[:, 0]))
+    assert hand.unread - unread0 == 30 - len(rows) == hand._pacer.skipped >= 1
+    if plant_cls is LockStep:
+        assert np.array_equal(y[rows, 1], writes + rows + 1.0)
+    else:
+        _on_grid(y[:, 1], (k0 + 1) * TS)
+    assert not math.isnan(y[-1, 0])
