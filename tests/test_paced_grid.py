@@ -134,3 +134,23 @@ def test_a_paced_hand_keeps_the_grid_and_counts_the_skipped_rows(plant_cls):
     else:
         _on_grid(y[:, 1], (k0 + 1) * TS)
     assert not math.isnan(y[-1, 0])
+
+
+def test_a_pause_of_the_caller_between_experiments_resumes_the_deadlines():
+    """A caller that computes between two experiments (check's 10 s loop of its own,
+    tune's fits) is not late: the next experiment starts on a fresh grid, with every
+    sample read (before the resume, 10 s of deadlines would have been unread rows)."""
+    from pfcdob.hw.steptest import RESUME_AFTER
+
+    clock = LateClock({})
+    plant = PacedPlant(FreeRunning(clock), TS, spin=0.0, clock=clock, sleep=clock.sleep)
+    first = _record(plant, 0.01, 10)
+    clock.now += 10.0  # the caller's pause
+    after = np.array([plant.step(0.01) for _ in range(30)])
+    assert np.all(np.isfinite(first)) and np.all(np.isfinite(after))
+    assert plant.resumed == 1 and plant._pacer.skipped == 0
+    np.testing.assert_allclose(np.diff(after), TS, rtol=0, atol=1e-12)  # on its new grid
+    # a pause shorter than RESUME_AFTER is lateness: its deadlines are unread rows
+    clock.now += 0.5 * RESUME_AFTER
+    late = np.array([plant.step(0.01) for _ in range(30)])
+    assert plant.resumed == 1 and np.sum(np.isnan(late)) == plant._pacer.skipped > 0

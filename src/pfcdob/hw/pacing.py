@@ -113,6 +113,16 @@ class Pacer:
             now = clock()
         return self.k, deadline, now
 
+    def resume(self) -> None:
+        """Move the deadlines so that the next :meth:`wait` returns one period from now
+        (after a pause of the caller: nothing is skipped; :attr:`k` and :attr:`skipped`
+        go on)."""
+        if self.t0 is None:
+            self.start()
+            return
+        self.t0 = self.clock() - self.k * self.period
+        self._last_skip = 0
+
     @property
     def last_skip(self) -> int:
         """The deadlines the last :meth:`wait` skipped (0 when it was on time)."""

@@ -33,6 +33,11 @@ __all__ = ["REST_FLOOR", "REST_SIGMAS", "PacedHand", "PacedPlant", "Rest", "judg
            "not_at_rest", "step_test_realtime", "wait_for_rest"]
 
 
+#: a pause of the caller between two steps longer than this (s) resumes the deadlines;
+#: a shorter one is lateness, whose skipped deadlines are unread samples (_OnGrid)
+RESUME_AFTER = 0.05
+
+
 class _OnGrid:
     """The deadline grid of a paced plant: each ``step`` is one deadline, also when a late
     wait skipped some (:class:`pfcdob.hw.pacing.Pacer`).
@@ -43,19 +48,34 @@ class _OnGrid:
     the missed samples NaN, never stretched; the commands of those steps are still
     written, one after another, so a lock-step plant (which steps once a command) takes
     all its steps and a free-running one holds the newest.
+
+    A caller that paused between two steps for more than :data:`RESUME_AFTER` s (it
+    computed between two experiments) is not late: the deadlines resume from its next
+    step (:meth:`pfcdob.hw.pacing.Pacer.resume`, counted in ``resumed``).
     """
 
     _pacer: Pacer
     _owed = 0
+    _returned: float | None = None
+    #: the caller's pauses between steps that resumed the deadlines
+    resumed = 0
 
     def _due(self) -> bool:
         """Wait for the next deadline; whether its sample is to be read now."""
         if self._owed:
             self._owed -= 1
             return self._owed == 0
+        if self._returned is not None and \
+                self._pacer.clock() - self._returned > RESUME_AFTER:
+            self._pacer.resume()
+            self.resumed += 1
         self._pacer.wait()
         self._owed = self._pacer.last_skip
         return self._owed == 0
+
+    def _stepped(self) -> None:
+        """The step returns now (the start of the caller's time before the next)."""
+        self._returned = self._pacer.clock()
 
 
 class PacedPlant(_OnGrid):
@@ -105,6 +125,7 @@ class PacedPlant(_OnGrid):
         self._pacer.wait()
         self._owed = 0
         self.output = self._read()
+        self._stepped()
 
     def step(self, u: float) -> float:
         """Write ``u`` now, wait for the next period, return the sample read then.
@@ -127,6 +148,7 @@ class PacedPlant(_OnGrid):
         """
         self.backend.write(float(u))
         self.output = self._read() if self._due() else math.nan
+        self._stepped()
         self.samples += 1
         if self.tick is not None and self.samples % 25 == 0:
             self.tick(self.samples * self.ts)
@@ -272,6 +294,7 @@ class PacedHand(_OnGrid):
         else:
             self.unread += 1
             self.output = np.full(self.n, math.nan)
+        self._stepped()
         self.samples += 1
         if self.tick is not None and self.samples % 25 == 0:
             self.tick(self.samples * self.ts)
@@ -299,6 +322,7 @@ class PacedHand(_OnGrid):
             self._pacer.wait()
             self._owed = 0
             self.output = self._read()
+            self._stepped()
             self._started = True
         rests = wait_for_rest_channels(self, u_init, timeout=self.rest_timeout)
         for i, r in enumerate(rests):
