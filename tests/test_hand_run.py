@@ -165,7 +165,7 @@ def test_plot_of_a_faulty_multi_channel_log_counts_each_channels_held_samples(tm
 
 
 @pytest.mark.parametrize("argv, expect", [
-    (["--plant", "virtual-hand:2", "--no-baseline"], "--no-baseline: no effect with a multi"),
+    (["--plant", "virtual-hand:2", "--force-model"], "--force-model: no effect with a multi"),
     (["--plant", "virtual-hand:3", "--gain", "50", "--time-constant", "0.4", "--delay", "0.07",
       "--inject", "nan@0.5#3"], "--inject nan...#3: --plant virtual-hand:3 has channels 0 to 2"),
     (["--plant", "virtual-hand:3", "--inject", "timeout@0.5:3#1"],
@@ -739,3 +739,26 @@ def test_cli_runs_a_hand_from_one_design_file_for_every_channel(scheduled, tmp_p
     bank.reset(u0=0.0, y0=y[0])  # the run's bumpless start (safe command 0)
     ref = np.array([bank.step(np.full(3, 1.5), row).copy() for row in y])
     np.testing.assert_array_equal(u, np.clip(ref, -0.3, 0.054))
+
+
+@pytest.mark.parametrize("flags, baseline", [([], True), (["--no-baseline"], False)])
+def test_a_hands_run_has_the_empty_loop_baseline_unless_no_baseline(flags, baseline, tmp_path,
+                                                                    capsys):
+    """As for one channel: the empty paced loop beside the run, in its own process, and
+    the misses the loop added; --no-baseline leaves it out (it was refused)."""
+    rep = tmp_path / "r.json"
+    code = main(["run", "--plant", "virtual-hand:2", "--gain", "50", "--time-constant", "0.4",
+                 "--delay", "0.07", "--duration", "0.6", "--reference", "step:1:0.1",
+                 "--no-status", "--log", str(tmp_path / "h.csv"), "--report", str(rep),
+                 *flags])
+    out = capsys.readouterr().out
+    assert code in (0, 1), out
+    doc = json.loads(rep.read_text())
+    if baseline:
+        bl, tm = doc["baseline"], doc["timing"]
+        assert bl is not None and bl["n"] > 0.9 * 300, bl  # the empty loop's 0.6 s
+        assert doc["added_misses"] == tm["deadline_misses"] - bl["deadline_misses"]
+        assert "empty loop" in out and "misses added by the controller" in out
+    else:
+        assert doc["baseline"] is None and "added_misses" not in doc
+        assert "empty loop" not in out

@@ -15,7 +15,7 @@ from typing import Any
 from pfcdob.cli import CLIError, refuse_inert, run_outcome
 
 #: run's options the multi-channel loop does not take (yet): refused, never ignored
-NOT_PER_CHANNEL = ("schedule", "no_baseline", "bench", "force_model")
+NOT_PER_CHANNEL = ("schedule", "bench", "force_model")
 
 
 def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log: Path,
@@ -74,7 +74,8 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
     try:
         res = run_bank_realtime(bank, backend, references, cfg, log=log, model=info,
                                 extra_config=extra, overwrite=args.overwrite,
-                                on_watchdog=_watchdog_printer(args), control=control)
+                                on_watchdog=_watchdog_printer(args), control=control,
+                                baseline=not args.no_baseline)
     except FileExistsError as exc:
         raise CLIError(str(exc)) from None
     return run_outcome(res.report, format_bank_report, args.report)

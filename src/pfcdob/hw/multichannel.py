@@ -51,8 +51,10 @@ from pfcdob.hw.pacing import Pacer, timing_stats
 from pfcdob.hw.runlog import LogWriteError, RunLog
 from pfcdob.hw.runner import (
     RunConfig,
+    _baseline_result,
     _finish,
     _Signals,
+    _start_baseline,
     _timing_warnings,
     _verdict_line,
     collector_off,
@@ -293,6 +295,7 @@ def run_bank_realtime(
     progress: Callable[[int], None] | None = None,
     on_watchdog: Callable[[int, WatchdogEvent], None] | None = None,
     control: Any = None,
+    baseline: bool = False,
 ) -> BankRunResult:
     """Run ``bank`` against an N-channel ``backend`` in real time (module docstring).
 
@@ -327,6 +330,10 @@ def run_bank_realtime(
     control : pfcdob.hw.control.ControlChannel, optional
         Publishes the samples (each signal a list per channel) and takes a safe stop,
         as for one channel (:mod:`pfcdob.hw.control`).
+    baseline : bool
+        Run the empty paced loop alongside in a second process
+        (:func:`pfcdob.hw.runner.empty_loop_baseline`; paced runs only): the report's
+        ``baseline`` and ``added_misses``, as for one channel.
 
     Returns
     -------
@@ -348,29 +355,36 @@ def run_bank_realtime(
     run.on_watchdog = on_watchdog
     pacer = Pacer(ts, config.spin, clock=clock, sleep=sleep)
     with _Signals():
-        report, error = _guarded(run, pacer, paced, progress, control)
+        report, error = _guarded(run, pacer, paced, progress, control, baseline)
     if error is not None:
         raise error
     return run.result(report)
 
 
 def _guarded(run: _BankRun, pacer: Pacer, paced: bool,
-             progress: Callable[[int], None] | None, control: Any
+             progress: Callable[[int], None] | None, control: Any, baseline: bool = False
              ) -> tuple[dict[str, Any] | None, BaseException | None]:
-    """The loop, the safe command whatever happened, the report and the log's end; the
-    control channel served throughout and closed last."""
+    """The loop (beside its empty-loop baseline), the safe command whatever happened, the
+    report and the log's end; the control channel served throughout and closed last."""
     error: BaseException | None = None
+    base = _start_baseline(run.config, run.warnings) if (paced and baseline) else None
     try:
         try:
             if control is not None:
                 control.start(run)
-            run.loop(pacer, paced, progress)
+            run.loop(pacer, paced, progress, base)
         except BaseException as exc:  # the actuators go safe whatever happened
             run.stop_reason, error = f"error: {type(exc).__name__}: {exc}", exc
         if not run.safe_written:
             run.safe_written = run.final_safe()
         run.safe_reached.set()  # a safe stop asked for as the loop ended: answered
-        report = None if error is not None else run.report(paced)
+        early = error is None and run.stop_reason != "completed"
+        if early and base is not None:  # its comparison is of the whole duration
+            run.warnings.append("the empty-loop baseline was stopped with the run (it "
+                                "stopped early)")
+        base_stats = _baseline_result(base, run.config, run.warnings,
+                                      error is not None or early)
+        report = None if error is not None else run.report(paced, base_stats)
         _finish(run.runlog, run.backend, report, run.warnings)
     finally:
         run.stopped.set()
@@ -465,10 +479,13 @@ class _BankRun:
         sync_backend(self.backend)
         self.events_before = backend_events(self.backend)
 
-    def loop(self, pacer: Pacer, paced: bool, progress: Callable[[int], None] | None) -> None:
+    def loop(self, pacer: Pacer, paced: bool, progress: Callable[[int], None] | None,
+             base: Any = None) -> None:
         self._prepare()
         with collector_off(paced):  # as run_realtime: no collector pauses while paced
-            self.t_start = self.clock()
+            self.t_start = self.clock() + (0.05 if base is not None else 0.0)
+            if base is not None:  # the empty loop on the same deadlines, half a period off
+                base.start(self.t_start + 0.5 * self.config.ts)
             pacer.start(self.t_start)
             self.skipped, received = drive(pacer, paced, self.config.n_samples, self.clock,
                                            self.sample, progress, self._stop_requested)
@@ -646,7 +663,7 @@ class _BankRun:
     def _rows(self) -> np.ndarray:
         return np.asarray(self.ks, dtype=int)
 
-    def report(self, paced: bool) -> dict[str, Any]:
+    def report(self, paced: bool, base_stats: dict[str, Any] | None = None) -> dict[str, Any]:
         cfg, ts = self.config, self.config.ts
         timing = (timing_stats(self.deadlines, self.wakes, self.dones, ts, self.skipped)
                   if paced else None)
@@ -667,6 +684,7 @@ class _BankRun:
             "fault_events": fault_events,
             "backend_events": dict(backend_events(self.backend, self.events_before)),
             "timing": timing,
+            "baseline": base_stats,
             "safe_command": cfg.safe_command,
             "safe_command_written": self.safe_written,
             "log_error": self.log_error,
@@ -675,8 +693,10 @@ class _BankRun:
             "start": self.start_note,
             "verdict": {"ok": all(v["ok"] for v in verdicts), "channels": verdicts},
         }
+        if timing and base_stats:
+            rep["added_misses"] = timing["deadline_misses"] - base_stats["deadline_misses"]
         if timing:
-            _timing_warnings(timing, None, ts, self.warnings)
+            _timing_warnings(timing, base_stats, ts, self.warnings)
         return rep
 
     def _verdict(self, i: int, ks: np.ndarray, t: np.ndarray, jumps: np.ndarray
@@ -737,7 +757,7 @@ def format_bank_report(rep: dict[str, Any]) -> str:
     events = [{**evs[0], "fault": f"{_channels([e['channel'] for e in evs], n_ch)}: "
                f"{evs[0]['fault']}"} for evs in groups.values()]
     head = format_report({**rep, "faults": dict(total), "fault_events": events,
-                          "verdict": None, "baseline": None})
+                          "verdict": None})
     lines = [head]
     v = rep.get("verdict") or {}
     for i, cv in enumerate(v.get("channels", [])):
