@@ -340,3 +340,55 @@ def test_the_example_backend_package_installs_and_passes_its_tests(tmp_path):
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     assert "4 passed" in r.stdout
+
+
+class _VoltHand:
+    """A stand-in for a two-channel DAQ: it reads volts (0.5 V per N, offset 1 V) and
+    takes volts (40 V per MPa); what it was sent is kept."""
+
+    channels = 2
+
+    def __init__(self):
+        self.sent, self.events = [], {}
+
+    def read(self, timeout):
+        return np.array([1.0 + 0.5 * 2.0, 1.0 + 0.5 * 3.0])  # 2 N and 3 N
+
+    def write(self, u, safe=False):
+        self.sent.append(np.asarray(u, dtype=float).copy())
+
+
+def test_a_bench_converts_every_channel_of_a_multi_channel_backend():
+    """The bench's conversions apply to each channel alike: N from volts per channel, and
+    MPa to volts per channel; a command outside the table for one channel sends nothing
+    (checked against the stand-in's own calibration)."""
+    sensor = Conversion("V", scale=2.0, offset=-2.0)  # N = 2 V - 2
+    command = Conversion("V", table=((-0.1, -4.0), (0.0, 0.0), (0.2, 8.0)))
+    be = ConvertedBackend(_VoltHand(), sensor, command)
+    np.testing.assert_allclose(be.read(0.0), [2.0, 3.0], rtol=0, atol=1e-12)
+    be.write(np.array([0.05, -0.05]))
+    np.testing.assert_allclose(be.backend.sent[-1], [2.0, -2.0], rtol=0, atol=1e-12)
+    with pytest.raises(BackendError, match=r"command 0\.3 MPa is outside"):
+        be.write(np.array([0.1, 0.3]))
+    assert len(be.backend.sent) == 1  # nothing of the refused frame was sent
+    assert be.channels == 2  # the rest is the backend's
+
+
+def test_run_on_a_hand_takes_a_bench_file_and_logs_it(tmp_path, capsys):
+    """``--bench`` on a multi-channel plant (refused before): its plant, limits, safe
+    command and hold, and the file in the log header."""
+    (tmp_path / "b.toml").write_text('plant = "virtual-hand:2"\nu_min = -0.3\nu_max = 0.15\n'
+                                     "safe_command = 0.01\nhold_samples = 6\n")
+    rep, log = tmp_path / "r.json", tmp_path / "h.csv"
+    assert main(["run", "--bench", str(tmp_path / "b.toml"), "--gain", "50",
+                 "--time-constant", "0.4", "--delay", "0.07", "--duration", "0.4",
+                 "--no-status", "--no-baseline", "--log", str(log), "--report",
+                 str(rep)]) in (0, 1)
+    capsys.readouterr()
+    head = read_log_header(log)
+    assert head["config"]["bench"]["plant"] == "virtual-hand:2"
+    assert head["config"]["channels"] == 2
+    cfg = head["config"]["run"]
+    assert (cfg["u_min"], cfg["u_max"], cfg["safe_command"], cfg["hold_samples"]) == \
+        (-0.3, 0.15, 0.01, 6)
+    assert json.loads(rep.read_text())["safe_command"] == 0.01

@@ -15,7 +15,7 @@ from typing import Any
 from pfcdob.cli import CLIError, refuse_inert, run_outcome
 
 #: run's options the multi-channel loop does not take (yet): refused, never ignored
-NOT_PER_CHANNEL = ("schedule", "bench", "force_model")
+NOT_PER_CHANNEL = ("schedule", "force_model")
 
 
 def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log: Path,
@@ -67,6 +67,8 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
              "tclrt": args.tclrt, "cutoff_hz": args.cutoff_hz, "dob": not args.no_dob}
     if args.design:
         extra["design"] = str(args.design)
+    if getattr(args, "bench_obj", None) is not None:
+        extra["bench"] = {**args.bench_obj.to_dict(), "text": args.bench_obj.text}
     if faults:
         from pfcdob.hw.backends import FaultInjector
 

@@ -20,6 +20,8 @@ backend speaks (e.g. volts of a DAQ) and pfcdob's units (N, MPa)::
     unit = "V"
     table = [[0.0, 0.0], [0.1, 4.6], [0.2, 9.8]]   # (MPa, V), interpolated
 
+On a multi-channel plant (a hand) the conversions apply to every channel alike.
+
 A conversion is linear (``scale``, ``offset``: ``y = scale x + offset``) or a
 calibration ``table`` of ``[x, y]`` pairs with strictly increasing ``x``, interpolated
 linearly between them. A reading outside the sensor's table is unknown, and becomes
@@ -269,16 +271,29 @@ class ConvertedBackend:
             raise AttributeError(name)
         return getattr(self.backend, name)
 
-    def read(self, timeout: float) -> float:
-        """The backend's reading in N."""
+    def read(self, timeout: float) -> Any:
+        """The backend's reading in N (each channel's, for a multi-channel backend)."""
         x = self.backend.read(timeout)
-        return x if self.sensor is None else self.sensor(x)
+        if self.sensor is None:
+            return x
+        if np.ndim(x) == 0:
+            return self.sensor(x)
+        return np.array([self.sensor(v) for v in np.asarray(x, dtype=float)])
 
-    def write(self, u: float, safe: bool = False) -> None:
-        """Write ``u`` (MPa) in the backend's units."""
-        v = u if self.command is None else self.command(u)
-        if not math.isfinite(v):
-            raise BackendError(f"the command {u:g} MPa is outside the bench's command "
+    def write(self, u: Any, safe: bool = False) -> None:
+        """Write ``u`` (MPa; N values for a multi-channel backend) in the backend's units."""
+        if self.command is None:
+            self.backend.write(u, safe)
+            return
+        if np.ndim(u) == 0:
+            v: Any = self.command(u)
+            bad = [] if math.isfinite(v) else [float(u)]
+        else:
+            v = np.array([self.command(x) for x in np.asarray(u, dtype=float)])
+            bad = [float(x) for x, y in zip(np.asarray(u, dtype=float), v, strict=True)
+                   if not math.isfinite(y)]
+        if bad:
+            raise BackendError(f"the command {bad[0]:g} MPa is outside the bench's command "
                                "table: not sent")
         self.backend.write(v, safe)
 
