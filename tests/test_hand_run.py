@@ -762,3 +762,45 @@ def test_a_hands_run_has_the_empty_loop_baseline_unless_no_baseline(flags, basel
     else:
         assert doc["baseline"] is None and "added_misses" not in doc
         assert "empty loop" not in out
+
+
+@pytest.mark.parametrize("schedule", ["setpoint", "measurement"])
+def test_cli_schedules_every_channel_over_one_model_map_file(schedule, tmp_path, capsys):
+    """``--model MAP.toml --schedule S`` on a hand (refused before): every channel
+    scheduled over the map. Independent truth: a scheduled ``PFCDOB`` per channel built
+    from the map, fed the logged readings, gives the logged commands to the last bit."""
+    from pfcdob.hw.runner import read_log_header
+    from pfcdob.modelio import save_model_map
+    from pfcdob.models import ModelMap
+
+    mm = ModelMap([1.0, 2.0], [MODEL, pfcdob.FOPDT(45.0, 0.4, 0.068)])
+    path, log = tmp_path / "map.toml", tmp_path / "r.csv"
+    save_model_map(path, mm)
+    rc = main(["run", "--plant", "virtual-hand:2", "--model", str(path), "--schedule",
+               schedule, "--tclrt", "0.12", "--cutoff-hz", "5", "--u-min", "-0.3",
+               "--u-max", "0.054", "--duration", "0.3", "--no-status", "--no-baseline",
+               "--log", str(log), "--reference", "1.5"])
+    err = capsys.readouterr().err
+    assert rc in (0, 1), err
+    assert f"scheduled on the {schedule} over 2 levels (model map file {path}" in err
+    model = read_log_header(log)["model"]
+    assert model["schedule"] == schedule and model["map"]["forces"] == [1.0, 2.0]
+    with log.open() as fh:
+        rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
+    u = np.array([[float(r[f"u{i}"]) for i in range(2)] for r in rows])
+    y = np.array([[float(r[f"y{i}"]) for i in range(2)] for r in rows])
+    bank = pfcdob.ControllerBank([pfcdob.PFCDOB(mm, TS, 0.12, cutoff_hz=5.0, u_min=-0.3,
+                                                u_max=0.054, schedule=schedule)
+                                  for _ in range(2)])
+    bank.reset(u0=0.0, y0=y[0])
+    ref = np.array([bank.step(np.full(2, 1.5), row).copy() for row in y])
+    np.testing.assert_array_equal(u, np.clip(ref, -0.3, 0.054))
+
+
+def test_cli_refuses_schedule_with_one_model_per_channel(tmp_path, capsys):
+    rc = main(["run", "--plant", "virtual-hand:2", "--gain", "50", "--time-constant", "0.4",
+               "--delay", "0.07", "--schedule", "measurement", "--duration", "0.3",
+               "--no-status", "--log", str(tmp_path / "r.csv")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "--schedule: " in err and "nothing to schedule" in err, err
+    assert "\n" not in err and not (tmp_path / "r.csv").exists()

@@ -15,7 +15,7 @@ from typing import Any
 from pfcdob.cli import CLIError, refuse_inert, run_outcome
 
 #: run's options the multi-channel loop does not take (yet): refused, never ignored
-NOT_PER_CHANNEL = ("schedule", "force_model")
+NOT_PER_CHANNEL = ("force_model",)
 
 
 def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log: Path,
@@ -92,11 +92,17 @@ def _bank(args: argparse.Namespace, backend: Any, n: int, limits: tuple[float, f
 
     u_min, u_max = limits
     design_map = getattr(args, "design_map", None)  # --design of a scheduled controller
+    source = f"design file {args.design} (every channel)"
+    if design_map is None and args.model:
+        design_map = _model_map(args.model)  # a model map file: scheduled over it
+        source = f"model map file {args.model} (every channel)"
     if design_map is not None:
         models = [design_map] * n
-        info = {"source": f"design file {args.design} (every channel)",
-                "map": design_map.to_dict(), "schedule": args.schedule}
+        info = {"source": source, "map": design_map.to_dict(), "schedule": args.schedule}
     else:
+        if "schedule" in getattr(args, "given", {}) and args.design is None:
+            raise CLIError("--schedule: the channels' models are one model each, not a "
+                           "model map (nothing to schedule; leave it out)")
         models, info = _models(args, backend, n)
     try:
         bank = ControllerBank([
@@ -140,6 +146,17 @@ def _models(args: argparse.Namespace, backend: Any, n: int) -> tuple[list[Any], 
     return models, {"source": source, "channels": [m.to_dict() for m in models]}
 
 
+def _model_map(path: str) -> Any:
+    """The model map of ``path`` when it is one (not flat), else None."""
+    from pfcdob.modelio import ModelFileError, load_model_map
+
+    try:
+        mm = load_model_map(path)
+    except ModelFileError:
+        return None  # a model bank, or an error _model_file reports
+    return None if mm.is_flat else mm
+
+
 def _model_file(path: str, n: int) -> list[Any]:
     """A model bank of ``n`` channels, or one model file for every channel."""
     from pfcdob.modelio import ModelFileError, load_model_bank, load_model_map
@@ -151,11 +168,7 @@ def _model_file(path: str, n: int) -> list[Any]:
             mm = load_model_map(path)
         except ModelFileError:
             raise CLIError(f"--model: {bank_error}") from None
-        if not mm.is_flat:
-            raise CLIError(f"--model {path}: a model map schedules one channel; a "
-                           "multi-channel plant takes a model bank (pfcdob identify "
-                           "--channels N --save) or one model for every channel") from None
-        return [mm.models[0]] * n
+        return [mm.models[0]] * n  # (a model map was taken by _bank: scheduled)
     if len(models) != n:
         raise CLIError(f"--model {path}: a bank of {len(models)} channel(s); the plant has "
                        f"{n}")
