@@ -17,7 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 GROUPS = [("tune_readme", "tune_doc", "tune_plant_time"), ("finger_o3", "finger_dob"),
           ("margins_worked",),
           ("small_signal_gain",), ("input_linearization",), ("analysis_margins",),
-          ("embedded_sizes", "readme_c_size"), ("dob_amplifies",), ("identification_transient",),
+          ("embedded_sizes", "readme_c_size", "embedded_instructions"), ("dob_amplifies",),
+          ("identification_transient",),
           ("identification_residuals",), ("strict_amplitude",), ("finger_table",),
           ("supply_table", "hand_coupling")]
 

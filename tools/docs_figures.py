@@ -315,7 +315,147 @@ def _arm_version() -> str:
 
 #: blocks whose figures depend on a tool's version: checked only with the version they name
 VERSIONED = {"embedded_sizes": lambda: f"arm-none-eabi-gcc {_arm_version()},",
+             "embedded_instructions": lambda: f"arm-none-eabi-gcc {_arm_version()}, `-O2`, "
+             f"float; qemu-system-arm {_qemu_version()}",
              "readme_c_size": lambda: f"arm-none-eabi-gcc {_arm_version()}:"}
+
+
+#: the timing harness of :func:`_m4_instructions`: SysTick on the processor clock around
+#: STEPS calls of STEP, around the same loop without it, and around 40 000 nops
+_M4_MAIN = r"""
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include HEADER
+#define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
+#define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
+#define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
+extern void initialise_monitor_handles(void);
+static volatile REAL sink;
+static STATE s;
+static uint32_t now(void) { return SYST_CVR; }
+static uint32_t since(uint32_t t0) { return (t0 - SYST_CVR) & 0xFFFFFFu; }
+static void __attribute__((noinline)) nops(void) { __asm volatile(".rept 4000\n nop\n .endr"); }
+int main(void)
+{
+    long k; int i; uint32_t t, empty, full, n_nops;
+    REAL r[CHANNELS], y[CHANNELS], u[CHANNELS];
+    initialise_monitor_handles();
+    INIT;
+    for (i = 0; i < CHANNELS; ++i) { r[i] = (REAL)1.5; y[i] = (REAL)0.2 * (REAL)i; u[i] = 0; }
+    SYST_RVR = 0xFFFFFFu; SYST_CVR = 0; SYST_CSR = 5u;
+    while (SYST_CVR == 0) {}
+    t = now();
+    for (k = 0; k < STEPS; ++k) { y[0] += (REAL)0.001; sink = u[0]; }
+    empty = since(t);
+    t = now();
+    for (k = 0; k < STEPS; ++k) { y[0] += (REAL)0.001; STEP; sink = u[0]; }
+    full = since(t);
+    t = now();
+    for (i = 0; i < 10; ++i) nops();
+    n_nops = since(t);
+    printf("%lu %lu %lu\n", (unsigned long)empty, (unsigned long)full, (unsigned long)n_nops);
+    fflush(stdout);
+    exit(0);
+}
+"""
+
+
+def _qemu_version() -> str:
+    import subprocess
+
+    if not shutil.which("qemu-system-arm"):
+        raise Unavailable("qemu-system-arm (Debian: qemu-system-arm)")
+    out = subprocess.run(["qemu-system-arm", "--version"], capture_output=True, text=True,
+                         check=True).stdout
+    return out.split("version", 1)[1].split()[0]
+
+
+def _m4_instructions(files: dict[str, str], bank: int | None, single: bool,
+                     steps: int = 2000) -> float:
+    """Instructions executed by one step of an export on the Cortex-M4F, measured under
+    ``qemu-system-arm -icount shift=0`` (the virtual clock advances one ns per
+    instruction, so SysTick counts instructions): the ticks of ``steps`` steps less those
+    of the same loop without the step, in instructions per tick as 40 000 nops measure
+    them (ten calls of a block of 4000)."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    from pfcdob.hw import c_export as ce
+
+    if not (shutil.which("arm-none-eabi-gcc") and shutil.which("qemu-system-arm")):
+        raise Unavailable("arm-none-eabi-gcc and qemu-system-arm (Debian: gcc-arm-none-eabi,"
+                          " qemu-system-arm)")
+    real = "float" if single else "double"
+    if bank is None:
+        defs = {"HEADER": '"pfcdob_ctl.h"', "STATE": "struct pfcdob_state", "CHANNELS": "1",
+                "INIT": "pfcdob_init(&s)", "STEP": "u[0] = pfcdob_step(&s, r[0], y[0])"}
+    else:
+        defs = {"HEADER": '"pfcdob_bank.h"', "STATE": "struct pfcdob_bank",
+                "CHANNELS": str(bank), "INIT": "pfcdob_bank_init(&s)",
+                "STEP": "pfcdob_bank_step(&s, r, y, u)"}
+    examples = ROOT / "examples" / "embedded" / "cortex_m"
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        for name, text in files.items():
+            (d / name).write_text(text)
+        (d / "main.c").write_text("".join(
+            f"#define {k} {v}\n" for k, v in {**defs, "REAL": real,
+                                                "STEPS": str(steps)}.items()) + _M4_MAIN)
+        elf = d / "t.elf"
+        srcs = [str(d / n) for n in files if n.endswith(".c")]
+        build = subprocess.run(["arm-none-eabi-gcc", *ce.M4_FLAGS, *ce.CFLAGS, f"-I{d}",
+                                str(d / "main.c"), str(examples / "startup.c"), *srcs, "-T",
+                                str(examples / "mps2_an386.ld"), "-nostartfiles",
+                                "--specs=nano.specs", "--specs=rdimon.specs", "-o", str(elf)],
+                               capture_output=True, text=True)
+        if build.returncode:
+            raise RuntimeError(build.stderr)
+        out = subprocess.run(["qemu-system-arm", "-M", "mps2-an386", "-nographic", "-monitor",
+                              "none", "-serial", "none", "-icount", "shift=0",
+                              "-semihosting-config", "enable=on,target=native", "-kernel",
+                              str(elf)], capture_output=True, text=True, timeout=120,
+                             check=True).stdout
+    empty, full, nops = (int(v) for v in out.split())
+    return (full - empty) * (40000 / nops) / steps
+
+
+def embedded_instructions() -> str:
+    """docs/embedded.md: instructions per step on the Cortex-M4F, one channel and banks."""
+    from pfcdob.finger import BalloonFinger
+    from pfcdob.hw import c_export as ce
+    from pfcdob.hw.c_bank import render_bank_c
+    from pfcdob.models import FOPDT
+    from pfcdob.pfc_dob import PFCDOB
+    from pfcdob.sweep import nominal_model
+
+    f = BalloonFinger()
+    m = FOPDT(*nominal_model(0.002)).rounded(0.002)
+
+    def ctl(dob: bool = True) -> PFCDOB:
+        return PFCDOB(m, 0.002, 0.1, cutoff_hz=60.0 / (2.0 * math.pi), dob=dob,
+                      u_min=f.u_min, u_max=f.u_max)
+
+    rows = []
+    for label, dob in (("PFC+DOB, float, `pfcdob_step`", True), ("PFC, float", False)):
+        ex = ce.render_c(ctl(dob), single_precision=True, date="2026-01-01")
+        n = _m4_instructions(ex.files(), None, True)
+        rows.append(f"| {label} | 1 | {n:.0f} | {n:.0f} |")
+    for channels in (1, 4, 16):
+        ex = render_bank_c([ctl() for _ in range(channels)], single_precision=True,
+                           date="2026-01-01")
+        n = _m4_instructions(ex.files(), channels, True)
+        rows.append(f"| PFC+DOB, float, `pfcdob_bank_step` | {channels} | {n:.0f} | "
+                    f"{n / channels:.0f} |")
+    return (f"Instructions executed per step on the Cortex-M4F (arm-none-eabi-gcc "
+            f"{_arm_version()}, `-O2`, float; qemu-system-arm {_qemu_version()} "
+            "`-icount shift=0`, the reproduction's design as above): measured by "
+            "`tools/docs_figures.py`, which times 2000 steps with SysTick (in instructions "
+            "under `-icount`, calibrated on 40 000 nops) less the same loop without the "
+            "step.\n\n"
+            "| export | channels | instructions per step | per channel |\n|---|---|---|---|\n"
+            + "\n".join(rows) + "\n")
 
 
 def readme_c_size() -> str:
@@ -575,6 +715,7 @@ GENERATORS: dict[str, Callable[[], str]] = {
     "input_linearization": input_linearization,
     "analysis_margins": analysis_margins,
     "embedded_sizes": embedded_sizes,
+    "embedded_instructions": embedded_instructions,
     "finger_o3": finger_o3,
     "finger_dob": finger_dob,
     "dob_amplifies": dob_amplifies,
