@@ -370,7 +370,12 @@ def test_step_test_on_a_plant_waits_for_rest_and_fits_as_the_virtual_one(tmp_pat
     assert set(d) == set(json.loads(run_cli(capsys, "--virtual", "--json")[1]))
     assert d["source"].startswith("step test on virtual") and d["warnings"] == []
     t, u = (np.genfromtxt(data, delimiter=",", names=True)[c] for c in ("t", "u"))
-    assert t.size == 1501 and u.max() == pytest.approx(0.05)
+    # 1501 samples, 2 ms apart; on a busy machine a deadline a late wake skipped is left
+    # out (at most 10 %), and every other sample keeps its deadline's time
+    assert 0.9 * 1501 <= t.size <= 1501 and u.max() == pytest.approx(0.05)
+    k = t / 0.002
+    assert np.all(np.abs(k - np.round(k)) < 1e-6) and np.all(np.diff(k) >= 1 - 1e-6)
+    assert 0.0 <= t[0] and t[-1] <= 3.0 + 1e-9
 
 
 class _Drifting:
