@@ -19,13 +19,9 @@ from pathlib import Path
 
 import pytest
 
-from pfcdob.cli import COMMANDS, build_parser, main
-
-
-def _actions(command: str) -> dict[str, argparse.Action]:
-    parser = build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    return {a.dest: a for a in sub.choices[command]._actions if a.dest not in ("help", "func")}
+from _options import actions as _actions
+from _options import give
+from pfcdob.cli import COMMANDS, main
 
 
 def _module(command: str):
@@ -48,19 +44,7 @@ def test_every_command_places_every_option_in_its_table(name):
 
 
 def _give(a: argparse.Action) -> list[str]:
-    """The option with a value other than its default (as tests/test_options_act.py)."""
-    from pfcdob.cli import seed_int
-
-    opt = a.option_strings[-1]
-    if a.nargs == 0:
-        return [opt]
-    if a.choices:
-        return [opt, next(c for c in a.choices if c != a.default)]
-    if a.type in (int, seed_int):
-        return [opt, "7"]
-    if a.type is not None and a.type is not str:
-        return [opt, "0.75"]
-    return [opt, "/tmp/pfcdob-test-not-written"]
+    return give(a, "0.75")
 
 
 def _refused(capsys, argv: list[str], opt: str) -> str:

@@ -8,31 +8,10 @@ import argparse
 
 import pytest
 
-from pfcdob.cli import build_parser, main, rest_timeout, seed_int
+from _options import actions as _actions
+from _options import give as _give
+from pfcdob.cli import build_parser, main
 from pfcdob.cli import identify as identify_cli
-
-
-def _actions(command: str) -> dict[str, argparse.Action]:
-    parser = build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    return {a.dest: a for a in sub.choices[command]._actions if a.dest != "help"}
-
-
-def _give(a: argparse.Action) -> list[str]:
-    """The option with a value other than its default."""
-    opt = a.option_strings[-1]
-    if a.nargs == 0:
-        return [opt]
-    if a.choices:
-        return [opt, next(c for c in a.choices if c != a.default)]
-    if a.type in (int, seed_int):
-        return [opt, "7"]
-    if a.type is rest_timeout:  # (at least the 0.5 s window that judges rest)
-        return [opt, "3"]
-    if a.type is not None and a.type is not str:
-        return [opt, "0.0123"]
-    return [opt, "/tmp/pfcdob-test-not-written"]
-
 
 # each mode's command line (nothing is read: the refusal comes first)
 IDENTIFY_MODES = {
