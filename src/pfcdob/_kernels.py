@@ -90,7 +90,10 @@ def pfc1_compute(s, p, setpoint, y, preview):
     d = int(p[P_D])
     n = d + 1
     x = s[S_X]
-    ymd = s[S_HEAD + (int(s[S_YIDX]) + 1) % n]
+    j = int(s[S_YIDX]) + 1  # the ring's oldest entry (a branch: cheaper than %)
+    if j >= n:
+        j = 0
+    ymd = s[S_HEAD + j]
     e = y - ymd
     s[S_E] = e
     pred = p[P_C] * x + e
@@ -113,7 +116,9 @@ def pfc1_update(s, p, u_model):
     n = int(p[P_D]) + 1
     x = p[P_A] * s[S_X] + p[P_B] * u_model
     s[S_X] = x
-    i = (int(s[S_YIDX]) + 1) % n
+    i = int(s[S_YIDX]) + 1
+    if i >= n:
+        i = 0
     s[S_HEAD + i] = p[P_C] * x
     s[S_YIDX] = i
 
@@ -140,10 +145,15 @@ def dob1_step(s, q, u_prev, y):
     """d^(k) from u(k-1) and y(k) (see :mod:`pfcdob.dob`)."""
     lag = int(q[Q_LAG])
     n = lag + 1
-    i = (int(s[R_UIDX]) + 1) % n
+    i = int(s[R_UIDX]) + 1
+    if i >= n:
+        i = 0
     s[R_HEAD + i] = u_prev
     s[R_UIDX] = i
-    res = y + q[Q_A1] * s[R_Y1] - q[Q_N0] * s[R_HEAD + (i - lag) % n]
+    j = i + 1  # u(k-1-lag): the ring's oldest entry, (i - lag) mod n
+    if j >= n:
+        j = 0
+    res = y + q[Q_A1] * s[R_Y1] - q[Q_N0] * s[R_HEAD + j]
     dh = q[Q_G0] * res + q[Q_G1] * s[R_S1] - q[Q_C1] * s[R_D1] - q[Q_C2] * s[R_D2]
     s[R_Y1] = y
     s[R_S1] = res

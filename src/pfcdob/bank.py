@@ -26,29 +26,36 @@ _F64 = np.dtype(np.float64)
 
 
 @numba.njit(cache=True)
-def _bank_step(CS, CP, sched, r, y, out, active):
+def _bank_step(M, r, y, u, active):
     """Every active channel's :func:`pfcdob._kernels.pfcdob1_core` at its setpoint and
     measurement.
 
-    ``sched`` (2, N): each row's schedule offset (-1: none) and kind (1: on the
-    measurement); ``out`` (3, N): u, d^ and the prediction; ``active`` (N): 0 leaves
-    a channel's state and outputs as they were. Returns -1, or the first active
-    channel whose setpoint or measurement is not finite (then no state has changed).
+    ``M`` (N, ws + wp + 5): each channel's row is its state (``ws`` values), its
+    parameters (``wp``), its schedule offset (-1: none) and kind (1: on the
+    measurement), its last d^ and prediction, and ``ws``; ``u`` (N): the inputs out; ``active``
+    (N): 0 leaves a channel's state and outputs as they were. One array for the state,
+    parameters and outputs keeps the call to few arguments (each array argument costs
+    a type check). Returns -1, or the first active channel whose setpoint or measurement
+    is not finite (then no state has changed).
     """
-    n = CS.shape[0]
+    n, w = M.shape
     for i in range(n):
         if active[i] and not (np.isfinite(r[i]) and np.isfinite(y[i])):
             return i
+    o = w - 5  # the schedule's offset (the parameters end here)
+    ws = int(M[0, w - 1])
     for i in range(n):
         if not active[i]:
             continue
-        p = CP[i]
-        if sched[0, i] >= 0:
-            kernels.schedule_row(p, sched[0, i], y[i] if sched[1, i] else r[i])
-        a, b, c = kernels.pfcdob1_core(CS[i], p, r[i], y[i], kernels.NO_PREVIEW)
-        out[0, i] = a
-        out[1, i] = b
-        out[2, i] = c
+        row = M[i]  # (a whole row, then its parts: contiguous slices, as fast as arrays)
+        p = row[ws:o]
+        off = int(row[o])
+        if off >= 0:
+            kernels.schedule_row(p, off, y[i] if row[o + 1] != 0.0 else r[i])
+        a, b, c = kernels.pfcdob1_core(row[:ws], p, r[i], y[i], kernels.NO_PREVIEW)
+        u[i] = a
+        row[o + 2] = b
+        row[o + 3] = c
     return -1
 
 
@@ -102,36 +109,44 @@ class ControllerBank:
             except ValueError as exc:
                 raise ValueError(f"channel {i}: {exc}") from None
         n = len(ctls)
-        self._CS = np.zeros((n, max(s.size for s, _ in vectors)))
-        self._CP = np.zeros((n, max(p.size for _, p in vectors)))
-        self._sched = np.zeros((2, n), dtype=np.int64)
-        self._sched[0] = -1
+        ws = max(s.size for s, _ in vectors)
+        wp = max(p.size for _, p in vectors)
+        self._ws, self._wp, o = ws, wp, ws + wp
+        # state | parameters | schedule offset, kind | d^, prediction | ws
+        self._M = np.zeros((n, o + 5))
+        self._M[:, o] = -1.0
+        self._M[:, o + 4] = ws
         for i, (_, p) in enumerate(vectors):
-            self._CP[i, :p.size] = p
+            self._M[i, ws:ws + p.size] = p
             base = int(kernels.base_length(p))
             if base < p.size and p[base] == kernels.SCHED_MARK:
-                self._sched[0, i] = base
-                self._sched[1, i] = int(p[base + 1])
+                self._M[i, o] = base
+                self._M[i, o + 1] = int(p[base + 1])
         self._n = n
         self._shape = (n,)
-        self._out = np.zeros((3, n))
+        self._u = np.zeros(n)
         self._all = np.ones(n, dtype=np.bool_)
         self.reset()
 
     @property
+    def _CS(self) -> np.ndarray:
+        """The channels' states (a view: one row each)."""
+        return self._M[:, :self._ws]
+
+    @property
     def u(self) -> np.ndarray:
         """The last step's inputs (MPa; a copy)."""
-        return self._out[0].copy()
+        return self._u.copy()
 
     @property
     def d_hat(self) -> np.ndarray:
         """The last step's disturbance estimates (input units; a copy)."""
-        return self._out[1].copy()
+        return self._M[:, self._ws + self._wp + 2].copy()
 
     @property
     def prediction(self) -> np.ndarray:
         """The last step's predictions yp^(k+d) (N; a copy)."""
-        return self._out[2].copy()
+        return self._M[:, self._ws + self._wp + 3].copy()
 
     @property
     def n(self) -> int:
@@ -170,10 +185,11 @@ class ControllerBank:
                 c.reset(u0=float(u0[i]), y0=None if y0[i] is None else float(y0[i]))
             except ValueError as exc:
                 raise ValueError(f"channel {i}: {exc}") from None
-            s = c._impl.s
-            self._CS[i, :] = 0.0
-            self._CS[i, :s.size] = s
-            self._out[:, i] = c.u, c.d_hat, c.prediction
+            s, o = c._impl.s, self._ws + self._wp
+            self._M[i, :self._ws] = 0.0
+            self._M[i, :s.size] = s
+            self._u[i] = c.u
+            self._M[i, o + 2:o + 4] = c.d_hat, c.prediction
 
     def step(self, r: Any, y: Any, active: Any = None) -> np.ndarray:
         """Setpoints ``r`` and measurements ``y`` in (N each), the plant inputs out.
@@ -210,12 +226,12 @@ class ControllerBank:
             active = np.asarray(active)
             if active.dtype != np.bool_ or active.shape != shape:
                 raise ValueError(f"active must be {self._n} booleans, got {active!r}")
-        bad = _bank_step(self._CS, self._CP, self._sched, r, y, self._out, active)
+        bad = _bank_step(self._M, r, y, self._u, active)
         if bad >= 0:
             what = "r" if not np.isfinite(r[bad]) else "y"
             v = r[bad] if what == "r" else y[bad]
             raise ValueError(f"{what} must be finite, got {v!r} at channel {bad}")
-        return self._out[0].copy()
+        return self._u.copy()
 
     def __repr__(self) -> str:
         return f"ControllerBank(n={self._n}, ts={self._ts:g})"
