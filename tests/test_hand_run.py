@@ -459,7 +459,7 @@ def test_a_hands_step_tests_over_udp_are_the_in_process_hands(serve_plant, machi
     try:
         got, _ = _paced_fits(paced)
     except ValueError as exc:
-        m = re.fullmatch(r"channel \d's step test: only (\d+) of 2750 samples read", str(exc))
+        m = re.match(r"channel \d's step test: only (\d+) of 2750 samples read \(", str(exc))
         assert m and int(m.group(1)) < 0.9 * 2750, exc
         assert paced.unread > 0.1 * 2750  # the refusal counts the samples it missed
         return
@@ -512,7 +512,8 @@ def test_cli_identifies_a_served_hand_per_channel_and_run_takes_its_bank(serve_p
                "0.1", "--u0", "0.02", "--save", str(bank), "--no-progress"])
     out, err = capsys.readouterr()
     if rc == 2:  # a busy machine: the served hand missed over 10 % of its replies, refused
-        assert re.search(r"step test: only \d+ of 2750 samples read$", err.strip()), err
+        assert re.search(r"step test: only \d+ of 2750 samples read \(.*busy machine",
+                         err.strip()), err
         assert len(err.strip().splitlines()) == 1 and not bank.exists()
         return
     assert rc == 0, err

@@ -110,7 +110,9 @@ def test_export_c_save_design_acts_on_a_bank_of_one_design(tmp_path, capsys):
     assert main(["export-c", "--model", f["m"], "--tclrt", "0.2", "--channels", "2",
                  "--save-design", str(tmp_path / "s.toml"), "--out",
                  str(tmp_path / "o2")]) == 2
-    assert load_design(tmp_path / "s.toml").tclrt == 0.1
+    err = capsys.readouterr().err.strip()
+    assert "--save-design" in err and "--overwrite" in err and "\n" not in err, err
+    assert load_design(tmp_path / "s.toml").tclrt == 0.1 and not (tmp_path / "o2").exists()
 
 
 # -- run: the source of the design ---------------------------------------------------------
@@ -198,6 +200,21 @@ def test_a_rest_timeout_shorter_than_the_judged_window_is_refused(command, capsy
     assert main([command, "--rest-timeout", "0.01"]) == 2
     err = capsys.readouterr().err.strip()
     assert "argument --rest-timeout: must be at least 0.5 s" in err and "\n" not in err, err
+
+
+@pytest.mark.parametrize("command", ["check", "identify", "tune"])
+def test_a_rest_timeout_shorter_than_twenty_samples_is_refused_before_the_plant(
+        command, capsys, tmp_path, monkeypatch):
+    """At --ts 0.05 the judged window is 20 samples (1 s): 0.6 s passed argparse and was
+    refused by the library after the plant was opened, without naming the option."""
+    import pfcdob.hw.registry as registry
+
+    monkeypatch.setattr(registry, "open_plant", lambda *a, **kw: 1 / 0)
+    argv = [command, "--plant", "virtual", "--ts", "0.05", "--rest-timeout", "0.6"]
+    assert main([*argv, *(["--out", str(tmp_path / "t")] if command == "tune" else [])]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("--rest-timeout: rest timeout 0.6 s is shorter than the window that "
+                        "judges rest (1 s): give at least 1 s"), err
 
 
 def test_the_library_refuses_a_rest_timeout_shorter_than_its_window():

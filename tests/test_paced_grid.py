@@ -154,3 +154,62 @@ def test_a_pause_of_the_caller_between_experiments_resumes_the_deadlines():
     clock.now += 0.5 * RESUME_AFTER
     late = np.array([plant.step(0.01) for _ in range(30)])
     assert plant.resumed == 1 and np.sum(np.isnan(late)) == plant._pacer.skipped > 0
+
+
+def test_a_pause_after_a_late_wake_drops_what_it_owed_and_resumes():
+    """A late wake owes its skipped deadlines; a caller that then pauses (check's own 10 s
+    loop) must not pay them after the pause: the deadlines behind a pause are dropped,
+    and every sample after it is read (before: thousands of unread rows)."""
+    clock = LateClock({5: 2.25 * TS})
+    plant = PacedPlant(FreeRunning(clock), TS, spin=0.0, clock=clock, sleep=clock.sleep)
+    _record(plant, 0.01, 5)  # its last wait (the 5th sleep) woke 2.25 periods late
+    plant.step(0.01)  # a step that finds itself late: one deadline skipped, one owed...
+    assert plant._owed > 0  # premise
+    clock.now += 10.0  # ...then the caller pauses
+    after = np.array([plant.step(0.01) for _ in range(30)])
+    assert np.all(np.isfinite(after)) and plant.resumed == 1
+    np.testing.assert_allclose(np.diff(after), TS, rtol=0, atol=1e-12)
+
+
+def test_a_caller_computing_within_a_long_period_is_not_late():
+    """At ts = 0.1 s a 60 ms computation between steps (over RESUME_AFTER, under a period)
+    meets the next deadline: no resume, the record stays on its grid."""
+    from pfcdob.hw.steptest import RESUME_AFTER
+
+    ts = 0.1
+    assert RESUME_AFTER < 0.06 < ts  # premise
+
+    clock = LateClock({})
+    plant = PacedPlant(FreeRunning(clock), ts, spin=0.0, clock=clock, sleep=clock.sleep)
+    plant.reset()
+    y = []
+    for _ in range(6):
+        y.append(plant.step(0.01))
+        clock.now += 0.06  # the caller's computation
+    assert plant.resumed == 0 and np.all(np.isfinite(y))
+    np.testing.assert_allclose(y, (np.arange(6) + 1) * ts, rtol=0, atol=1e-12)
+
+
+def test_a_pause_inside_a_step_test_is_said_as_a_warning(monkeypatch):
+    """A pause of the caller between two samples of one step test (a stall) resumes the
+    deadlines, which stretches the record there: said, once, in one warning."""
+    import warnings
+
+    import pfcdob.hw.steptest as st
+
+    clock = LateClock({})
+
+    class Stalling(PacedPlant):
+        def step(self, u):
+            if self.samples == 700:  # in the middle of the record
+                clock.now += 0.2
+            return super().step(u)
+
+    monkeypatch.setattr(st, "PacedPlant", lambda backend, ts, spin: Stalling(
+        backend, ts, spin, clock=clock, sleep=clock.sleep))
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        data = st.step_test_realtime(FreeRunning(clock), TS, 0.05, duration=2.0)
+    said = [str(w.message) for w in seen if "pause" in str(w.message)]
+    assert len(said) == 1 and said[0].startswith("identification step test: 1 pause(s)")
+    assert len(data.t) == 1001  # every sample read (the pause resumed, nothing owed)

@@ -378,7 +378,9 @@ def test_run_on_a_hand_takes_a_bench_file_and_logs_it(tmp_path, capsys):
     """``--bench`` on a multi-channel plant (refused before): its plant, limits, safe
     command and hold, and the file in the log header."""
     (tmp_path / "b.toml").write_text('plant = "virtual-hand:2"\nu_min = -0.3\nu_max = 0.15\n'
-                                     "safe_command = 0.01\nhold_samples = 6\n")
+                                     "safe_command = 0.01\nhold_samples = 6\n"
+                                     '[command]\nunit = "MPa"\ntable = [[-0.5, -0.5], '
+                                     "[0.5, 0.5]]\n")
     rep, log = tmp_path / "r.json", tmp_path / "h.csv"
     assert main(["run", "--bench", str(tmp_path / "b.toml"), "--gain", "50",
                  "--time-constant", "0.4", "--delay", "0.07", "--duration", "0.4",
@@ -392,3 +394,5 @@ def test_run_on_a_hand_takes_a_bench_file_and_logs_it(tmp_path, capsys):
     assert (cfg["u_min"], cfg["u_max"], cfg["safe_command"], cfg["hold_samples"]) == \
         (-0.3, 0.15, 0.01, 6)
     assert json.loads(rep.read_text())["safe_command"] == 0.01
+    # the backend the run drove is the bench's, with its conversion
+    assert head["config"]["backend"]["conversions"]["command"]["unit"] == "MPa"

@@ -375,7 +375,8 @@ def _m4_instructions(files: dict[str, str], bank: int | None, single: bool,
                      steps: int = 2000) -> float:
     """Instructions executed by one step of an export on the Cortex-M4F, measured under
     ``qemu-system-arm -icount shift=0`` (the virtual clock advances one ns per
-    instruction, so SysTick counts instructions): the ticks of ``steps`` steps less those
+    instruction, so SysTick, on the 25 MHz processor clock, ticks once per 40
+    instructions executed): the ticks of ``steps`` steps less those
     of the same loop without the step, in instructions per tick as 40 000 nops measure
     them (ten calls of a block of 4000)."""
     import shutil

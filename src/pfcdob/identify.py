@@ -49,6 +49,7 @@ import numpy as np
 from pfcdob.models import FOPDT, check_finite, check_positive
 
 __all__ = [
+    "UNREAD_WHY",
     "FitResult",
     "IdentificationError",
     "StepTestData",
@@ -57,6 +58,10 @@ __all__ = [
     "record_input",
     "step_test",
 ]
+
+#: why a paced record misses samples, said with the count when too many are missing
+UNREAD_WHY = ("(the others were not read in time, or a late wake skipped their deadlines: "
+              "a busy machine or a slow link)")
 
 #: Fewest samples accepted by :func:`fit_fopdt`.
 MIN_SAMPLES = 10

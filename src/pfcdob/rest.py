@@ -38,8 +38,11 @@ def check_timeout(timeout: float, window: float = WINDOW, ts: float | None = Non
     so it would silently do nothing.
     """
     timeout = float(timeout)
-    shortest = window if ts is None else max(20, int(round(window / ts))) * ts
-    if not (math.isfinite(timeout) and timeout >= shortest * (1 - 1e-9)):
+    if not math.isfinite(timeout):
+        raise ValueError(f"rest timeout must be a finite time in s, got {timeout!r}")
+    sampled = ts is not None and math.isfinite(ts) and ts > 0  # (a bad ts: its own error)
+    shortest = max(20, int(round(window / ts))) * ts if sampled else window
+    if not timeout >= shortest * (1 - 1e-9):
         raise ValueError(f"rest timeout {timeout:g} s is shorter than the window that judges "
                          f"rest ({shortest:g} s): give at least {shortest:g} s")
     return timeout

@@ -852,6 +852,9 @@ def tune(
         raise ValueError(f"max_trials must be an integer >= 1, got {max_trials!r}")
     _check_times(rest=rest, rest_timeout=rest_timeout, t_step=t_step,
                  step_duration=step_duration, trial_duration=trial_duration)
+    from pfcdob.rest import check_timeout
+
+    check_timeout(rest_timeout, ts=float(plant.ts))  # before the plant moves
     check_positive("step_amplitude", step_amplitude)
     check_positive("max_ms", max_ms)
     sine = SineTest() if sine is None else sine

@@ -144,6 +144,17 @@ def rest_timeout(text: str) -> float:
     return v
 
 
+def rest_timeout_at(value: float, ts: float) -> float:
+    """``--rest-timeout`` at sample time ``ts``: at least the judged window (20 samples
+    when that is longer than 0.5 s), else a one-line :class:`CLIError` naming it."""
+    from pfcdob.rest import check_timeout
+
+    try:
+        return check_timeout(value, ts=ts)
+    except ValueError as exc:
+        raise CLIError(f"--rest-timeout: {exc}") from None
+
+
 _NUM = (r"(?:(?:\d(?:_?\d)*)?\.\d(?:_?\d)*|\d(?:_?\d)*\.?)(?:e[-+]?\d(?:_?\d)*)?"
         r"|inf(?:inity)?|nan")
 #: An argument that starts with ``-`` and is a number as :func:`float` reads it, or a

@@ -16,7 +16,7 @@ import json
 import math
 from typing import Any
 
-from pfcdob.cli import CLIError, rest_timeout, seed_int
+from pfcdob.cli import CLIError, rest_timeout, rest_timeout_at, seed_int
 from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 
 __all__ = ["register", "run"]
@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError("give the plant: --plant URL, or --bench FILE with its plant")
     ts = _positive("--ts", args.ts)
     loop_s = _positive("--loop-seconds", args.loop_seconds)
-    rest_s = _positive("--rest-timeout", args.rest_timeout)
+    rest_s = rest_timeout_at(args.rest_timeout, ts)
     if in_process(args.plant):  # the finger knows its own limits
         backend, finger = open_backend(args.plant, ts, seed=args.seed, bench=bench,
                                        given=getattr(args, "given", None))

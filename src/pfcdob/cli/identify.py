@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from pfcdob.cli import CLIError, check_outputs, rest_timeout, seed_int
+from pfcdob.cli import CLIError, check_outputs, rest_timeout, rest_timeout_at, seed_int
 from pfcdob.cli._bench import add_bench_option
 from pfcdob.identify import MIN_SAMPLES, FitResult, IdentificationError, fit_fopdt, step_test
 from pfcdob.modelio import ModelFileError, load_model, save_model
@@ -340,9 +340,7 @@ def _plant_channels(args: argparse.Namespace, pulse: float) -> tuple[list[Any], 
     local = in_process_hand(args.plant)
     if not local:  # a real plant's limits, before it is opened
         lo, hi = plant_limits(args, None, channels=True)
-    timeout = float(args.rest_timeout)
-    if not (math.isfinite(timeout) and timeout > 0):
-        raise CLIError(f"--rest-timeout must be > 0 s, got {args.rest_timeout!r}")
+    timeout = rest_timeout_at(args.rest_timeout, args.ts)
     backend, _ = open_backend(args.plant, args.ts, seed=args.seed, bench=args.bench_obj,
                               given=getattr(args, "given", None), channels=True,
                               n_channels=None if local else args.channels)
@@ -599,9 +597,7 @@ def _plant_data(args: argparse.Namespace) -> _Data:
     for name, v in (("--u0", args.u0), ("--u0 + --amplitude", args.u0 + args.amplitude)):
         if not (math.isfinite(v) and lo <= v <= hi):
             raise CLIError(f"{name} = {v:g} MPa is outside the plant's limits [{lo:g}, {hi:g}]")
-    timeout = float(args.rest_timeout)
-    if not (math.isfinite(timeout) and timeout > 0):
-        raise CLIError(f"--rest-timeout must be > 0 s, got {args.rest_timeout!r}")
+    timeout = rest_timeout_at(args.rest_timeout, args.ts)
     backend, _ = open_backend(args.plant, args.ts, seed=args.seed, bench=args.bench_obj,
                               given=getattr(args, "given", None))
     window = 0.5  # wait_for_rest's judged window: the least the wait takes

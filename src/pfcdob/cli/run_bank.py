@@ -93,6 +93,8 @@ def _bank(args: argparse.Namespace, backend: Any, n: int, limits: tuple[float, f
     u_min, u_max = limits
     design_map = getattr(args, "design_map", None)  # --design of a scheduled controller
     source = f"design file {args.design} (every channel)"
+    if args.model and any(v is not None for v in (args.gain, args.time_constant, args.delay)):
+        raise CLIError("give either --model or --gain/--time-constant/--delay, not both")
     if design_map is None and args.model:
         design_map = _model_map(args.model)  # a model map file: scheduled over it
         source = f"model map file {args.model} (every channel)"

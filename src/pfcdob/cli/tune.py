@@ -28,7 +28,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError, check_output_dir, comma_floats, rest_timeout, seed_int
+from pfcdob.cli import (
+    CLIError,
+    check_output_dir,
+    comma_floats,
+    rest_timeout,
+    rest_timeout_at,
+    seed_int,
+)
 from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 
 
@@ -254,6 +261,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     forces = comma_floats(args.force, "--force")
     args.ts_given = args.ts is not None
     args.ts = 0.002 if args.ts is None else args.ts
+    if not (args.step_csv or args.freq_csv):  # on a plant: the wait for rest, at this ts
+        rest_timeout_at(args.rest_timeout, args.ts)
     args.force_given = args.force != "1,2,3"
     if not (math.isfinite(args.margin) and args.margin > 0):
         raise CLIError(f"--margin must be > 0, got {args.margin!r}")

@@ -93,7 +93,7 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
     -------
     list of ChannelFit
     """
-    from pfcdob.identify import fit_fopdt
+    from pfcdob.identify import UNREAD_WHY, fit_fopdt
 
     ts = hand.ts
     if held is None and not hasattr(hand, "u_init"):
@@ -120,7 +120,7 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
         good = np.isfinite(y).all(axis=1)  # a paced plant's unread samples: left out
         if good.sum() < 0.9 * n:
             raise ValueError(f"channel {j}'s step test: only {int(good.sum())} of {n} "
-                             "samples read")
+                             f"samples read {UNREAD_WHY}")
         fit = fit_fopdt(t[good], u[good, j], y[good, j])
         fit.check(strict=True)
         coupling = []

@@ -19,7 +19,7 @@ import numpy as np
 
 from pfcdob.hw.backends import Backend, BackendError
 from pfcdob.hw.runner import Pacer
-from pfcdob.identify import StepTestData, step_test
+from pfcdob.identify import UNREAD_WHY, StepTestData, step_test
 from pfcdob.rest import (  # the rest judgement is the core's (tune uses it too)
     REST_FLOOR,
     REST_SIGMAS,
@@ -49,9 +49,12 @@ class _OnGrid:
     written, one after another, so a lock-step plant (which steps once a command) takes
     all its steps and a free-running one holds the newest.
 
-    A caller that paused between two steps for more than :data:`RESUME_AFTER` s (it
-    computed between two experiments) is not late: the deadlines resume from its next
-    step (:meth:`pfcdob.hw.pacing.Pacer.resume`, counted in ``resumed``).
+    A caller that paused between two steps for more than :data:`RESUME_AFTER` s and a
+    period (it computed between two experiments) is not late: the deadlines resume from
+    its next step (:meth:`pfcdob.hw.pacing.Pacer.resume`, counted in ``resumed``), and
+    what a late wake still owed is dropped (those deadlines lie behind the pause). Only
+    the caller's own time between two steps counts: a wake that is late, however late,
+    is lateness.
     """
 
     _pacer: Pacer
@@ -62,15 +65,17 @@ class _OnGrid:
 
     def _due(self) -> bool:
         """Wait for the next deadline; whether its sample is to be read now."""
+        pacer = self._pacer
+        if self._returned is not None and \
+                pacer.clock() - self._returned > max(RESUME_AFTER, pacer.period):
+            self._owed = 0
+            pacer.resume()
+            self.resumed += 1
         if self._owed:
             self._owed -= 1
             return self._owed == 0
-        if self._returned is not None and \
-                self._pacer.clock() - self._returned > RESUME_AFTER:
-            self._pacer.resume()
-            self.resumed += 1
-        self._pacer.wait()
-        self._owed = self._pacer.last_skip
+        pacer.wait()
+        self._owed = pacer.last_skip
         return self._owed == 0
 
     def _stepped(self) -> None:
@@ -139,7 +144,8 @@ class PacedPlant(_OnGrid):
         -------
         float
             The measurement in N read at the next deadline (waiting at most
-            ``0.3 ts``), or NaN if it could not be read.
+            ``0.3 ts``), or NaN if it could not be read or a late wake skipped its
+            deadline (then at once, without waiting: :class:`_OnGrid`).
 
         Raises
         ------
@@ -163,7 +169,8 @@ def step_test_realtime(backend: Backend, ts: float, amplitude: float, duration: 
 
     With ``rest_timeout``, the input is first held at ``u0`` until the force is
     at rest (:func:`wait_for_rest`; a ValueError naming the drift when it is not
-    within ``rest_timeout`` s). Samples that could not be read are dropped.
+    within ``rest_timeout`` s). Samples that could not be read, or whose deadline a
+    late wake skipped, are dropped; the others keep their times.
 
     Parameters
     ----------
@@ -207,6 +214,7 @@ def step_test_realtime(backend: Backend, ts: float, amplitude: float, duration: 
         plant.tick = lambda seconds: tick(seconds, "step")
     if rest_timeout is None:
         data = step_test(plant, amplitude, duration=duration, t_step=t_step, u0=u0)
+        _say_resumed(plant, 0)
     else:
         step_test(_Nothing(ts), amplitude, duration=duration, t_step=t_step, u0=u0)  # checks
         plant.reset()
@@ -219,9 +227,24 @@ def step_test_realtime(backend: Backend, ts: float, amplitude: float, duration: 
             raise ValueError(not_at_rest(rest, u0))
         if tick is not None:
             tick(plant.samples * plant.ts, "step")  # the step test starts now
+        resumed = plant.resumed
         data = step_test(plant, amplitude, duration=duration, t_step=t_step, u0=u0,
                          reset=False)
+        _say_resumed(plant, resumed)
     return _samples_read(data, "identification step test")
+
+
+def _say_resumed(plant: PacedPlant, before: int) -> None:
+    """A warning when the record resumed after a pause between two of its samples (the
+    machine stalled the caller: the record is stretched there, by the pause)."""
+    n = plant.resumed - before
+    if n:
+        import warnings
+
+        warnings.warn(f"identification step test: {n} pause(s) of over "
+                      f"{RESUME_AFTER * 1e3:g} ms between two samples (a busy machine); "
+                      "the record resumed after each, so it is stretched there: repeat "
+                      "the test if the fit looks wrong", UserWarning, stacklevel=3)
 
 
 class PacedHand(_OnGrid):
@@ -281,7 +304,8 @@ class PacedHand(_OnGrid):
         return y
 
     def step(self, u: Any) -> np.ndarray:
-        """Write the N inputs now, wait for the next period, return the N samples then.
+        """Write the N inputs now, wait for the next period, return the N samples then
+        (N NaNs, at once, for a deadline a late wake skipped: :class:`_OnGrid`).
 
         Parameters
         ----------
@@ -348,7 +372,7 @@ def _samples_read(data: StepTestData, what: str) -> StepTestData:
     good = np.isfinite(data.y)
     n = len(data)
     if good.sum() < 0.9 * n:
-        raise ValueError(f"{what}: only {int(good.sum())} of {n} samples read")
+        raise ValueError(f"{what}: only {int(good.sum())} of {n} samples read {UNREAD_WHY}")
     return StepTestData(t=data.t[good], u=data.u[good], y=data.y[good], ts=data.ts)
 
 
