@@ -206,7 +206,7 @@ def test_a_pause_inside_a_step_test_is_said_as_a_warning(monkeypatch):
             return super().step(u)
 
     monkeypatch.setattr(st, "PacedPlant", lambda backend, ts, spin: Stalling(
-        backend, ts, spin, clock=clock, sleep=clock.sleep))
+        backend, ts, 0.0, clock=clock, sleep=clock.sleep))  # (no spin: the clock is still)
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
         data = st.step_test_realtime(FreeRunning(clock), TS, 0.05, duration=2.0)
