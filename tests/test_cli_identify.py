@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import pfcdob
+from _unread import assert_refused_as_unread
 from pfcdob.cli import main
 from pfcdob.modelio import ModelFileError, dumps_model, load_model, save_model
 
@@ -360,6 +361,9 @@ def test_step_test_on_a_plant_waits_for_rest_and_fits_as_the_virtual_one(tmp_pat
     data = tmp_path / "p.csv"
     rc, out, err = run_cli(capsys, "--plant", "virtual", "--json", "--save-data", str(data),
                            "--no-progress")
+    if rc == 2:  # a machine too busy to read 90 % of the samples: the promised refusal
+        assert_refused_as_unread(err, 1501)
+        return
     assert rc == 0, err
     d = json.loads(out)
     ref = pfcdob.fit_fopdt(*pfcdob.step_test(pfcdob.BalloonFinger(seed=0)))

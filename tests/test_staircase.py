@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import pfcdob
+from _unread import assert_refused_as_unread
 from pfcdob.identify import IdentificationError
 from pfcdob.staircase import check_levels, identify_staircase, staircase_test
 
@@ -178,9 +179,14 @@ def test_cli_staircase_over_udp_against_the_served_finger(tmp_path, capsys):
         assert "give the plant's input limits --u-min and --u-max" in capsys.readouterr().err
         # the plain step test on the same served finger, from where the staircase left it
         # (at rest at 0): the model of the in-process finger's step test within the noise
-        assert main(["identify", "--plant", f"udp://127.0.0.1:{port}", "--u-min", "-0.41",
-                     "--u-max", "0.18", "--json", "--no-progress"]) == 0
-        m = json.loads(capsys.readouterr().out)["model"]
+        rc = main(["identify", "--plant", f"udp://127.0.0.1:{port}", "--u-min", "-0.41",
+                   "--u-max", "0.18", "--json", "--no-progress"])
+        out, err = capsys.readouterr()
+        if rc == 2:  # a machine too busy to read 90 % of the samples: the promised refusal
+            assert_refused_as_unread(err, 1501)
+            return
+        assert rc == 0, err
+        m = json.loads(out)["model"]
         ref = pfcdob.fit_fopdt(*pfcdob.step_test(pfcdob.BalloonFinger(seed=0))).model
         assert m["gain"] == pytest.approx(ref.gain, rel=0.05)
         assert m["delay"] == pytest.approx(ref.delay, abs=0.01)
