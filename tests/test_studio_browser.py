@@ -206,8 +206,10 @@ def test_live_view_shows_a_run_and_safe_stop_brings_it_to_safe(page, tmp_path):
         assert page.get_by_role("button", name="Safe stop").is_disabled()  # nothing attached
         page.get_by_label("control socket (pfcdob run --control PATH)").fill(str(sock))
         page.get_by_role("button", name="Attach").click()
-        try:
-            page.wait_for_function("studio.liveSamples > 200", timeout=60_000)
+        try:  # this run's samples (a page opened after another run may replay that one's)
+            page.wait_for_function(
+                f"document.getElementById('live-info').textContent.includes('run pid "
+                f"{run.pid},') && studio.liveSamples > 200", timeout=60_000)
         except sync_api.TimeoutError:
             pytest.fail(f"no samples shown: {page.evaluate('studio.liveSamples')} samples, "
                         f"{page.locator('#live-info').inner_text()!r}, run alive: "
@@ -297,7 +299,10 @@ def test_live_view_of_a_hand_shows_each_channel_and_which_one_stopped_the_run(pa
     page.get_by_role("tab", name="Live").click()
     page.get_by_label("control socket (pfcdob run --control PATH)").fill(str(sock))
     page.get_by_role("button", name="Attach").click()
-    page.wait_for_function("studio.liveSamples > 200", timeout=60_000)
+    # this run's hello, then its samples (the page's stream may first replay the run the
+    # studio watched before: a loaded proof run read that one's "1000 samples" here)
+    page.wait_for_function("document.getElementById('live-info').textContent.includes("
+                           "'3 channels') && studio.liveSamples > 200", timeout=60_000)
     assert "3 channels" in page.locator("#live-info").inner_text()
     picker = page.get_by_label("channel shown")
     assert picker.locator("option").all_inner_texts() == ["channel 0", "channel 1",

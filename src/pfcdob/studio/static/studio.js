@@ -299,8 +299,10 @@ function onLiveMessages(msgs) {
       }
       live.dirty = true;
     } else if (m.type === "hello") {
-      // a new run: nothing of the last one's acknowledgement or end stays on the page
+      // a new run: nothing of the last one's acknowledgement, end or samples stays on
+      // the page (liveSamples counts this run's)
       resetLive(m.channels || 1);
+      studio.liveSamples = 0;
       $("ack").textContent = "";
       delete document.body.dataset.ack;
       delete document.body.dataset.ended;
