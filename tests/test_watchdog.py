@@ -155,7 +155,13 @@ def test_cli_verdict_sets_the_exit_status(tmp_path, capsys):
     assert main([*base, "--log", str(tmp_path / "b.csv"), "--gain", "-52.8",
                  "--time-constant", "0.385", "--delay", "0.068"]) == 1
     cap = capsys.readouterr()
-    assert "WATCHDOG t=2.000 s: tracking lost" in cap.err
+    # judged at the first sample run after the 2 s grace: 2.000 s, or later when a busy
+    # machine skipped that period (a loaded proof run judged at 2.004 s)
+    from pfcdob.loop import ClosedLoopResult
+
+    t = ClosedLoopResult.from_csv(tmp_path / "b.csv").t
+    first = float(t[t >= 2.0 - 1e-9][0])
+    assert f"WATCHDOG t={first:.3f} s: tracking lost" in cap.err, cap.err
     assert "verdict: failed (" in cap.out
 
 
