@@ -128,9 +128,7 @@ def _models(args: argparse.Namespace, backend: Any, n: int) -> tuple[list[Any], 
     """One FOPDT per channel: a model bank file, one model for all, or step tests."""
     from pfcdob.models import FOPDT
 
-    given = [args.gain, args.time_constant, args.delay]
-    if args.model and any(v is not None for v in given):
-        raise CLIError("give either --model or --gain/--time-constant/--delay, not both")
+    given = [args.gain, args.time_constant, args.delay]  # (not both with --model: _bank)
     if args.model:
         models, source = _model_file(args.model, n), f"model file {args.model}"
     elif any(v is not None for v in given):
