@@ -211,6 +211,15 @@ def test_tune_virtual_end_to_end_and_run_uses_the_design(tmp_path, capsys):
     assert (design.tclrt, design.dob) == (chosen["tclrt"], chosen["dob"])
     assert design.tclrt >= summary["tclrt"]["chosen"]
     assert not any(t["oscillatory"] for t in trials if t["tclrt"] >= design.tclrt)
+    # the candidates the robustness screen rejected never ran on the finger; the design
+    # meets the constraint on the models and the measured responses
+    for c in ver["candidates"]:
+        if not c["runs"]:
+            assert not c["verified"] and c["reasons"][-1].endswith("not run on the plant")
+            assert c["reasons"][0].startswith("loop margins:")
+    margins = summary["margins"]
+    assert all(m["stable"] and m["ms"] <= 2.5 for m in margins["per_force"].values())
+    assert all(m["ms"] <= 2.5 for m in margins["measured"].values())
     if design.dob:
         assert design.cutoff_hz == chosen["cutoff_hz"] <= rule
         assert worst[cands == design.cutoff_hz][0] <= 0.5
@@ -331,16 +340,20 @@ def test_sines_back_to_back_measure_what_sines_after_a_hold_measure():
     assert np.max(rel[freqs <= 40.0]) < 0.01, rel
 
 
-def _search(monkeypatch, cost, tcs=(0.02, 0.03, 0.05, 0.07, 0.1, 0.15, 0.2)):
+def _search(monkeypatch, cost, tcs=(0.02, 0.03, 0.05, 0.07, 0.1, 0.15, 0.2), screen=None,
+            ran=None):
     """The verification's search with a stand-in ``verify`` whose cost is ``cost(c)``
     (inf: not verified; each takes its planned plant time): the labels verified, in
-    order, and the design's. The progress never promises less than was done."""
+    order, and the design's. The progress never promises less than was done. ``screen``:
+    :func:`tuning._verify_all`'s; ``ran`` collects the labels run on the plant."""
     from pfcdob import tuning
     from pfcdob.robustness import CutoffChoice
     from pfcdob.verification import Verdict
 
     def fake(c, model, ts, limits, plant, forces, **k):
         plant.hold(0.0, tuning._per_candidate(forces, 0.0, 0.0))  # its planned plant time
+        if ran is not None:
+            ran.append(c.label)
         x = cost(c)
         ok = math.isfinite(x)
         return Verdict(candidate=c, runs=(), verified=ok, reasons=() if ok else ("no",),
@@ -357,7 +370,7 @@ def _search(monkeypatch, cost, tcs=(0.02, 0.03, 0.05, 0.07, 0.1, 0.15, 0.2)):
     clock = tuning._Clock(lambda lbl, d, t: seen.append((d, t)), safe, {"verify": 0.0})
     clock.begin("verify")
     chosen, verdicts = tuning._verify_all(cands, pfcdob.FOPDT(52.8, 0.385, 0.068), f.ts, safe,
-                                          (1.0,), (), 0.0, 0.0, 0.0, None, clock)
+                                          (1.0,), (), 0.0, 0.0, 0.0, None, clock, screen)
     assert seen and all(total >= done - 1e-9 for done, total in seen)
     return [v.candidate.label for v in verdicts], chosen.candidate.label if chosen else None
 
@@ -383,6 +396,36 @@ def test_the_verification_searches_t_clrt_with_the_rule_cutoff_then_the_rest_at_
     labels, _ = _search(monkeypatch, lambda c: c.tclrt)
     assert labels[:3] == [f"PFC+DOB, T_CLRT {t:g} s, Q 3 Hz" for t in (0.02, 0.03, 0.05)]
     assert len(labels) == 5
+
+
+def test_a_candidate_the_robustness_screen_rejects_is_not_run_and_the_search_goes_past_it(
+        monkeypatch):
+    """The screen rejects the rule's cutoff below 0.07 s: those candidates are never run on
+    the plant (no sample of plant time), their verdicts say why and that they were not
+    run, and the line search counts them as unverified: it still finds the valley at 0.07
+    s and stops two values past it, the other kinds at 0.07 s only."""
+    valley = {0.02: 1.0, 0.03: 1.5, 0.05: 1.8, 0.07: 2.0, 0.1: 2.5, 0.15: 2.6, 0.2: 2.7}
+
+    def screen(c):
+        return ["loop margins: Ms 3 at 1 N (Ms must be <= 2.5)"] \
+            if c.dob and c.tclrt < 0.07 else []
+
+    ran = []
+    labels, design = _search(monkeypatch, lambda c: valley[c.tclrt] * (1 if c.dob else 1.2),
+                             screen=screen, ran=ran)
+    q3 = [f"PFC+DOB, T_CLRT {t:g} s, Q 3 Hz" for t in (0.02, 0.03, 0.05, 0.07, 0.1, 0.15)]
+    assert labels == [*q3, "PFC+DOB, T_CLRT 0.07 s, Q 2 Hz", "PFC, T_CLRT 0.07 s"]
+    assert ran == labels[3:]  # the three screened out never ran
+    assert design == "PFC+DOB, T_CLRT 0.07 s, Q 3 Hz"
+    from pfcdob import verification
+
+    v = verification.not_run(pfcdob.verification.Candidate(0.02, 3.0, True),
+                             screen(pfcdob.verification.Candidate(0.02, 3.0, True)))
+    assert not v.verified and v.runs == () and math.isnan(v.settling_time)
+    assert v.reasons == ("loop margins: Ms 3 at 1 N (Ms must be <= 2.5): not run on the "
+                         "plant",)
+    with pytest.raises(ValueError, match="needs a reason"):
+        verification.not_run(pfcdob.verification.Candidate(0.02, 3.0, True), [])
 
 
 def test_when_no_rule_cutoff_candidate_is_verified_the_next_kind_gets_the_line_search(

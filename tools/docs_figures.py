@@ -98,9 +98,11 @@ def tune_doc() -> str:
     for v in res.verdicts:
         mark = " **(design)**" if v is res.chosen else ""
         cost = "" if math.isnan(v.cost) else f"{v.cost:.2f}"
+        figures = (f"{v.settling_time:.3f} | {v.overshoot_pct:.1f} | {v.sine_rms:.3f} | "
+                   f"{v.input_std:.2g} | {100 * v.population_failed:.0f} %" if v.runs
+                   else " | ".join(["not run"] * 5))
         lines.append(f"| {v.candidate.label}{mark} | {'yes' if v.verified else 'no'} | "
-                     f"{v.settling_time:.3f} | {v.overshoot_pct:.1f} | {v.sine_rms:.3f} | "
-                     f"{v.input_std:.2g} | {100 * v.population_failed:.0f} % | {cost} |")
+                     f"{figures} | {cost} |")
     rejected = [v for v in res.verdicts if not v.verified]
     if rejected:
         lines += ["", "Not verified: " + "; ".join(f"{v.candidate.label}: {', '.join(v.reasons)}"

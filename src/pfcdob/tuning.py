@@ -60,7 +60,7 @@ from pfcdob.robustness import (
     frequency_response,
     q_delta,
 )
-from pfcdob.verification import Candidate, Criteria, Verdict, choose, verify
+from pfcdob.verification import Candidate, Criteria, Verdict, choose, not_run, verify
 
 __all__ = [
     "DEFAULT_TCLRTS",
@@ -701,7 +701,8 @@ def _raw_cost(v: Verdict) -> float:
 
 def _verify_all(cands: Sequence[Candidate], model: FOPDT, ts: float, safe: _SafePlant,
                 forces: tuple[float, ...], population: Sequence[Any], u_safe: float,
-                rest: float, duration: float, criteria: Criteria | None, clock: _Clock
+                rest: float, duration: float, criteria: Criteria | None, clock: _Clock,
+                screen: Callable[[Candidate], Sequence[str]] | None = None
                 ) -> tuple[Verdict | None, tuple[Verdict, ...]]:
     """Step 5: the candidates in closed loop.
 
@@ -720,6 +721,12 @@ def _verify_all(cands: Sequence[Candidate], model: FOPDT, ts: float, safe: _Safe
         return p
 
     def run(c: Candidate) -> Verdict:
+        bad = list(screen(c)) if screen is not None else []
+        if bad:
+            v = not_run(c, bad)
+            verdicts.append(v)
+            clock.tick(f"not running {c.label}")
+            return v
         v = verify(c, model, ts, (safe.lo, safe.hi), safe, forces, prepare=prepare,
                    population=population, step_duration=duration, criteria=criteria)
         verdicts.append(v)
@@ -895,8 +902,16 @@ def tune(
                                             trial_duration, int(max_trials), clock)
         cands = candidates(choice, tclrts, tclrt)
         clock.begin("verify")  # re-planned by the line search
+        mplants, _ = _margin_plants(plant, model, forces)
+        usable, _ = _usable_measured((freqs, np.array(G)))
+
+        def screen(c: Candidate) -> list[str]:
+            bad = _robustness(c.controller(model, ts, lo, hi), mplants, forces, usable,
+                              max_ms)[0]
+            return [_margins_reason(bad, max_ms)] if bad else []
+
         chosen, verdicts = _verify_all(cands, model, ts, safe, forces, population, u_safe,
-                                       rest, trial_duration, criteria, clock)
+                                       rest, trial_duration, criteria, clock, screen)
         chosen, verdicts, margins, mnote, measured = _check_margins(
             chosen, verdicts, model, ts, plant, forces, lo, hi, max_ms,
             measured=(freqs, np.array(G)))
@@ -910,7 +925,9 @@ def tune(
                       inputs=tuple(inputs), freqs_hz=freqs, response=np.array(G),
                       cutoff=choice, trials=trials, tclrt=tclrt, tclrt_note=note,
                       u_min=lo, u_max=hi, verdicts=verdicts, chosen=chosen,
-                      verification_note=_note(len(verdicts), forces, len(population))
+                      verification_note=_note(sum(bool(v.runs) for v in verdicts), forces,
+                                              len(population),
+                                              not_run=sum(not v.runs for v in verdicts))
                       + _edge(chosen, [v.candidate for v in verdicts], cands),
                       margins=margins, margins_note=mnote, margins_measured=measured,
                       plant_time=clock.summary())
@@ -926,6 +943,52 @@ def _why_not_robust(m: dict[str, Any], force: str) -> str:
 MAX_MS = 2.5
 
 
+def _margin_plants(plant: Any, model: FOPDT, forces: Sequence[float]
+                   ) -> tuple[dict[str, Any], str]:
+    """The plants the margins are computed on, per force, and where they come from:
+    ``plant.linearize(force)`` when the plant has it, else the identified model."""
+    linearize = getattr(plant, "linearize", None)
+    try:
+        if callable(linearize):
+            return ({f"{f:g}": linearize(f) for f in forces},
+                    "the plant's small-signal model at each force")
+        return {f"{f:g}": model for f in forces}, \
+            "the identified model (the plant has no linearize())"
+    except ValueError:
+        return ({f"{f:g}": model for f in forces},
+                "the identified model (the plant could not be linearised)")
+
+
+def _robustness(ctl: Any, plants: dict[str, Any], forces: Sequence[float],
+                measured: tuple[Any, Any] | None, max_ms: float
+                ) -> tuple[list[str], dict[str, Any], dict[str, Any]]:
+    """Why ``ctl`` fails the robustness constraint (empty: it passes), its margins on
+    ``plants`` per force, and its Ms on the measured responses ``(freqs_hz, G)``."""
+    from pfcdob.analysis import loop, loop_measured
+
+    margins = {f: loop(ctl, p).to_dict() for f, p in plants.items()}
+    bad = [_why_not_robust(m, f) for f, m in margins.items()
+           if not m["stable"] or m["ms"] > max_ms]
+    seen: dict[str, Any] = {}
+    if measured is not None:  # the sine tests' own responses: Ms (stability not judged)
+        seen = {f"{f:g}": loop_measured(ctl, measured[0], g).to_dict()
+                for f, g in zip(forces, measured[1], strict=True)}
+        bad += [f"measured Ms {m['ms']:.2f} at {f} N" for f, m in seen.items()
+                if m["ms"] > max_ms]
+    return bad, margins, seen
+
+
+def _margins_reason(bad: Sequence[str], max_ms: float) -> str:
+    return f"loop margins: {', '.join(bad)} (Ms must be <= {max_ms:g})"
+
+
+def _usable_measured(measured: tuple[Any, Any] | None) -> tuple[Any, str]:
+    """``measured`` when it has enough frequencies for margins, else None and why."""
+    if measured is not None and len(measured[0]) < 3:
+        return None, "; too few measured frequencies for their margins"
+    return measured, ""
+
+
 def _check_margins(chosen: Verdict | None, verdicts: tuple[Verdict, ...], model: FOPDT,
                    ts: float, plant: Any, forces: Sequence[float], lo: float, hi: float,
                    max_ms: float, measured: tuple[Any, Any] | None = None
@@ -933,38 +996,25 @@ def _check_margins(chosen: Verdict | None, verdicts: tuple[Verdict, ...], model:
                               dict[str, Any]]:
     """The robustness constraint: the cheapest verified candidate whose loop is stable with
     Ms <= ``max_ms`` at every force, on ``plant.linearize(force)`` (else the model), and
-    with Ms <= ``max_ms`` on the measured responses ``(freqs_hz, G)`` too."""
+    with Ms <= ``max_ms`` on the measured responses ``(freqs_hz, G)`` too.
+
+    :func:`tune` screens each candidate by the same constraint before it runs on the
+    plant, so its verified candidates pass here; a caller's own verdicts may not."""
     import dataclasses
 
-    from pfcdob.analysis import loop, loop_measured
-
+    measured, skipped = _usable_measured(measured)
+    plants, where = _margin_plants(plant, model, forces)
     if chosen is None:
-        return chosen, verdicts, {}, "", {}
-    skipped = ""
-    if measured is not None and len(measured[0]) < 3:
-        measured, skipped = None, "; too few measured frequencies for their margins"
-    linearize = getattr(plant, "linearize", None)
-    try:
-        plants = ({f"{f:g}": linearize(f) for f in forces} if callable(linearize)
-                  else {f"{f:g}": model for f in forces})
-        where = ("the plant's small-signal model at each force" if callable(linearize)
-                 else "the identified model (the plant has no linearize())")
-    except ValueError:
-        plants = {f"{f:g}": model for f in forces}
-        where = "the identified model (the plant could not be linearised)"
+        screened = any(not v.runs and v.reasons and v.reasons[0].startswith("loop margins")
+                       for v in verdicts)
+        return chosen, verdicts, {}, (f"margins on {where}: every candidate is unstable "
+                                      f"or has Ms > {max_ms:g}" if screened
+                                      else ""), {}
     out = list(verdicts)
     rejected = []
     for v in sorted((v for v in verdicts if v.verified), key=lambda v: v.cost):
-        ctl = v.candidate.controller(model, ts, lo, hi)
-        margins = {f: loop(ctl, p).to_dict() for f, p in plants.items()}
-        bad = [_why_not_robust(m, f) for f, m in margins.items()
-               if not m["stable"] or m["ms"] > max_ms]
-        seen: dict[str, Any] = {}
-        if measured is not None:  # the sine tests' own responses: Ms (stability not judged)
-            seen = {f"{f:g}": loop_measured(ctl, measured[0], g).to_dict()
-                    for f, g in zip(forces, measured[1], strict=True)}
-            bad += [f"measured Ms {m['ms']:.2f} at {f} N" for f, m in seen.items()
-                    if m["ms"] > max_ms]
+        bad, margins, seen = _robustness(v.candidate.controller(model, ts, lo, hi), plants,
+                                         forces, measured, max_ms)
         if not bad:
             note = f"margins on {where}" + (
                 "; Ms also on the measured responses" if measured is not None else skipped) + (
@@ -973,8 +1023,8 @@ def _check_margins(chosen: Verdict | None, verdicts: tuple[Verdict, ...], model:
             return v, tuple(out), margins, note, seen
         rejected.append(v.candidate.label)
         i = out.index(v)
-        out[i] = dataclasses.replace(v, verified=False, reasons=(
-            f"loop margins: {', '.join(bad)} (Ms must be <= {max_ms:g})",), cost=math.nan)
+        out[i] = dataclasses.replace(v, verified=False, reasons=(_margins_reason(bad, max_ms),),
+                                     cost=math.nan)
     return None, tuple(out), {}, (f"margins on {where}: every verified candidate is "
                                   f"unstable or has Ms > {max_ms:g}"), {}
 
@@ -991,11 +1041,13 @@ def _edge(chosen: Verdict | None, verified: Sequence[Candidate],
     return ""
 
 
-def _note(n: int, forces: Sequence[float], pop: int, plant: str = "the plant") -> str:
+def _note(n: int, forces: Sequence[float], pop: int, plant: str = "the plant",
+          not_run: int = 0) -> str:
     where = f"{plant}" + (f" and {pop} plants of the population" if pop else "")
     return (f"{n} candidates, each as the final controller in closed loop on {where}: "
             f"steps from rest to {', '.join(f'{f:g}' for f in forces)} N and a sinusoid "
-            "across them")
+            "across them" + (f"; {not_run} more not run, their loop margins failing the "
+                             "robustness constraint" if not_run else ""))
 
 
 def tune_from_records(

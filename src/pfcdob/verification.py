@@ -43,6 +43,7 @@ __all__ = [
     "Verdict",
     "VerificationRun",
     "choose",
+    "not_run",
     "sinusoid_for",
     "verify",
 ]
@@ -373,6 +374,29 @@ def verify(
         overshoot_pct=max(r.overshoot_pct for r in steps),
         input_std=float(np.mean([r.input_std for r in steps])),
         sine_rms=runs[-1].rms_error, population_failed=failed)
+
+
+def not_run(candidate: Candidate, reasons: Sequence[str]) -> Verdict:
+    """The verdict of a candidate rejected before it ran (by ``reasons``): not verified,
+    no runs, its figures nan.
+
+    Parameters
+    ----------
+    candidate : Candidate
+        The design.
+    reasons : sequence of str
+        Why it was not run (at least one).
+
+    Returns
+    -------
+    Verdict
+    """
+    if not reasons:
+        raise ValueError("a candidate that is not run needs a reason")
+    return Verdict(candidate=candidate, runs=(), verified=False,
+                   reasons=(*reasons[:-1], f"{reasons[-1]}: not run on the plant"),
+                   settling_time=math.nan, overshoot_pct=math.nan, input_std=math.nan,
+                   sine_rms=math.nan, population_failed=math.nan)
 
 
 def _reset(plant: Any) -> Any:

@@ -507,7 +507,8 @@ def _fig_verification(res: Any) -> str:
 
     shown = [v for v in res.verdicts if v is res.chosen]
     if res.chosen is None and res.verdicts:
-        shown = [min(res.verdicts, key=lambda v: (len(v.reasons), v.settling_time))]
+        ran = [v for v in res.verdicts if v.runs]
+        shown = [min(ran, key=lambda v: (len(v.reasons), v.settling_time))] if ran else []
     if not shown:
         return ""
     v = shown[0]
@@ -532,9 +533,10 @@ def _verification_table(res: Any) -> str:
     return _table(["candidate", "verified", "settling [s]", "overshoot %", "sinusoid RMS [N]",
                    "input std [MPa]", "population failed", "cost", "why not"],
                   [[("▶ " if v is res.chosen else "") + v.candidate.label,
-                    "yes" if v.verified else "no", f"{v.settling_time:.3g}",
-                    f"{v.overshoot_pct:.1f}", f"{v.sine_rms:.3g}", f"{v.input_std:.2g}",
-                    pct(v.population_failed),
+                    "yes" if v.verified else "no", *([
+                        f"{v.settling_time:.3g}", f"{v.overshoot_pct:.1f}",
+                        f"{v.sine_rms:.3g}", f"{v.input_std:.2g}", pct(v.population_failed)]
+                        if v.runs else ["not run"] * 5),
                     "" if math.isnan(v.cost) else f"{v.cost:.3g}", "; ".join(v.reasons)]
                    for v in res.verdicts])
 
