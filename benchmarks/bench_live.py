@@ -5,7 +5,11 @@
 3. ``--control PATH`` with a plain socket client reading every message (the
    channel's own cost);
 4. ``--control PATH`` with the studio's Live view attached: ``pfcdob studio`` in its
-   own process and a headless Chromium page (Playwright) drawing the samples.
+   own process and a headless Chromium page (Playwright) drawing the samples;
+5. no channel, beside the studio's Design view recomputing without pause (a T_CLRT
+   change, the experiments and the 200-finger population, over and over), its
+   computations at their background priority (``pfcdob._priority``, nice +10);
+6. the same with the computations at the normal priority (``BACKGROUND_NICE = 0``).
 
 Each run's report gives its deadline misses and lateness percentiles (the
 runner's own timing, ``pfcdob.hw.runner``). The conditions alternate, so all
@@ -71,6 +75,43 @@ def run(work: Path, name: str, duration: float, control: bool, page: object = No
             "max_ms": 1e3 * tm["lateness_max"], "fps": frames}
 
 
+def run_beside_design(work: Path, name: str, duration: float, page: object) -> dict:
+    """A run with no channel while the Design view recomputes (population on), again and
+    again, until the run ends; ``fps``: the page's recomputations per second."""
+    page.get_by_role("tab", name="Design").click()
+    box = page.get_by_label("population: 200 fingers about the plant")
+    if not box.is_checked():
+        box.check()
+    cmd = [*CLI, "run", "--plant", "virtual", "--duration", str(duration), "--log",
+           str(work / f"{name}.csv"), "--report", str(work / f"{name}.json"), "--no-status",
+           "--quiet", "--overwrite"]
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    n0, t0, i = page.evaluate("studio.populations || 0"), time.monotonic(), 0
+    while p.poll() is None:
+        done = page.evaluate("studio.populations || 0")
+        page.get_by_label("T_CLRT [s]", exact=True).fill(f"{0.08 + 0.01 * (i % 10):g}")
+        i += 1
+        page.wait_for_function(f"(studio.populations || 0) > {done}", timeout=120_000)
+    rate = (page.evaluate("studio.populations || 0") - n0) / (time.monotonic() - t0)
+    rep = json.loads((work / f"{name}.json").read_text())
+    tm = rep["timing"]
+    return {"misses": tm["deadline_misses"], "p99_ms": 1e3 * tm["lateness_p99"],
+            "max_ms": 1e3 * tm["lateness_max"], "fps": rate}
+
+
+def _start_studio(*prelude: str) -> tuple[subprocess.Popen, str]:
+    code = "; ".join([*prelude, "import sys", "from pfcdob.cli import main",
+                      "sys.exit(main())"])
+    studio = subprocess.Popen([sys.executable, "-c", code, "studio", "--port", "0"],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    while True:
+        line = studio.stdout.readline()
+        if line.startswith("studio: "):
+            return studio, line.split(" ", 1)[1].strip()
+        if not line:
+            sys.exit("pfcdob studio did not start")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=20.0)
@@ -79,18 +120,14 @@ def main() -> None:
     from playwright.sync_api import sync_playwright
 
     work = Path(tempfile.mkdtemp(prefix="bench-live-"))
-    studio = subprocess.Popen([*CLI, "studio", "--port", "0"], stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True)
-    url = ""
-    while not url:
-        line = studio.stdout.readline()
-        if line.startswith("studio: "):
-            url = line.split(" ", 1)[1].strip()
-        elif not line:
-            sys.exit("pfcdob studio did not start")
+    studio, url = _start_studio()
+    normal, url_normal = _start_studio("import pfcdob._priority as p",
+                                       "p.BACKGROUND_NICE = 0")
     rows: dict[str, list[dict]] = {"no channel": [], "channel, nobody attached": [],
                                    "channel, a socket client": [],
-                                   "channel, Live view attached": []}
+                                   "channel, Live view attached": [],
+                                   "Design view recomputing, nice +10": [],
+                                   "Design view recomputing, nice 0": []}
     try:
         with sync_playwright() as pw:
             exe = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -99,6 +136,9 @@ def main() -> None:
             pg.goto(url)
             pg.wait_for_selector("body[data-ready='1']", timeout=60_000)
             pg.get_by_role("tab", name="Live").click()
+            pn = b.new_page(viewport={"width": 1400, "height": 1000})
+            pn.goto(url_normal)
+            pn.wait_for_selector("body[data-ready='1']", timeout=60_000)
             for i in range(args.repeats):
                 rows["no channel"].append(run(work, f"a{i}", args.duration, False))
                 rows["channel, nobody attached"].append(run(work, f"b{i}", args.duration,
@@ -107,17 +147,25 @@ def main() -> None:
                                                             True, client=True))
                 rows["channel, Live view attached"].append(run(work, f"d{i}", args.duration,
                                                                True, pg))
+                rows["Design view recomputing, nice +10"].append(
+                    run_beside_design(work, f"e{i}", args.duration, pg))
+                pg.get_by_role("tab", name="Live").click()
+                rows["Design view recomputing, nice 0"].append(
+                    run_beside_design(work, f"f{i}", args.duration, pn))
             b.close()
     finally:
-        studio.terminate()
-        studio.wait(10)
+        for st in (studio, normal):
+            st.terminate()
+            st.wait(10)
     print(f"pfcdob run --plant virtual, {args.duration:g} s at ts 2 ms (10000 samples), "
           f"{args.repeats} run(s) each, alternating")
-    print(f"{'condition':32s} {'misses':>7s} {'lateness p99':>13s} {'max':>9s} {'page fps':>9s}")
+    print("page fps: the Live view's frames per second; for the Design view, its "
+          "recomputations (experiments and population) per second")
+    print(f"{'condition':35s} {'misses':>7s} {'lateness p99':>13s} {'max':>9s} {'page fps':>9s}")
     for name, rs in rows.items():
         for r in rs:
-            fps = "" if r["fps"] is None else f"{r['fps']:.0f}"
-            print(f"{name:32s} {r['misses']:7d} {r['p99_ms']:10.3f} ms {r['max_ms']:6.3f} ms "
+            fps = "" if r["fps"] is None else f"{r['fps']:.{0 if r['fps'] >= 10 else 2}f}"
+            print(f"{name:35s} {r['misses']:7d} {r['p99_ms']:10.3f} ms {r['max_ms']:6.3f} ms "
                   f"{fps:>9s}")
     shutil.rmtree(work, ignore_errors=True)
 

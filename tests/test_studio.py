@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import io
 import math
+import os
+import sys
 import zipfile
 from pathlib import Path
 
@@ -239,6 +241,9 @@ def test_live_start_runs_the_design_in_its_own_process_and_safe_stops(studio):
     assert r.status_code == 200, r.text
     started = r.json()
     assert started["pid"] != __import__("os").getpid() and started["hello"]["ts"] == 0.002
+    if sys.platform.startswith("linux"):  # the run is not background work: normal priority
+        assert os.getpriority(os.PRIO_PROCESS, started["pid"]) == os.getpriority(
+            os.PRIO_PROCESS, 0)
     end = time.monotonic() + 30
     n = 0
     while n < 500 and time.monotonic() < end:
@@ -256,6 +261,36 @@ def test_live_start_runs_the_design_in_its_own_process_and_safe_stops(studio):
     head = log.read_text().splitlines()[:3]
     assert any('"cutoff_hz": 2.0' in h for h in head)  # the studio's design ran
     live.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="a per-thread nice value "
+                    "is Linux's (elsewhere the computations run at the normal priority)")
+def test_the_computations_run_below_the_priority_of_a_run_beside_them(studio, monkeypatch):
+    """simulate and population run on a thread whose nice value is 10 above the studio's
+    (the threads it starts inherit it); a run that Start spawns keeps the studio's own
+    (test_live_start_runs_the_design_in_its_own_process_and_safe_stops)."""
+    import threading
+
+    from pfcdob import _priority
+
+    def where(*a, **k):
+        tid = threading.get_native_id()
+        seen = {}
+        t = threading.Thread(target=lambda: seen.update(
+            nice=os.getpriority(os.PRIO_PROCESS, threading.get_native_id())))
+        t.start()
+        t.join()
+        return {"nice": os.getpriority(os.PRIO_PROCESS, tid), "child": seen["nice"],
+                "main": threading.main_thread().native_id == tid}
+
+    c = TestClient(create_app(studio))
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    for name in ("simulate", "population"):
+        monkeypatch.setattr(studio, name, where)
+        got = c.post(f"/api/{name}", json={}).json()
+        assert got == {"nice": min(19, base + _priority.BACKGROUND_NICE),
+                       "child": min(19, base + _priority.BACKGROUND_NICE), "main": False}
+    assert os.getpriority(os.PRIO_PROCESS, 0) == base  # the caller's thread is unchanged
 
 
 def test_the_docs_quote_the_recorded_browser_measurements():

@@ -38,6 +38,7 @@ from starlette.responses import (
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
+from pfcdob._priority import background_executor
 from pfcdob.studio.compute import Studio, StudioError
 from pfcdob.studio.live import Live, LiveError
 
@@ -122,6 +123,10 @@ class _Handlers:
         self.studio, self.token, self.live = studio, token, live
         #: set when the server shuts down: the event streams end
         self.closing = threading.Event()
+        #: the computations (a design's experiments, its population, its exports): one
+        #: thread at a lower priority than a run live beside the studio (pfcdob._priority);
+        #: the Live view's commands (Start, Safe stop) stay on the normal threads
+        self.compute = background_executor("studio-compute")
 
     async def page(self, request: Request) -> Response:
         resp = FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
@@ -132,13 +137,16 @@ class _Handlers:
     async def defaults(self, request: Request) -> Response:
         return JSONResponse(self.studio.defaults())
 
-    async def _api(self, request: Request, fn: Any) -> Response:
+    async def _api(self, request: Request, fn: Any, background: bool = True) -> Response:
         # every POST comes from the page itself (or a script, which sends no Origin): a
         # foreign page must not make the studio compute, or command, anything
         if not _same_origin(request):
             return _error("forbidden: a request from another origin", 403)
         try:
             body = await _body(request)
+            if background:
+                return await asyncio.get_running_loop().run_in_executor(self.compute, fn,
+                                                                         body)
             return await run_in_threadpool(fn, body)
         except (StudioError, LiveError) as exc:
             return _error(str(exc))
@@ -146,7 +154,7 @@ class _Handlers:
             return _error(f"bad request: {exc}")
 
     async def _command(self, request: Request, fn: Any) -> Response:
-        return await self._api(request, fn)
+        return await self._api(request, fn, background=False)
 
     async def simulate(self, request: Request) -> Response:
         return await self._api(request, lambda b: JSONResponse(self.studio.simulate(b)))
@@ -271,6 +279,7 @@ def create_app(studio: Studio, *, token: str | None = None, hosts: set[str] | No
         yield
         h.closing.set()
         await run_in_threadpool(live.close)
+        h.compute.shutdown(wait=False, cancel_futures=True)
 
     app = Starlette(routes=routes, lifespan=lifespan)
     app.state.live = live

@@ -214,6 +214,7 @@ async function updatePopulation() {
       `${p(s.pfc_dob.sinusoid_max_error.p50)} N; PFC+DOB better on settling in ` +
       `${(100 * s.dob_helps_fraction.settling_time).toFixed(0)} % of fingers.`;
     studio.population = res;
+    studio.populations = (studio.populations || 0) + 1;
   } catch (err) {
     $("population-summary").textContent = err.message;
   }
