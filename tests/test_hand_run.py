@@ -148,6 +148,25 @@ def test_cli_runs_a_virtual_hand_per_channel_and_reports_each(tmp_path, capsys):
             "overshoot_pct"]
 
 
+def test_a_hands_untrustworthy_step_tests_are_refused_unless_force_model(tmp_path, capsys):
+    """A 0.002 MPa step per channel is too small for the fingers' noise (its fits fail
+    their checks, as one finger's do): refused in one line naming the channel and
+    --force-model; with --force-model the bank is designed from those fits, every
+    channel's findings printed as warnings."""
+    args = ["run", "--plant", "virtual-hand:3", "--step-amplitude", "0.002", "--duration",
+            "0.2", "--no-baseline", "--no-status"]
+    assert main([*args, "--log", str(tmp_path / "a.csv")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "channel 0: identification not trustworthy" in err
+    assert "--force-model" in err and not (tmp_path / "a.csv").exists()
+    code = main([*args, "--force-model", "--log", str(tmp_path / "b.csv")])
+    err = capsys.readouterr().err
+    assert code in (0, 1) and (tmp_path / "b.csv").exists()
+    for i in range(3):
+        assert re.search(rf"warning: identification: channel {i}: step too small for the "
+                         r"noise.*\(--force-model given\)", err), err
+
+
 def test_plot_of_a_faulty_multi_channel_log_counts_each_channels_held_samples(tmp_path,
                                                                             capsys):
     _, bank = _bank(3)

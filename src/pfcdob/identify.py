@@ -53,6 +53,7 @@ __all__ = [
     "FitResult",
     "IdentificationError",
     "StepTestData",
+    "UntrustworthyFit",
     "fit_fopdt",
     "identify_fopdt",
     "record_input",
@@ -99,6 +100,11 @@ CLIP_RATIO = 2.0
 
 class IdentificationError(ValueError):
     """The data cannot be used for identification (the message says why)."""
+
+
+class UntrustworthyFit(IdentificationError):
+    """A fit was made but fails its checks (:meth:`FOPDTFit.check` with ``strict``): a
+    caller may still design from it, knowingly (``--force-model``)."""
 
 
 # ---------------------------------------------------------------------------
@@ -527,7 +533,7 @@ class FitResult:
         """
         if strict and self.warnings:
             n = len(self.warnings)
-            raise IdentificationError(
+            raise UntrustworthyFit(
                 f"identification not trustworthy ({n} finding{'s' if n > 1 else ''}): "
                 + "; ".join(self.warnings)
             )

@@ -15,7 +15,7 @@ from typing import Any
 from pfcdob.cli import CLIError, refuse_inert, run_outcome
 
 #: run's options the multi-channel loop does not take (yet): refused, never ignored
-NOT_PER_CHANNEL = ("force_model",)
+NOT_PER_CHANNEL: tuple[str, ...] = ()
 
 
 def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log: Path,
@@ -181,7 +181,7 @@ def _step_tests(args: argparse.Namespace, backend: Any) -> list[Any]:
 
     from pfcdob.finger import BalloonFinger
     from pfcdob.hand.experiment import HOLD, identify_channels
-    from pfcdob.identify import IdentificationError
+    from pfcdob.identify import IdentificationError, UntrustworthyFit
 
     hand = getattr(backend, "plant", None)
     if hand is None or not hasattr(hand, "u_init"):
@@ -191,9 +191,18 @@ def _step_tests(args: argparse.Namespace, backend: Any) -> list[Any]:
     held = [BalloonFinger(replace(p, noise_std=0.0)).equilibrium_input(HOLD)
             for p in hand.params]
     try:
-        fits = identify_channels(hand, args.step_amplitude, held=held)
+        fits = identify_channels(hand, args.step_amplitude, held=held,
+                                 strict=not args.force_model)
+    except UntrustworthyFit as exc:
+        raise CLIError(f"step test --step-amplitude {args.step_amplitude:g}: {exc} (use "
+                       "--force-model to design from it anyway)") from None
     except (IdentificationError, ValueError) as exc:
         raise CLIError(f"identification failed: {exc}") from None
+    if not args.quiet:
+        for f in fits:
+            for w in f.warnings:
+                print(f"warning: identification: channel {f.channel}: {w} (--force-model "
+                      "given)", file=sys.stderr)
     hand.reset(0.0)
     return [f.model for f in fits]
 

@@ -48,11 +48,15 @@ class ChannelFit:
         Per other channel: ``channel``, ``peak`` (the largest deviation of its
         smoothed force from where it rested, N, signed), ``time`` (s after the
         pulse began).
+    warnings : list of str
+        The fit's findings (:meth:`pfcdob.identify.FOPDTFit.check`): empty unless the
+        checks were not strict (``identify_channels(strict=False)``).
     """
 
     channel: int
     model: FOPDT
     coupling: list[dict[str, float]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
 
 def _smooth(y: np.ndarray, k: int) -> np.ndarray:
@@ -62,7 +66,7 @@ def _smooth(y: np.ndarray, k: int) -> np.ndarray:
 
 def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
                       start: float | None = None, rest: float = 0.5,
-                      pulse: float = 2.5) -> list[ChannelFit]:
+                      pulse: float = 2.5, strict: bool = True) -> list[ChannelFit]:
     """One step test per channel (a pulse of ``amplitude`` MPa from rest, the others held).
 
     Each channel in turn: the hand at rest with the others at ``held`` and this
@@ -88,12 +92,16 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
         The stepped channel's input before its pulse (MPa); default its ``held``.
     rest, pulse : float
         Seconds held before the pulse, and the pulse's up and back halves.
+    strict : bool
+        Raise :class:`pfcdob.identify.IdentificationError` when a channel's fit fails
+        its checks (default); False keeps the fit and its findings
+        (``ChannelFit.warnings``).
 
     Returns
     -------
     list of ChannelFit
     """
-    from pfcdob.identify import UNREAD_WHY, fit_fopdt
+    from pfcdob.identify import UNREAD_WHY, UntrustworthyFit, fit_fopdt
 
     ts = hand.ts
     if held is None and not hasattr(hand, "u_init"):
@@ -122,7 +130,10 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
             raise ValueError(f"channel {j}'s step test: only {int(good.sum())} of {n} "
                              f"samples read {UNREAD_WHY}")
         fit = fit_fopdt(t[good], u[good, j], y[good, j])
-        fit.check(strict=True)
+        try:
+            findings = fit.check(strict=strict)
+        except UntrustworthyFit as exc:
+            raise UntrustworthyFit(f"channel {j}: {exc}") from None
         coupling = []
         before, after = good[:n_rest], good[n_rest:]
         for i in range(hand.n):
@@ -131,7 +142,7 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
                 at = int(np.argmax(np.abs(dev)))
                 coupling.append({"channel": i, "peak": float(dev[at]),
                                  "time": int(np.flatnonzero(after)[at]) * ts})
-        out.append(ChannelFit(j, fit.rounded_model(ts), coupling))
+        out.append(ChannelFit(j, fit.rounded_model(ts), coupling, list(findings)))
     if isinstance(hand, Hand):
         hand.reset(u_init=held)
     else:  # a paced plant: left holding them (the caller writes its safe command next)
