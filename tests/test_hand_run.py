@@ -148,6 +148,52 @@ def test_cli_runs_a_virtual_hand_per_channel_and_reports_each(tmp_path, capsys):
             "overshoot_pct"]
 
 
+def test_the_live_status_of_a_hand_is_its_last_samples_arrays(tmp_path):
+    """status(t, r, y, u, misses, held) from its own thread: the arrays of N are those the
+    run logged at that sample (the loop stores them, the thread reads them). The backend
+    waits at sample 100 until the status was shown once, so the check cannot miss it."""
+    import threading
+
+    _, bank = _bank(3)
+    hand = Hand(3, seed=0)
+    shown, seen = threading.Event(), []
+
+    class Waits(VirtualHandBackend):
+        k = 0
+
+        def read(self, timeout=0.0):
+            self.k += 1
+            if self.k == 100:
+                assert shown.wait(10)
+            return super().read(timeout)
+
+    def status(t, r, y, u, misses, held):
+        seen.append((t, r.copy(), y.copy(), u.copy(), misses, held))
+        shown.set()
+
+    res = run_bank_realtime(bank, Waits(hand), [Step(1.0)] * 3, _config(), paced=False,
+                            status=status, status_interval=0.001)
+    assert seen
+    for t, r, y, u, misses, held in seen:
+        k = int(round(t / TS))
+        assert k * TS == t and r.shape == y.shape == u.shape == (3,)
+        assert np.array_equal(y, res.y[k]) and np.array_equal(u, res.u[k])
+        assert np.all(r == 1.0) and misses >= 0 and held == 0
+    with pytest.raises(ValueError, match="status_interval"):
+        run_bank_realtime(bank, VirtualHandBackend(Hand(3, seed=0)), [Step(1.0)] * 3,
+                          _config(), paced=False, status=status, status_interval=0.0)
+
+
+def test_cli_status_line_on_a_hand(tmp_path, capsys):
+    code = main(["run", "--plant", "virtual-hand:2", "--gain", "52.8", "--time-constant",
+                 "0.385", "--delay", "0.068", "--duration", "1.5", "--status",
+                 "--no-baseline", "--log", str(tmp_path / "s.csv")])
+    err = capsys.readouterr().err
+    assert code in (0, 1)
+    assert re.search(r"\r  t +[0-9.]+ s  worst channel [01]: error [-+][0-9.]+ N  y +"
+                     r"[-0-9.]+ +[-0-9.]+ N  misses \d+  held \d+", err), err
+
+
 def test_a_hands_untrustworthy_step_tests_are_refused_unless_force_model(tmp_path, capsys):
     """A 0.002 MPa step per channel is too small for the fingers' noise (its fits fail
     their checks, as one finger's do): refused in one line naming the channel and

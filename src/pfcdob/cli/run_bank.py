@@ -50,8 +50,7 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
     given = getattr(args, "given", {})
     if args.channels is not None and args.channels != n:
         raise CLIError(f"--channels {args.channels}: --plant {args.plant} has {n} channel(s)")
-    refuse_inert([given[d] for d in NOT_PER_CHANNEL if d in given]
-                 + (["--status"] if args.status else []),
+    refuse_inert([given[d] for d in NOT_PER_CHANNEL if d in given],
                  f"with a multi-channel plant ({n} channels; not yet per channel)")
     for f in faults or ():
         if f.channel is not None and f.channel >= n:
@@ -73,13 +72,19 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
         from pfcdob.hw.backends import FaultInjector
 
         backend = FaultInjector(backend, faults)
+    from pfcdob.cli.run import _status_on
+
+    status = _status_printer() if _status_on(args) else None
     try:
         res = run_bank_realtime(bank, backend, references, cfg, log=log, model=info,
                                 extra_config=extra, overwrite=args.overwrite,
                                 on_watchdog=_watchdog_printer(args), control=control,
-                                baseline=not args.no_baseline)
+                                baseline=not args.no_baseline, status=status)
     except FileExistsError as exc:
         raise CLIError(str(exc)) from None
+    finally:
+        if status is not None:
+            print(file=sys.stderr)  # end the status line
     return run_outcome(res.report, format_bank_report, args.report)
 
 
@@ -205,6 +210,24 @@ def _step_tests(args: argparse.Namespace, backend: Any) -> list[Any]:
                       "given)", file=sys.stderr)
     hand.reset(0.0)
     return [f.model for f in fits]
+
+
+def _status_printer() -> Any:
+    """A multi-channel status line rewritten in place (``\r``) on stderr: the time, the
+    channel furthest from its setpoint and its error, the misses and held samples, and
+    every channel's force when there are at most 4."""
+    import numpy as np
+
+    def show(t: float, r: Any, y: Any, u: Any, misses: int, held: int) -> None:
+        e = np.asarray(r) - np.asarray(y)
+        finite = np.isfinite(e)
+        worst = int(np.argmax(np.where(finite, np.abs(e), -1.0))) if finite.any() else None
+        forces = ("  y " + " ".join(f"{v:6.3f}" for v in y) + " N") if len(y) <= 4 else ""
+        far = ("no channel read" if worst is None
+               else f"worst channel {worst}: error {e[worst]:+.3f} N")
+        sys.stderr.write(f"\r  t {t:7.2f} s  {far}{forces}  misses {misses}  held {held}   ")
+        sys.stderr.flush()
+    return show
 
 
 def _watchdog_printer(args: argparse.Namespace) -> Any:

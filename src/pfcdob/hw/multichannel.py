@@ -55,6 +55,7 @@ from pfcdob.hw.runner import (
     _finish,
     _Signals,
     _start_baseline,
+    _StatusThread,
     _timing_warnings,
     _verdict_line,
     collector_off,
@@ -72,6 +73,10 @@ __all__ = ["BankRunResult", "VirtualHandBackend", "bank_log_columns", "format_ba
 CHANNEL_SIGNALS = ("r", "y", "u", "d_hat")
 #: the columns after the per-channel ones (as in the one-channel log)
 EXTRA_COLUMNS = ("k", "t_wall", "lateness", "compute", "fault", "action")
+
+
+#: ``status(t, r, y, u, misses, held)``: a multi-channel run's live status (arrays of N)
+BankStatus = Callable[[float, np.ndarray, np.ndarray, np.ndarray, int, int], None]
 
 
 def bank_log_columns(n: int) -> tuple[str, ...]:
@@ -296,6 +301,8 @@ def run_bank_realtime(
     on_watchdog: Callable[[int, WatchdogEvent], None] | None = None,
     control: Any = None,
     baseline: bool = False,
+    status: BankStatus | None = None,
+    status_interval: float = 0.25,
 ) -> BankRunResult:
     """Run ``bank`` against an N-channel ``backend`` in real time (module docstring).
 
@@ -334,6 +341,13 @@ def run_bank_realtime(
         Run the empty paced loop alongside in a second process
         (:func:`pfcdob.hw.runner.empty_loop_baseline`; paced runs only): the report's
         ``baseline`` and ``added_misses``, as for one channel.
+    status : callable, optional
+        ``status(t, r, y, u, misses, held)`` every ``status_interval`` s (> 0) from its
+        own thread, with the last sample's setpoints, measurements and commands (arrays
+        of N), the deadline misses so far and the samples with a channel held (as one
+        channel's live status: the loop only stores a tuple).
+    status_interval : float
+        Seconds between two status calls.
 
     Returns
     -------
@@ -354,8 +368,13 @@ def run_bank_realtime(
     run = _BankRun(bank, backend, config, r_all, runlog, clock)
     run.on_watchdog = on_watchdog
     pacer = Pacer(ts, config.spin, clock=clock, sleep=sleep)
-    with _Signals():
-        report, error = _guarded(run, pacer, paced, progress, control, baseline)
+    printer = None if status is None else _StatusThread(status, run, status_interval)
+    try:
+        with _Signals():
+            report, error = _guarded(run, pacer, paced, progress, control, baseline)
+    finally:
+        if printer is not None:
+            printer.stop()
     if error is not None:
         raise error
     return run.result(report)
@@ -457,6 +476,10 @@ class _BankRun:
         self.stopped = threading.Event()
         #: set when a requested stop has written the safe command (before the report)
         self.safe_reached = threading.Event()
+        #: (t, r, y, u, misses, held) of the last sample, for the status thread
+        self.latest: tuple[float, np.ndarray, np.ndarray, np.ndarray, int, int] | None = None
+        self.live_misses = 0
+        self.live_held = 0
 
     def request_stop(self, reason: str) -> None:
         """Ask the loop, from any thread, to write the safe command on every channel and
@@ -574,6 +597,9 @@ class _BankRun:
         self.u_last = u
         d_hat = self.bank.d_hat
         self.Y[k], self.U[k], self.D[k], self.H[k] = y, u, d_hat, held
+        self.live_held += bool(held.any())
+        self.live_misses += done - deadline > ts
+        self.latest = (k * ts, r, self.Y[k], self.U[k], self.live_misses, self.live_held)
         if k == 0:
             self.first_sample_unix = time.time()
         if self.runlog is not None:
