@@ -705,26 +705,26 @@ def _tables(items: Any, name: str, fields: set[str]) -> list[tuple[str, dict[str
     return out
 
 
-def _parse_levels(doc: Mapping[str, Any]) -> ModelMap:
-    """The map of a document's ``[[level]]`` tables, validated."""
+def _parse_levels(doc: Mapping[str, Any], where: str = "level") -> ModelMap:
+    """The map of a document's ``[[level]]`` tables, validated (named ``where``)."""
     levels = doc.get("level")
     if not isinstance(levels, list) or not levels:
-        raise ModelFileError("level: missing [[level]] tables")
+        raise ModelFileError(f"{where}: missing [[{where}]] tables")
     forces, models = [], []
-    for name, lv in _tables(levels, "level", {"force", "gain", "time_constant", "delay"}):
+    for name, lv in _tables(levels, where, {"force", "gain", "time_constant", "delay"}):
         forces.append(_number(lv, name, "force"))
         models.append(_fopdt(lv, name))
     try:
         return ModelMap(forces, models)
     except ValueError as exc:
-        raise ModelFileError(f"level: {exc}") from None
+        raise ModelFileError(f"{where}: {exc}") from None
 
 
 # -- a bank of models: one per channel of a hand -------------------------------------------
-def dumps_model_bank(models: Sequence[FOPDT],
+def dumps_model_bank(models: Sequence[FOPDT | ModelMap],
                      coupling: Sequence[Sequence[Mapping[str, float]]] | None = None, *,
                      source: Mapping[str, str] | None = None) -> str:
-    """One FOPDT per channel as TOML (format ``pfcdob-model-bank``, version 1)::
+    """One model per channel as TOML (format ``pfcdob-model-bank``, version 1)::
 
         format = "pfcdob-model-bank"
         version = 1
@@ -739,12 +739,24 @@ def dumps_model_bank(models: Sequence[FOPDT],
         peak = -0.09            # N, its largest (smoothed) deviation, signed
         time = 2.9              # s after the step began
 
-    one ``[[channel]]`` per channel, in order (docs/hand.md).
+    one ``[[channel]]`` per channel, in order (docs/hand.md). A channel may hold a
+    model map instead (gain scheduling over its own operating points, as
+    ``identify --staircase LEVELS --channels N`` measures)::
+
+        [[channel]]
+
+        [[channel.level]]
+        force = 0.52            # N
+        gain = 31.2             # N/MPa
+        time_constant = 0.51    # s
+        delay = 0.066           # s
+
+    its ``[[channel.level]]`` tables in increasing force, as a map file's ``[[level]]``.
 
     Parameters
     ----------
-    models : sequence of FOPDT
-        The channels' models.
+    models : sequence of FOPDT or ModelMap
+        The channels' models (a map: its levels).
     coupling : sequence of sequence of mapping, optional
         Per channel, its step test's effect on each other channel (``channel``,
         ``peak``, ``time``), as :func:`pfcdob.hand.experiment.identify_channels` gives.
@@ -752,14 +764,20 @@ def dumps_model_bank(models: Sequence[FOPDT],
         Notes on its origin (a ``[source]`` table).
     """
     models = list(models)
-    if not models or not all(isinstance(m, FOPDT) for m in models):
-        raise TypeError("models must be a non-empty sequence of pfcdob.FOPDT")
+    if not models or not all(isinstance(m, (FOPDT, ModelMap)) for m in models):
+        raise TypeError("models must be a non-empty sequence of pfcdob.FOPDT or "
+                        "pfcdob.ModelMap")
     coupling = [[] for _ in models] if coupling is None else [list(c) for c in coupling]
     if len(coupling) != len(models):
         raise ValueError(f"coupling has {len(coupling)} entries for {len(models)} models")
     lines = [f'format = "{BANK_FORMAT}"', f"version = {BANK_VERSION}"]
     for m, c in zip(models, coupling, strict=True):
-        lines += ["", "[[channel]]", *_model_table(m)[2:]]  # without [model] and its type
+        if isinstance(m, ModelMap):
+            lines += ["", "[[channel]]"]
+            lines += ["", *("[[channel.level]]" if t == "[[level]]" else t
+                            for t in _level_tables(m))]
+        else:
+            lines += ["", "[[channel]]", *_model_table(m)[2:]]  # without [model], its type
         for e in c:
             lines += ["", "[[channel.coupling]]", f"channel = {int(e['channel'])}",
                       f"peak = {_toml_value('coupling.peak', float(e['peak']))}  # N",
@@ -788,8 +806,11 @@ def save_model_bank(path: str | Path, models: Sequence[FOPDT],
         fh.write(text)
 
 
-def load_model_bank(path: str | Path) -> tuple[list[FOPDT], list[list[dict[str, float]]]]:
-    """Read and validate a model bank: ``(models, coupling)``, one entry per channel.
+def load_model_bank(path: str | Path
+                    ) -> tuple[list[FOPDT | ModelMap], list[list[dict[str, float]]]]:
+    """Read and validate a model bank: ``(models, coupling)``, one entry per channel
+    (a channel's model is a :class:`pfcdob.FOPDT`, or a :class:`pfcdob.ModelMap` when it
+    holds ``[[channel.level]]`` tables).
 
     Parameters
     ----------
@@ -798,7 +819,7 @@ def load_model_bank(path: str | Path) -> tuple[list[FOPDT], list[list[dict[str, 
 
     Returns
     -------
-    tuple of (list of FOPDT, list of list of dict)
+    tuple of (list of FOPDT or ModelMap, list of list of dict)
 
     Raises
     ------
@@ -814,9 +835,17 @@ def load_model_bank(path: str | Path) -> tuple[list[FOPDT], list[list[dict[str, 
     if not isinstance(chans, list) or not chans:
         raise ModelFileError("channel: missing [[channel]] tables")
     models, coupling = [], []
-    for i, (name, ch) in enumerate(_tables(chans, "channel",
-                                           {"gain", "time_constant", "delay", "coupling"})):
-        models.append(_fopdt(ch, name))
+    for i, (name, ch) in enumerate(_tables(chans, "channel", {"gain", "time_constant",
+                                                              "delay", "coupling", "level"})):
+        if "level" in ch:
+            both = sorted({"gain", "time_constant", "delay"} & set(ch))
+            if both:
+                raise ModelFileError(f"{name}.{both[0]}: a channel holds one model (gain, "
+                                     "time_constant, delay) or a map ([[channel.level]]), "
+                                     "not both")
+            models.append(_parse_levels({"level": ch["level"]}, f"{name}.level"))
+        else:
+            models.append(_fopdt(ch, name))
         rows = []
         for ename, e in _tables(ch.get("coupling", []), f"{name}.coupling",
                                 {"channel", "peak", "time"}):

@@ -30,7 +30,8 @@ from pfcdob.identify import (
 from pfcdob.models import FOPDT, ModelMap, check_finite, check_positive
 
 __all__ = ["StaircaseLevel", "StaircaseResult", "StaticMap", "check_levels",
-           "identify_staircase", "staircase_inputs", "staircase_test", "static_map",
+           "identify_staircase", "staircase_inputs", "staircase_signal", "staircase_test",
+           "static_map",
            "static_map_test"]
 
 #: seconds of each level's record before its step that its fit uses
@@ -124,20 +125,35 @@ def staircase_test(plant: Any, levels: Sequence[float], *, hold: float = 3.0,
     StepTestData
     """
     lv = check_levels(levels, (getattr(plant, "u_min", None), getattr(plant, "u_max", None)))
+    ts = check_positive("plant.ts", plant.ts)
+    u = staircase_signal(lv, ts, hold=hold, t_first=t_first, down=down)
+    if reset:
+        plant.reset()
+    return record_input(plant, u, ts)
+
+
+def staircase_signal(levels: Sequence[float], ts: float, *, hold: float = 3.0,
+                     t_first: float = 0.5, down: bool = True) -> np.ndarray:
+    """The staircase's input, one value per sample of ``ts`` (:func:`staircase_test`'s).
+
+    0 for ``t_first`` s, then each of :func:`staircase_inputs` for ``hold`` s.
+
+    Returns
+    -------
+    numpy.ndarray
+    """
     hold = check_positive("hold", hold)
     t_first = check_positive("t_first", t_first)
-    ts = check_positive("plant.ts", plant.ts)
+    ts = check_positive("ts", ts)
     from pfcdob.loop import run_samples
 
-    seq = staircase_inputs(lv, down)
+    seq = staircase_inputs(levels, down)
     n_first, n_hold = int(round(t_first / ts)), int(round(hold / ts))
     n = run_samples(t_first + hold * len(seq), ts) + 1
     u = np.zeros(n)
     for i, v in enumerate(seq):
         u[n_first + i * n_hold:] = v
-    if reset:
-        plant.reset()
-    return record_input(plant, u, ts)
+    return u
 
 
 @dataclass(frozen=True)

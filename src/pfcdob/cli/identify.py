@@ -178,8 +178,9 @@ USES: dict[tuple[str, str], set[str]] = {
     ("--static-map", "--plant"): {"static_map", "ramp_time", "lag"} | _PLANT,
     ("--staircase", "DATA.csv"): {"staircase", "strict"} | _CSV | _OUT,
     ("--staircase", "--virtual"): {"staircase", "virtual", "seed", "ts", "hold", "u_min",
-                                   "u_max", "save_data", "strict"} | _OUT,
-    ("--staircase", "--plant"): {"staircase", "hold", "save_data", "strict"} | _PLANT | _OUT,
+                                   "u_max", "save_data", "strict", "channels"} | _OUT,
+    ("--staircase", "--plant"): {"staircase", "hold", "save_data", "strict", "channels",
+                                 "rest_timeout"} | _PLANT | _OUT,
     ("a step test", "DATA.csv"): _CSV | _FIT | _OUT,
     ("a step test", "--virtual"): {"virtual", "seed", "channels"} | _STEP | _FIT | _OUT,
     ("a step test", "--plant"): {"seed", "rest_timeout", "channels"} | _PLANT | _STEP | _FIT
@@ -384,6 +385,13 @@ def _staircase(args: argparse.Namespace) -> int:
                        "DATA.csv")
     check_outputs({"--save": args.save, "--save-data": args.save_data, "--plot": args.plot},
                   inputs={"DATA.csv": args.data}, overwrite=args.overwrite)
+    if args.channels is not None:
+        return _staircase_channels(args)
+    if "rest_timeout" in getattr(args, "given", {}):
+        from pfcdob.cli import refuse_inert
+
+        refuse_inert(["--rest-timeout"], "with one channel's staircase (it starts at rest "
+                     "at input 0, as the plant is left)")
     t, u, y, source = _staircase_data(args)
     try:
         res = identify_staircase(t, u, y, strict=args.strict)
@@ -419,6 +427,123 @@ def _staircase(args: argparse.Namespace) -> int:
     if args.save:
         print(f"map written to {args.save}")
     return 0
+
+
+def _staircase_channels(args: argparse.Namespace) -> int:
+    """``--staircase LEVELS --channels N``: a staircase per channel (the others at rest at
+    input 0), each channel's map; ``--save`` writes a model bank of maps."""
+    from pfcdob.cli import comma_floats, refuse_inert
+    from pfcdob.finger import BalloonFinger
+    from pfcdob.hand import MAX_CHANNELS, Hand
+    from pfcdob.hand.experiment import staircase_channels
+    from pfcdob.identify import IdentificationError
+    from pfcdob.modelio import save_model_bank
+    from pfcdob.staircase import check_levels, identify_staircase
+
+    refuse_inert([o for o, v in (("--plot", args.plot), ("--save-data", args.save_data))
+                  if v is not None]
+                 + ([o for o, v in (("--u-min", args.u_min), ("--u-max", args.u_max))
+                     if v is not None] + (["--ts"] if "ts" in getattr(args, "given", {})
+                                          else []) if args.virtual else []),
+                 "with --channels (not yet per channel"
+                 + ("; the hand samples at the finger's ts)" if args.virtual else ")"))
+    if args.staircase == "record":
+        raise CLIError("--staircase LEVELS --channels N: give the input levels, e.g. "
+                       "0.02,0.04,0.06,0.08")
+    if not 2 <= args.channels <= MAX_CHANNELS:
+        raise CLIError(f"--channels must be from 2 to {MAX_CHANNELS}, got {args.channels}")
+    levels = comma_floats(args.staircase, "--staircase")
+    hold = float(args.hold)
+    if not (math.isfinite(hold) and hold > 0):
+        raise CLIError(f"--hold must be > 0 s, got {args.hold!r}")
+    if args.plant:
+        records, source = _plant_staircases(args, levels, hold)
+    else:
+        hand = Hand(args.channels, seed=args.seed)
+        fingers = [BalloonFinger(p) for p in hand.params]  # the range every finger takes
+        lo, hi = max(f.u_min for f in fingers), min(f.u_max for f in fingers)
+        try:
+            check_levels(levels, (lo, hi))
+            records = staircase_channels(hand, levels, held=0.0, hold=hold)
+        except ValueError as exc:
+            raise CLIError(f"--staircase: {exc}") from None
+        source = (f"virtual hand of {args.channels} fingers (seed {args.seed}): a staircase "
+                  f"per channel (levels {args.staircase} MPa, {hold:g} s each, up and down), "
+                  "the others at rest at input 0")
+    results = []
+    for j, d in enumerate(records):
+        try:
+            res = identify_staircase(d.t, d.u, d.y, strict=args.strict)
+            results.append((res, res.model_map()))
+        except (IdentificationError, ValueError) as exc:
+            raise CLIError(f"channel {j}: {exc}") from None
+    if args.save:
+        try:
+            save_model_bank(args.save, [mm for _, mm in results], source={"data": source})
+        except OSError as exc:
+            raise CLIError(f"{args.save}: cannot write: {exc.strerror or exc}") from None
+    if args.json:
+        print(json.dumps({"source": source, "channels": [
+            {"channel": j, **res.to_dict()} for j, (res, _) in enumerate(results)]}, indent=2))
+        return 0
+    print(f"data: {source}")
+    for j, (res, mm) in enumerate(results):
+        gains = [m.gain for m in mm.models]
+        print(f"channel {j}: a map of {len(mm.forces)} levels, {mm.forces[0]:.3g} to "
+              f"{mm.forces[-1]:.3g} N; K from {min(gains):.4g} to {max(gains):.4g} N/MPa")
+        for w in res.warnings:
+            print(f"warning: channel {j}: {w}")
+    if args.save:
+        print(f"model bank of maps written to {args.save}")
+    return 0
+
+
+def _plant_staircases(args: argparse.Namespace, levels: list[float], hold: float
+                      ) -> tuple[list[Any], str]:
+    """The staircases of ``--channels`` on ``--plant``, paced: every channel at rest at
+    input 0 (``--rest-timeout``), then each in turn up and down ``levels``; the safe
+    command written at the end."""
+    from pfcdob.cli._plant_progress import plant_progress
+    from pfcdob.cli.run import in_process_hand, open_backend, plant_limits
+    from pfcdob.hand.experiment import staircase_channels
+    from pfcdob.hw.backends import BackendError, release
+    from pfcdob.hw.steptest import PacedHand
+    from pfcdob.staircase import check_levels, staircase_inputs
+
+    local = in_process_hand(args.plant)
+    if not local:  # a real plant's limits, before it is opened
+        lo, hi = plant_limits(args, None, channels=True)
+    timeout = rest_timeout_at(args.rest_timeout, args.ts)
+    backend, _ = open_backend(args.plant, args.ts, seed=args.seed, bench=args.bench_obj,
+                              given=getattr(args, "given", None), channels=True,
+                              n_channels=None if local else args.channels)
+    try:
+        n = getattr(backend, "channels", None)
+        if n != args.channels:
+            raise CLIError(f"--channels {args.channels}: --plant {args.plant} has "
+                           f"{n or 'one'} channel(s)")
+        if local:
+            lo, hi = plant_limits(args, backend, channels=True)
+        try:
+            check_levels(levels, (lo, hi))
+        except ValueError as exc:
+            raise CLIError(f"--staircase: {exc}") from None
+        steps = len(staircase_inputs(levels))
+        planned = n * (0.5 + 0.5 + hold * steps)  # the rest window, t_first, each hold
+        with plant_progress("identify", planned, enabled=not args.no_progress) as tick:
+            hand = PacedHand(backend, args.ts, rest_timeout=timeout,
+                             tick=lambda done: tick(done, f"staircases of {n} channels, "
+                                                    f"{steps} steps of {hold:g} s each",
+                                                    total=max(planned, done)))
+            records = staircase_channels(hand, levels, held=[0.0] * n, hold=hold)
+    except (ValueError, BackendError) as exc:
+        raise CLIError(f"--plant {args.plant}: {exc}") from None
+    finally:
+        release(backend, args.safe_command)
+    source = (f"staircases on {args.plant} ({n} channels, levels {args.staircase} MPa, "
+              f"{hold:g} s each, up and down, the others at rest at input 0, paced at "
+              f"{args.ts:g} s)")
+    return records, source
 
 
 def _staircase_data(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, np.ndarray,

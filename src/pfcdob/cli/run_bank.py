@@ -103,9 +103,14 @@ def _bank(args: argparse.Namespace, backend: Any, n: int, limits: tuple[float, f
     if design_map is None and args.model:
         design_map = _model_map(args.model)  # a model map file: scheduled over it
         source = f"model map file {args.model} (every channel)"
+    maps = _map_bank(args.model, n) if design_map is None and args.model else None
     if design_map is not None:
         models = [design_map] * n
         info = {"source": source, "map": design_map.to_dict(), "schedule": args.schedule}
+    elif maps is not None:  # a model bank with a map per channel: each scheduled on its own
+        models = maps
+        info = {"source": f"model bank file {args.model} (a map per channel)",
+                "maps": [m.to_dict() for m in maps], "schedule": args.schedule}
     else:
         if "schedule" in getattr(args, "given", {}) and args.design is None:
             raise CLIError("--schedule: the channels' models are one model each, not a "
@@ -121,6 +126,12 @@ def _bank(args: argparse.Namespace, backend: Any, n: int, limits: tuple[float, f
     if design_map is not None:
         say(f"every channel: scheduled on the {args.schedule} over {len(design_map.forces)} "
             f"levels ({info['source']})")
+    elif maps is not None:
+        say(f"each channel scheduled on the {args.schedule} over its own map "
+            f"({info['source']})")
+        for i, m in enumerate(maps):
+            say(f"channel {i}: {len(m.forces)} levels, {m.forces[0]:.3g} to "
+                f"{m.forces[-1]:.3g} N")
     else:
         say(f"models: {info['source']}")
         for i, m in enumerate(models):
@@ -160,6 +171,24 @@ def _model_map(path: str) -> Any:
     except ModelFileError:
         return None  # a model bank, or an error _model_file reports
     return None if mm.is_flat else mm
+
+
+def _map_bank(path: str, n: int) -> list[Any] | None:
+    """The channels' maps when ``path`` is a model bank with a map on any channel (a
+    channel of one model: a flat map), else None (a bank of models, or not a bank)."""
+    from pfcdob.modelio import ModelFileError, load_model_bank
+    from pfcdob.models import ModelMap
+
+    try:
+        models, _ = load_model_bank(path)
+    except ModelFileError:
+        return None  # not a bank: _model_file reads it, or says why not
+    if not any(isinstance(m, ModelMap) for m in models):
+        return None
+    if len(models) != n:
+        raise CLIError(f"--model {path}: a bank of {len(models)} channel(s); the plant has "
+                       f"{n}")
+    return [m if isinstance(m, ModelMap) else ModelMap.flat(m) for m in models]
 
 
 def _model_file(path: str, n: int) -> list[Any]:

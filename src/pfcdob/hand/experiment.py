@@ -150,6 +150,71 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
     return out
 
 
+def staircase_channels(hand: Hand, levels: Any, *, held: Any = None, hold: float = 3.0,
+                       t_first: float = 0.5) -> list[Any]:
+    """One staircase per channel (:func:`pfcdob.staircase.staircase_test`), the others held.
+
+    Each channel in turn: the hand at rest with the others at ``held`` and this channel
+    at input 0, ``t_first`` s, then up and back down the ``levels`` (``hold`` s each).
+    Its own input and force are recorded; :func:`pfcdob.staircase.identify_staircase`
+    makes a channel's map of its record.
+
+    Parameters
+    ----------
+    hand : Hand or pfcdob.hw.steptest.PacedHand
+        As :func:`identify_channels` (a paced plant's unread samples are left out of the
+        records, at most 10 %; it is left holding ``held``).
+    levels : sequence of float
+        The input levels in MPa, strictly increasing, above 0, within the hand's limits
+        when it has them (:func:`pfcdob.staircase.check_levels`).
+    held : float or array_like, optional
+        The inputs the other channels hold (MPa); default the hand's resting inputs.
+    hold, t_first : float
+        Seconds at each level, and at rest before the first step.
+
+    Returns
+    -------
+    list of pfcdob.identify.StepTestData
+        One record per channel.
+    """
+    from pfcdob.identify import UNREAD_WHY, StepTestData
+    from pfcdob.staircase import check_levels, staircase_signal
+
+    ts = hand.ts
+    if held is None and not hasattr(hand, "u_init"):
+        raise ValueError("held: give the inputs the other channels hold (a paced plant has "
+                         "no resting inputs of its own)")
+    held = hand.u_init if held is None else per_channel(held, hand.n, "held", what="finger")
+    lo, hi = getattr(hand, "u_min", None), getattr(hand, "u_max", None)  # every finger's
+    lv = check_levels(levels, (None if lo is None else float(np.max(lo)),
+                               None if hi is None else float(np.min(hi))))
+    sig = staircase_signal(lv, ts, hold=hold, t_first=t_first)
+    n = sig.size
+    t = np.arange(n) * ts
+    out = []
+    for j in range(hand.n):
+        base = held.copy()
+        base[j] = 0.0
+        hand.reset(u_init=base)
+        u = np.tile(base, (n, 1))
+        u[:, j] = sig
+        y = np.empty(n)
+        y0 = hand.output
+        for k in range(n):
+            y[k] = y0[j]  # y(t_k), measured before u(t_k) acts (as identify.record_input)
+            y0 = hand.step(u[k])
+        good = np.isfinite(y)
+        if good.sum() < 0.9 * n:
+            raise ValueError(f"channel {j}'s staircase: only {int(good.sum())} of {n} "
+                             f"samples read {UNREAD_WHY}")
+        out.append(StepTestData(t[good], sig[good], y[good], ts))
+    if isinstance(hand, Hand):
+        hand.reset(u_init=held)
+    else:
+        hand.step(held)
+    return out
+
+
 @dataclass
 class HandExperiment:
     """What :func:`coupling_experiment` measured (``to_dict`` is hand.json)."""
