@@ -158,3 +158,15 @@ def test_a_served_hands_staircases_over_udp_are_the_in_process_hands(serve_plant
         assert g.forces == pytest.approx(r.forces, rel=0.02)
         assert [m.gain for m in g.models] == pytest.approx([m.gain for m in r.models],
                                                             rel=0.02)
+
+
+def test_a_bank_given_where_one_model_is_read_says_what_it_is(tmp_path, capsys):
+    bank = tmp_path / "bank.toml"
+    bank.write_text(dumps_model_bank([_map(58.5), _map(60.1)]))
+    for argv in (["run", "--plant", "virtual", "--model", str(bank), "--duration", "0.1",
+                  "--log", str(tmp_path / "x.csv")],
+                 ["export-c", "--model", str(bank), "--tclrt", "0.1", "--out",
+                  str(tmp_path / "c")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "a model per channel of a hand" in err, err

@@ -656,6 +656,9 @@ def load_model_map(path: str | Path) -> Any:
         head = None
     if head == FORMAT:
         return ModelMap.flat(load_model(p))
+    if head == BANK_FORMAT:
+        raise ModelFileError(f"format: {BANK_FORMAT!r} is a model per channel of a hand "
+                             "(a multi-channel plant takes it); give a model or a model map")
     doc = _read_toml(p, "model or model map", MAP_FORMAT, MAP_VERSION)
     unknown = sorted(set(doc) - {"format", "version", "level", "source"})
     if unknown:
