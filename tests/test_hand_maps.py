@@ -114,6 +114,7 @@ def _maps_of(records):
     return [identify_staircase(r.t, r.u, r.y).model_map() for r in records]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("serve_plant", [["--free-run-after", "60", "--channels", "2"]],
                          indirect=True)
 def test_a_served_hands_staircases_over_udp_are_the_in_process_hands(serve_plant, tmp_path,
