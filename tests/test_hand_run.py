@@ -230,7 +230,8 @@ def test_plot_of_a_faulty_multi_channel_log_counts_each_channels_held_samples(tm
 
 
 @pytest.mark.parametrize("argv, expect", [
-    (["--plant", "virtual-hand:2", "--force-model"], "--force-model: no effect with a multi"),
+    (["--plant", "virtual-hand:2", "--gain", "50", "--time-constant", "0.4", "--delay",
+      "0.07", "--force-model"], "--force-model: no effect with a model given"),
     (["--plant", "virtual-hand:3", "--gain", "50", "--time-constant", "0.4", "--delay", "0.07",
       "--inject", "nan@0.5#3"], "--inject nan...#3: --plant virtual-hand:3 has channels 0 to 2"),
     (["--plant", "virtual-hand:3", "--inject", "timeout@0.5:3#1"],

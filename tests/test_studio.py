@@ -236,10 +236,12 @@ def test_live_start_runs_the_design_in_its_own_process_and_safe_stops(studio):
 
     live = Live()
     c = TestClient(create_app(studio, live=live))
+    assert not live.run_live
     r = c.post("/api/live/start", json={"design": {"tclrt": 0.1, "cutoff_hz": 2.0},
                                          "plant": "virtual", "duration": 30})
     assert r.status_code == 200, r.text
     started = r.json()
+    assert live.run_live  # the studio's computations now run below it
     assert started["pid"] != __import__("os").getpid() and started["hello"]["ts"] == 0.002
     if sys.platform.startswith("linux"):  # the run is not background work: normal priority
         assert os.getpriority(os.PRIO_PROCESS, started["pid"]) == os.getpriority(
@@ -255,6 +257,7 @@ def test_live_start_runs_the_design_in_its_own_process_and_safe_stops(studio):
     ack = c.post("/api/live/safe-stop", json={}).json()["ack"]
     assert ack["state"] == "safe" and ack["safe_command_written"] is True
     assert live.process.wait(30) == 1  # a safe-stopped run did not complete: verdict failed
+    assert not live.run_live
     log = Path(started["log"])
     report = json.loads(log.read_text().splitlines()[-1].removeprefix("# report: "))
     assert report["stop_reason"] == "safe-stop requested on the control channel"
@@ -266,12 +269,15 @@ def test_live_start_runs_the_design_in_its_own_process_and_safe_stops(studio):
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="a per-thread nice value "
                     "is Linux's (elsewhere the computations run at the normal priority)")
 def test_the_computations_run_below_the_priority_of_a_run_beside_them(studio, monkeypatch):
-    """simulate and population run on a thread whose nice value is 10 above the studio's
-    (the threads it starts inherit it); a run that Start spawns keeps the studio's own
+    """While a run the studio watches is live, simulate and population run on a thread
+    whose nice value is 10 above the studio's (the threads it starts inherit it); with no
+    run live, at the studio's own priority (a busy PC's other programs do not starve
+    them). A run that Start spawns keeps the studio's own
     (test_live_start_runs_the_design_in_its_own_process_and_safe_stops)."""
     import threading
 
     from pfcdob import _priority
+    from pfcdob.studio.live import Live
 
     def where(*a, **k):
         tid = threading.get_native_id()
@@ -283,13 +289,16 @@ def test_the_computations_run_below_the_priority_of_a_run_beside_them(studio, mo
         return {"nice": os.getpriority(os.PRIO_PROCESS, tid), "child": seen["nice"],
                 "main": threading.main_thread().native_id == tid}
 
-    c = TestClient(create_app(studio))
+    live = Live()
+    c = TestClient(create_app(studio, live=live))
     base = os.getpriority(os.PRIO_PROCESS, 0)
+    low = min(19, base + _priority.BACKGROUND_NICE)
     for name in ("simulate", "population"):
         monkeypatch.setattr(studio, name, where)
-        got = c.post(f"/api/{name}", json={}).json()
-        assert got == {"nice": min(19, base + _priority.BACKGROUND_NICE),
-                       "child": min(19, base + _priority.BACKGROUND_NICE), "main": False}
+        for running, nice in ((False, base), (True, low)):
+            monkeypatch.setattr(Live, "run_live", property(lambda self, r=running: r))
+            got = c.post(f"/api/{name}", json={}).json()
+            assert got == {"nice": nice, "child": nice, "main": False}, (name, running)
     assert os.getpriority(os.PRIO_PROCESS, 0) == base  # the caller's thread is unchanged
 
 

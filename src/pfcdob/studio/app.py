@@ -123,9 +123,10 @@ class _Handlers:
         self.studio, self.token, self.live = studio, token, live
         #: set when the server shuts down: the event streams end
         self.closing = threading.Event()
-        #: the computations (a design's experiments, its population, its exports): one
-        #: thread at a lower priority than a run live beside the studio (pfcdob._priority);
-        #: the Live view's commands (Start, Safe stop) stay on the normal threads
+        #: the computations (a design's experiments, its population, its exports) while a
+        #: run the studio watches is live: one thread at a lower priority than the run
+        #: (pfcdob._priority); otherwise, and for the Live view's commands (Start, Safe
+        #: stop), the normal threads
         self.compute = background_executor("studio-compute")
 
     async def page(self, request: Request) -> Response:
@@ -144,7 +145,7 @@ class _Handlers:
             return _error("forbidden: a request from another origin", 403)
         try:
             body = await _body(request)
-            if background:
+            if background and self.live.run_live:
                 return await asyncio.get_running_loop().run_in_executor(self.compute, fn,
                                                                          body)
             return await run_in_threadpool(fn, body)

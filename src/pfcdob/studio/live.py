@@ -273,6 +273,15 @@ class Live:
         return {"pid": self.process.pid, "control": str(ctl), "log": str(work / "run.csv"),
                 "hello": hello}
 
+    @property
+    def run_live(self) -> bool:
+        """A run is live that the studio watches: attached and not ended, or a run it
+        started still running."""
+        with self._lock:
+            watching = self._sock is not None and self.ended is None
+        p = self.process
+        return watching or (p is not None and p.poll() is None)
+
     def status(self) -> dict[str, Any]:
         """Attached or not, the hello, the last acknowledgement, the end, the started run."""
         with self._lock:
