@@ -6,9 +6,11 @@
    channel's own cost);
 4. ``--control PATH`` with the studio's Live view attached: ``pfcdob studio`` in its
    own process and a headless Chromium page (Playwright) drawing the samples;
-5. no channel, beside the studio's Design view recomputing without pause (a T_CLRT
-   change, the experiments and the 200-finger population, over and over), its
-   computations at their background priority (``pfcdob._priority``, nice +10);
+5. ``--control PATH`` with the Live view attached, then the page's Design view
+   recomputing without pause (a T_CLRT change, the experiments and the 200-finger
+   population, over and over) while the run is live: the studio's computations at
+   their background priority (``pfcdob._priority``, nice +10, as while a run it watches
+   is live);
 6. the same with the computations at the normal priority (``BACKGROUND_NICE = 0``).
 
 Each run's report gives its deadline misses and lateness percentiles (the
@@ -76,16 +78,24 @@ def run(work: Path, name: str, duration: float, control: bool, page: object = No
 
 
 def run_beside_design(work: Path, name: str, duration: float, page: object) -> dict:
-    """A run with no channel while the Design view recomputes (population on), again and
-    again, until the run ends; ``fps``: the page's recomputations per second."""
+    """A run the page's Live view attaches to, then the Design view recomputing
+    (population on), again and again, until the run ends; ``fps``: the page's
+    recomputations per second."""
+    sock = work / f"{name}.sock"
+    cmd = [*CLI, "run", "--plant", "virtual", "--duration", str(duration), "--log",
+           str(work / f"{name}.csv"), "--report", str(work / f"{name}.json"), "--no-status",
+           "--quiet", "--overwrite", "--control", str(sock)]
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    while not sock.exists():
+        time.sleep(0.02)
+    page.get_by_role("tab", name="Live").click()
+    page.get_by_label("control socket (pfcdob run --control PATH)").fill(str(sock))
+    page.get_by_role("button", name="Attach").click()
+    page.wait_for_function("studio.liveSamples > 0", timeout=30_000)
     page.get_by_role("tab", name="Design").click()
     box = page.get_by_label("population: 200 fingers about the plant")
     if not box.is_checked():
         box.check()
-    cmd = [*CLI, "run", "--plant", "virtual", "--duration", str(duration), "--log",
-           str(work / f"{name}.csv"), "--report", str(work / f"{name}.json"), "--no-status",
-           "--quiet", "--overwrite"]
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     n0, t0, i = page.evaluate("studio.populations || 0"), time.monotonic(), 0
     while p.poll() is None:
         done = page.evaluate("studio.populations || 0")
@@ -152,6 +162,7 @@ def main() -> None:
                 pg.get_by_role("tab", name="Live").click()
                 rows["Design view recomputing, nice 0"].append(
                     run_beside_design(work, f"f{i}", args.duration, pn))
+                pn.get_by_role("tab", name="Live").click()
             b.close()
     finally:
         for st in (studio, normal):
