@@ -324,8 +324,10 @@ def test_a_bad_model_bank_is_one_clear_error(tmp_path, text, match):
     (["--plant", "udp://127.0.0.1:9", "--u-min", "-0.1", "--u-max", "0.1", "--channels", "3",
       "--plot", "x.png"], "--plot: no effect with --channels"),
     (["data.csv", "--channels", "3"], "--channels: no effect with a step test from DATA.csv"),
-    (["--virtual", "--staircase", "0.02,0.04", "--channels", "2"],
-     "--channels: no effect with --staircase"),
+    (["--virtual", "--staircase", "--channels", "2"],
+     "give the input levels"),
+    (["--virtual", "--staircase", "0.02,0.04", "--channels", "2", "--plot", "x.png"],
+     "--plot: no effect with --channels"),
 ])
 def test_identify_channels_refusals_are_one_line(argv, match, capsys, tmp_path, monkeypatch):
     from pfcdob.cli import main

@@ -25,6 +25,7 @@ three is worth the same). See docs/tuning.md.
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -360,8 +361,9 @@ def verify(
     if pop_runs:
         failed = sum(not r.passed for r in pop_runs) / len(pop_runs)
         if failed > criteria.population_tolerance:
-            worst = max({r.reason for r in pop_runs if not r.passed},
-                        key=lambda s: sum(r.reason == s for r in pop_runs))
+            # the most frequent reason; a tie goes to the one met first (deterministic:
+            # a set's order would follow the interpreter's string hashing)
+            worst = Counter(r.reason for r in pop_runs if not r.passed).most_common(1)[0][0]
             reasons.append(f"fails on {100 * failed:.0f} % of the population's runs "
                            f"(> {100 * criteria.population_tolerance:g} %; most often: "
                            f"{worst})")

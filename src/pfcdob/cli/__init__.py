@@ -334,6 +334,14 @@ def _os_error(exc: OSError) -> str:
     return f"{exc.strerror or exc}{name}"
 
 
+def status_on(args: argparse.Namespace) -> bool:
+    """Whether ``run`` shows its live status line: ``--status``/``--no-status``, else
+    when stderr is a terminal and not ``--quiet``."""
+    if args.status is not None:
+        return bool(args.status)
+    return not args.quiet and sys.stderr.isatty()
+
+
 #: the variables by which a user chooses BLAS / OpenMP thread counts themselves
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
                          "BLIS_NUM_THREADS")

@@ -16,7 +16,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError, check_outputs, refuse_inert, refuse_unused, run_outcome, seed_int
+from pfcdob.cli import (
+    CLIError,
+    check_outputs,
+    refuse_inert,
+    refuse_unused,
+    run_outcome,
+    seed_int,
+    status_on,
+)
 from pfcdob.cli._bench import PLANT_HELP, add_bench_option
 from pfcdob.dob import PAPER_CUTOFF_HZ
 
@@ -515,7 +523,7 @@ def _run_with(args: argparse.Namespace, references: list[Any], log: Path, faults
         if args.bench_obj is not None:
             extra["bench"] = {**args.bench_obj.to_dict(), "text": args.bench_obj.text}
         ran = True
-        status = _status_printer() if _status_on(args) else None
+        status = _status_printer() if status_on(args) else None
         try:
             res = run_realtime(ctl, backend, reference, cfg, log=log, model=model_info,
                                extra_config=extra, baseline=not args.no_baseline,
@@ -608,12 +616,6 @@ def _config(args: argparse.Namespace, u_min: float, u_max: float) -> Any:
         )
     except ValueError as exc:
         raise CLIError(str(exc)) from None
-
-
-def _status_on(args: argparse.Namespace) -> bool:
-    if args.status is not None:
-        return bool(args.status)
-    return not args.quiet and sys.stderr.isatty()
 
 
 def _status_printer() -> Any:

@@ -320,18 +320,10 @@ def run_bank_realtime(
         Timing, limits (the same for every channel) and the fault policy.
     log : path, optional
         The append-only CSV log (:func:`bank_log_columns`).
-    model : dict, optional
-        The models the bank was designed from (the log header).
-    extra_config : dict, optional
-        More settings for the log header.
-    paced : bool
-        ``False`` runs as fast as possible (logic tests).
-    clock, sleep
-        Injected clock and sleep.
-    overwrite : bool
-        Allow replacing an existing log.
-    progress : callable, optional
-        ``progress(k)`` after each sample.
+    model, extra_config : dict, optional
+        The models the bank was designed from, and more settings (the log header).
+    paced, clock, sleep, overwrite, progress
+        As :func:`pfcdob.hw.runner.run_realtime` (``paced=False``: as fast as possible).
     on_watchdog : callable, optional
         ``on_watchdog(channel, event)`` when a channel's watchdog trips.
     control : pfcdob.hw.control.ControlChannel, optional
@@ -341,13 +333,10 @@ def run_bank_realtime(
         Run the empty paced loop alongside in a second process
         (:func:`pfcdob.hw.runner.empty_loop_baseline`; paced runs only): the report's
         ``baseline`` and ``added_misses``, as for one channel.
-    status : callable, optional
+    status, status_interval
         ``status(t, r, y, u, misses, held)`` every ``status_interval`` s (> 0) from its
-        own thread, with the last sample's setpoints, measurements and commands (arrays
-        of N), the deadline misses so far and the samples with a channel held (as one
-        channel's live status: the loop only stores a tuple).
-    status_interval : float
-        Seconds between two status calls.
+        own thread: the last sample's setpoints, measurements and commands (arrays of
+        N), the misses so far and the samples with a channel held.
 
     Returns
     -------
@@ -368,24 +357,23 @@ def run_bank_realtime(
     run = _BankRun(bank, backend, config, r_all, runlog, clock)
     run.on_watchdog = on_watchdog
     pacer = Pacer(ts, config.spin, clock=clock, sleep=sleep)
-    printer = None if status is None else _StatusThread(status, run, status_interval)
-    try:
-        with _Signals():
-            report, error = _guarded(run, pacer, paced, progress, control, baseline)
-    finally:
-        if printer is not None:
-            printer.stop()
+    with _Signals():
+        report, error = _guarded(run, pacer, paced, progress, control, baseline,
+                                 (status, status_interval))
     if error is not None:
         raise error
     return run.result(report)
 
 
 def _guarded(run: _BankRun, pacer: Pacer, paced: bool,
-             progress: Callable[[int], None] | None, control: Any, baseline: bool = False
+             progress: Callable[[int], None] | None, control: Any, baseline: bool = False,
+             status: tuple[BankStatus | None, float] = (None, 0.25)
              ) -> tuple[dict[str, Any] | None, BaseException | None]:
-    """The loop (beside its empty-loop baseline), the safe command whatever happened, the
-    report and the log's end; the control channel served throughout and closed last."""
+    """The loop (beside its empty-loop baseline and its status thread), the safe command
+    whatever happened, the report and the log's end; the control channel served
+    throughout and closed last."""
     error: BaseException | None = None
+    printer = None if status[0] is None else _StatusThread(status[0], run, status[1])
     base = _start_baseline(run.config, run.warnings) if (paced and baseline) else None
     try:
         try:
@@ -394,6 +382,9 @@ def _guarded(run: _BankRun, pacer: Pacer, paced: bool,
             run.loop(pacer, paced, progress, base)
         except BaseException as exc:  # the actuators go safe whatever happened
             run.stop_reason, error = f"error: {type(exc).__name__}: {exc}", exc
+        finally:
+            if printer is not None:
+                printer.stop()
         if not run.safe_written:
             run.safe_written = run.final_safe()
         run.safe_reached.set()  # a safe stop asked for as the loop ended: answered
