@@ -11,7 +11,9 @@
    population, over and over) while the run is live: the studio's computations at
    their background priority (``pfcdob._priority``, nice +10, as while a run it watches
    is live);
-6. the same with the computations at the normal priority (``BACKGROUND_NICE = 0``).
+6. the same with the computations at the normal priority (``BACKGROUND_NICE = 0``);
+7. and 8. conditions 4 and 5 with the run under ``--realtime-priority 10``
+   (SCHED_FIFO; where the system refuses it, those rows say so).
 
 Each run's report gives its deadline misses and lateness percentiles (the
 runner's own timing, ``pfcdob.hw.runner``). The conditions alternate, so all
@@ -47,12 +49,15 @@ def _reader(sock: Path) -> None:
             pass
 
 
+RT = ["--realtime-priority", "10"]
+
+
 def run(work: Path, name: str, duration: float, control: bool, page: object = None,
-        client: bool = False) -> dict:
+        client: bool = False, extra: tuple[str, ...] = ()) -> dict:
     sock = work / f"{name}.sock"
     cmd = [*CLI, "run", "--plant", "virtual", "--duration", str(duration), "--log",
            str(work / f"{name}.csv"), "--report", str(work / f"{name}.json"), "--no-status",
-           "--quiet", "--overwrite"]
+           "--quiet", "--overwrite", *extra]
     if control:
         cmd += ["--control", str(sock)]
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -64,11 +69,14 @@ def run(work: Path, name: str, duration: float, control: bool, page: object = No
     if page is not None:
         while not sock.exists():
             time.sleep(0.02)
+            if p.poll() is not None:
+                return {"refused": True}
         page.get_by_label("control socket (pfcdob run --control PATH)").fill(str(sock))
         page.get_by_role("button", name="Attach").click()
         page.wait_for_function("studio.liveSamples > 0", timeout=30_000)
         f0, t0 = page.evaluate("studio.liveFrames"), time.monotonic()
-    p.wait()
+    if p.wait() == 2:
+        return {"refused": True}
     if page is not None:
         frames = (page.evaluate("studio.liveFrames") - f0) / (time.monotonic() - t0)
     rep = json.loads((work / f"{name}.json").read_text())
@@ -77,17 +85,20 @@ def run(work: Path, name: str, duration: float, control: bool, page: object = No
             "max_ms": 1e3 * tm["lateness_max"], "fps": frames}
 
 
-def run_beside_design(work: Path, name: str, duration: float, page: object) -> dict:
+def run_beside_design(work: Path, name: str, duration: float, page: object,
+                      extra: tuple[str, ...] = ()) -> dict:
     """A run the page's Live view attaches to, then the Design view recomputing
     (population on), again and again, until the run ends; ``fps``: the page's
     recomputations per second."""
     sock = work / f"{name}.sock"
     cmd = [*CLI, "run", "--plant", "virtual", "--duration", str(duration), "--log",
            str(work / f"{name}.csv"), "--report", str(work / f"{name}.json"), "--no-status",
-           "--quiet", "--overwrite", "--control", str(sock)]
+           "--quiet", "--overwrite", "--control", str(sock), *extra]
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     while not sock.exists():
         time.sleep(0.02)
+        if p.poll() is not None:
+            return {"refused": True}
     page.get_by_role("tab", name="Live").click()
     page.get_by_label("control socket (pfcdob run --control PATH)").fill(str(sock))
     page.get_by_role("button", name="Attach").click()
@@ -137,7 +148,9 @@ def main() -> None:
                                    "channel, a socket client": [],
                                    "channel, Live view attached": [],
                                    "Design view recomputing, nice +10": [],
-                                   "Design view recomputing, nice 0": []}
+                                   "Design view recomputing, nice 0": [],
+                                   "Live view attached, realtime 10": [],
+                                   "Design view recomputing, realtime 10": []}
     try:
         with sync_playwright() as pw:
             exe = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -163,6 +176,11 @@ def main() -> None:
                 rows["Design view recomputing, nice 0"].append(
                     run_beside_design(work, f"f{i}", args.duration, pn))
                 pn.get_by_role("tab", name="Live").click()
+                rows["Live view attached, realtime 10"].append(
+                    run(work, f"g{i}", args.duration, True, pg, extra=RT))
+                rows["Design view recomputing, realtime 10"].append(
+                    run_beside_design(work, f"h{i}", args.duration, pg, extra=RT))
+                pg.get_by_role("tab", name="Live").click()
             b.close()
     finally:
         for st in (studio, normal):
@@ -175,6 +193,9 @@ def main() -> None:
     print(f"{'condition':35s} {'misses':>7s} {'lateness p99':>13s} {'max':>9s} {'page fps':>9s}")
     for name, rs in rows.items():
         for r in rs:
+            if r.get("refused"):
+                print(f"{name:35s} refused here (the system does not grant SCHED_FIFO)")
+                continue
             fps = "" if r["fps"] is None else f"{r['fps']:.{0 if r['fps'] >= 10 else 2}f}"
             print(f"{name:35s} {r['misses']:7d} {r['p99_ms']:10.3f} ms {r['max_ms']:6.3f} ms "
                   f"{fps:>9s}")

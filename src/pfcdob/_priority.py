@@ -1,4 +1,4 @@
-"""Background work at a lower scheduling priority than a real-time loop beside it.
+"""Scheduling priorities: background work below a real-time loop, and the loop above.
 
 The studio recomputes a design (its experiments, a population of fingers) while a
 ``pfcdob run`` may be live on the same cores. Those computations are background work:
@@ -40,7 +40,60 @@ def lower_this_thread(increment: int | None = None) -> bool:
     return True
 
 
+def _background_thread() -> None:
+    """The worker's set-up: its nice value raised, and its numba parallel regions on one
+    thread (numba's count is per launching thread): background work takes one core at
+    most, leaving the others to the loop."""
+    lower_this_thread()
+    if BACKGROUND_NICE > 0:
+        import numba
+
+        numba.set_num_threads(1)
+
+
 def background_executor(name: str) -> ThreadPoolExecutor:
-    """One worker thread at :data:`BACKGROUND_NICE` (:func:`lower_this_thread`)."""
+    """One worker thread at :data:`BACKGROUND_NICE` (:func:`lower_this_thread`), whose
+    numba parallel regions run on one thread."""
     return ThreadPoolExecutor(max_workers=1, thread_name_prefix=name,
-                              initializer=lower_this_thread)
+                              initializer=_background_thread)
+
+
+def realtime(priority: int) -> dict[str, object]:
+    """Run this process under the real-time FIFO policy at ``priority`` (Linux).
+
+    A paced loop under ``SCHED_FIFO`` is woken ahead of every normal process (a browser,
+    the studio, a compile), so their load no longer makes it late; it still sleeps each
+    period, and Linux keeps 5 % of every second for the others (``sched_rt_runtime_us``).
+    An unprivileged user needs an ``rtprio`` limit of at least ``priority``
+    (``/etc/security/limits.conf``, ``ulimit -r``) or ``CAP_SYS_NICE``.
+
+    Parameters
+    ----------
+    priority : int
+        1 to 99 (the FIFO policy's range).
+
+    Returns
+    -------
+    dict
+        ``{"policy": "SCHED_FIFO", "priority": priority}``, for a log header.
+
+    Raises
+    ------
+    ValueError
+        For a priority outside 1..99, or a platform without the FIFO policy.
+    PermissionError
+        When the system refuses it (the message says what to raise).
+    """
+    if isinstance(priority, bool) or not isinstance(priority, int) or not 1 <= priority <= 99:
+        raise ValueError(f"the real-time priority must be an integer from 1 to 99, got "
+                         f"{priority!r}")
+    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+        raise ValueError("real-time scheduling (SCHED_FIFO) is Linux's: not on this platform")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise PermissionError(
+            f"the system refused real-time priority {priority} (SCHED_FIFO): raise this "
+            "user's rtprio limit (/etc/security/limits.conf, ulimit -r) to at least "
+            f"{priority}, or grant CAP_SYS_NICE") from None
+    return {"policy": "SCHED_FIFO", "priority": priority}

@@ -342,6 +342,19 @@ def status_on(args: argparse.Namespace) -> bool:
     return not args.quiet and sys.stderr.isatty()
 
 
+def enter_realtime(args: argparse.Namespace) -> dict[str, Any]:
+    """``--realtime-priority N``: this process under SCHED_FIFO before anything moves
+    (one line and exit 2 when the system refuses); the log header's ``scheduling``."""
+    if args.realtime_priority is None:
+        return {"policy": "normal"}
+    from pfcdob._priority import realtime
+
+    try:
+        return realtime(args.realtime_priority)
+    except (ValueError, PermissionError) as exc:
+        raise CLIError(f"--realtime-priority {args.realtime_priority}: {exc}") from None
+
+
 #: the variables by which a user chooses BLAS / OpenMP thread counts themselves
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
                          "BLIS_NUM_THREADS")

@@ -19,6 +19,7 @@ from typing import Any
 from pfcdob.cli import (
     CLIError,
     check_outputs,
+    enter_realtime,
     refuse_inert,
     refuse_unused,
     run_outcome,
@@ -46,6 +47,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ts", type=float, default=None, help="sample time [s] (default 0.002)")
     p.add_argument("--spin-us", type=float, default=300.0,
                    help="busy-wait before each deadline [us] (default 300)")
+    p.add_argument("--realtime-priority", type=int, default=None, metavar="N",
+                   help="run the paced loop under Linux's real-time FIFO policy at priority "
+                   "N (1-99): ahead of every normal process, so a busy PC does not make it "
+                   "late; needs an rtprio limit >= N or CAP_SYS_NICE (docs/hardware.md)")
     p.add_argument("--reference", action="append", default=None,
                    help="VALUE, step:VALUE[:T0] or sin:OFFSET:AMP:FREQ [N, s, Hz] (default "
                    "2.0); on a multi-channel plant once for every channel or once per channel")
@@ -395,6 +400,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         faults = [backends.parse_fault(f, args.ts) for f in args.inject]
     except ValueError as exc:
         raise CLIError(str(exc)) from None
+    # before anything moves: the step test, if one is run, and the loop are paced under it
+    args.scheduling = enter_realtime(args)
+
     def interrupted(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt  # before/after the loop: main() reports it, exit 130
 
@@ -415,7 +423,7 @@ COMMON = {"plant", "baud", "duration", "log", "overwrite", "report", "ts", "spin
           "reference", "channels", "u_min", "u_max", "safe_command", "hold_samples", "bench",
           "y_min", "y_max", "stuck_samples", "read_timeout_us", "no_baseline", "inject",
           "seed", "reset_plant", "force", "on_loss", "watch_grace", "watch_window",
-          "no_bumpless", "status", "control", "quiet"}
+          "no_bumpless", "status", "control", "quiet", "realtime_priority"}
 #: the options each source of the design uses (the rest are refused in one line:
 #: cli.refuse_unused); an option added to run must be placed here
 #: (tests/test_options_act.py). The multi-channel loop refuses a few more
@@ -523,6 +531,7 @@ def _run_with(args: argparse.Namespace, references: list[Any], log: Path, faults
         if args.bench_obj is not None:
             extra["bench"] = {**args.bench_obj.to_dict(), "text": args.bench_obj.text}
         ran = True
+        extra["scheduling"] = args.scheduling
         status = _status_printer() if status_on(args) else None
         try:
             res = run_realtime(ctl, backend, reference, cfg, log=log, model=model_info,

@@ -72,6 +72,7 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
         from pfcdob.hw.backends import FaultInjector
 
         backend = FaultInjector(backend, faults)
+    extra["scheduling"] = getattr(args, "scheduling", {"policy": "normal"})
     status = _status_printer() if status_on(args) else None
     try:
         res = run_bank_realtime(bank, backend, references, cfg, log=log, model=info,

@@ -376,7 +376,9 @@ function decimated() {
 }
 
 function liveFrame(now) {
-  if (live.dirty && now - lastFrame >= 1000 / LIVE_FPS - 2) {
+  // nothing drawn while the Live view is hidden (the Design view shown): its samples are
+  // kept, and drawn when it is shown again
+  if (live.dirty && !$("live").hidden && now - lastFrame >= 1000 / LIVE_FPS - 2) {
     live.dirty = false;
     lastFrame = now;
     studio.plots["plot-live"].setData(decimated());
