@@ -130,9 +130,11 @@ def test_a_served_hands_staircases_over_udp_are_the_in_process_hands(serve_plant
 
     _, port = serve_plant
     bank = tmp_path / "udp.toml"
-    rc = main(["identify", "--staircase", ",".join(map(str, LEVELS)), "--plant",
+    # two levels (four steps) of 2 s, each long enough to settle (4 T + L is about 1.9
+    # s): 18 s of plant time for the two channels
+    rc = main(["identify", "--staircase", "0.03,0.06", "--plant",
                f"udp://127.0.0.1:{port}", "--channels", "2", "--u-min", "-0.3", "--u-max",
-               "0.1", "--hold", "0.8", "--save", str(bank), "--no-progress"])
+               "0.1", "--hold", "2", "--save", str(bank), "--no-progress"])
     out, err = capsys.readouterr()
     if rc == 2:
         assert "staircase: only" in err and "samples read" in err, err
@@ -142,10 +144,11 @@ def test_a_served_hands_staircases_over_udp_are_the_in_process_hands(serve_plant
     assert "staircases on udp://" in out and "model bank of maps written" in out
     got, _ = load_model_bank(bank)
 
-    class Clock:
-        t = 0.0
+    class Clock:  # moves when slept on, and by a microsecond a reading (a spin ends)
+        t = 100.0
 
         def __call__(self):
+            self.t += 1e-6
             return self.t
 
         def sleep(self, s):
@@ -154,7 +157,7 @@ def test_a_served_hands_staircases_over_udp_are_the_in_process_hands(serve_plant
     clk = Clock()
     ref = _maps_of(staircase_channels(
         PacedHand(VirtualHandBackend(virtual_hand(2)), 0.002, clock=clk, sleep=clk.sleep),
-        LEVELS, held=[0.0, 0.0], hold=0.8))
+        (0.03, 0.06), held=[0.0, 0.0], hold=2.0))
     for g, r in zip(got, ref, strict=True):
         assert g.forces == pytest.approx(r.forces, rel=0.02)
         assert [m.gain for m in g.models] == pytest.approx([m.gain for m in r.models],
