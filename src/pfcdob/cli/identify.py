@@ -327,16 +327,12 @@ def _channels(args: argparse.Namespace) -> int:
     return 0
 
 
-def _plant_channels(args: argparse.Namespace, pulse: float) -> tuple[list[Any], str]:
-    """The step tests of ``--channels`` on ``--plant``, paced: every channel held at
-    ``--u0`` until at rest (``--rest-timeout``), then each in turn pulsed by
-    ``--amplitude``; the safe command written at the end."""
-    from pfcdob.cli._plant_progress import plant_progress
+def _open_hand(args: argparse.Namespace) -> tuple[Any, float, float, float]:
+    """``--plant`` opened as a plant of ``--channels`` channels: the backend, its input
+    limits (a real plant's given, the in-process hand's own unless given) and the rest
+    wait's timeout; one line (the backend released) when it has another count."""
     from pfcdob.cli.run import in_process_hand, open_backend, plant_limits
-    from pfcdob.hand.experiment import identify_channels
-    from pfcdob.hw.backends import BackendError, release
-    from pfcdob.hw.steptest import PacedHand
-    from pfcdob.identify import IdentificationError
+    from pfcdob.hw.backends import release
 
     local = in_process_hand(args.plant)
     if not local:  # a real plant's limits, before it is opened
@@ -352,6 +348,25 @@ def _plant_channels(args: argparse.Namespace, pulse: float) -> tuple[list[Any], 
                            f"{n or 'one'} channel(s)")
         if local:  # the in-process hand's own range (every finger's), unless given
             lo, hi = plant_limits(args, backend, channels=True)
+    except BaseException:
+        release(backend, args.safe_command)
+        raise
+    return backend, lo, hi, timeout
+
+
+def _plant_channels(args: argparse.Namespace, pulse: float) -> tuple[list[Any], str]:
+    """The step tests of ``--channels`` on ``--plant``, paced: every channel held at
+    ``--u0`` until at rest (``--rest-timeout``), then each in turn pulsed by
+    ``--amplitude``; the safe command written at the end."""
+    from pfcdob.cli._plant_progress import plant_progress
+    from pfcdob.hand.experiment import identify_channels
+    from pfcdob.hw.backends import BackendError, release
+    from pfcdob.hw.steptest import PacedHand
+    from pfcdob.identify import IdentificationError
+
+    backend, lo, hi, timeout = _open_hand(args)
+    n = args.channels
+    try:
         for name, v in (("--u0", args.u0), ("--u0 + --amplitude", args.u0 + args.amplitude)):
             if not (math.isfinite(v) and lo <= v <= hi):
                 raise CLIError(f"{name} = {v:g} MPa is outside the plant's limits "
@@ -504,26 +519,14 @@ def _plant_staircases(args: argparse.Namespace, levels: list[float], hold: float
     input 0 (``--rest-timeout``), then each in turn up and down ``levels``; the safe
     command written at the end."""
     from pfcdob.cli._plant_progress import plant_progress
-    from pfcdob.cli.run import in_process_hand, open_backend, plant_limits
     from pfcdob.hand.experiment import staircase_channels
     from pfcdob.hw.backends import BackendError, release
     from pfcdob.hw.steptest import PacedHand
     from pfcdob.staircase import check_levels, staircase_inputs
 
-    local = in_process_hand(args.plant)
-    if not local:  # a real plant's limits, before it is opened
-        lo, hi = plant_limits(args, None, channels=True)
-    timeout = rest_timeout_at(args.rest_timeout, args.ts)
-    backend, _ = open_backend(args.plant, args.ts, seed=args.seed, bench=args.bench_obj,
-                              given=getattr(args, "given", None), channels=True,
-                              n_channels=None if local else args.channels)
+    backend, lo, hi, timeout = _open_hand(args)
+    n = args.channels
     try:
-        n = getattr(backend, "channels", None)
-        if n != args.channels:
-            raise CLIError(f"--channels {args.channels}: --plant {args.plant} has "
-                           f"{n or 'one'} channel(s)")
-        if local:
-            lo, hi = plant_limits(args, backend, channels=True)
         try:
             check_levels(levels, (lo, hi))
         except ValueError as exc:
