@@ -12,7 +12,7 @@
    their background priority (``pfcdob._priority``, nice +10, as while a run it watches
    is live);
 6. the same with the computations at the normal priority (``BACKGROUND_NICE = 0``);
-7. and 8. conditions 4 and 5 with the run under ``--realtime-priority 10``
+7. to 9. conditions 1, 4 and 5 with the run under ``--realtime-priority 10``
    (SCHED_FIFO; where the system refuses it, those rows say so).
 
 Each run's report gives its deadline misses and lateness percentiles (the
@@ -149,6 +149,7 @@ def main() -> None:
                                    "channel, Live view attached": [],
                                    "Design view recomputing, nice +10": [],
                                    "Design view recomputing, nice 0": [],
+                                   "no channel, realtime 10": [],
                                    "Live view attached, realtime 10": [],
                                    "Design view recomputing, realtime 10": []}
     try:
@@ -176,6 +177,8 @@ def main() -> None:
                 rows["Design view recomputing, nice 0"].append(
                     run_beside_design(work, f"f{i}", args.duration, pn))
                 pn.get_by_role("tab", name="Live").click()
+                rows["no channel, realtime 10"].append(run(work, f"n{i}", args.duration,
+                                                           False, extra=RT))
                 rows["Live view attached, realtime 10"].append(
                     run(work, f"g{i}", args.duration, True, pg, extra=RT))
                 rows["Design view recomputing, realtime 10"].append(

@@ -39,16 +39,19 @@ def recorded(monkeypatch):
 
 @pytest.mark.parametrize("plant", ["virtual", "virtual-hand:2"])
 def test_the_run_asks_for_the_fifo_policy_and_the_log_says_so(recorded, tmp_path, plant):
+    """Asked before anything moves, given back when the command ends (main() called in a
+    program leaves its thread as it was), and recorded in the log header."""
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
     log = tmp_path / "rt.csv"
     code = main(["run", "--plant", plant, *MODEL, "--duration", "0.2", "--no-baseline",
                  "--no-status", "--quiet", "--realtime-priority", "7", "--log", str(log)])
     assert code in (0, 1)
-    assert recorded == [(0, os.SCHED_FIFO, 7)]
+    assert recorded == [(0, os.SCHED_FIFO, 7), (0, *before)]
     assert _header(log)["scheduling"] == {"policy": "SCHED_FIFO", "priority": 7}
     plain = tmp_path / "plain.csv"
     assert main(["run", "--plant", plant, *MODEL, "--duration", "0.2", "--no-baseline",
                  "--no-status", "--quiet", "--log", str(plain)]) in (0, 1)
-    assert recorded == [(0, os.SCHED_FIFO, 7)]  # not asked without the option
+    assert len(recorded) == 2  # not asked without the option
     assert _header(plain)["scheduling"] == {"policy": "normal"}
 
 
@@ -67,7 +70,7 @@ def test_a_refused_priority_is_one_line_before_the_loop(monkeypatch, tmp_path, c
     assert not log.exists()  # refused before the loop: nothing ran
 
 
-@pytest.mark.parametrize("value", [0, 100, -3, True, 2.5])
+@pytest.mark.parametrize("value", [0, 100, -3, True, 2.5, "5"])
 def test_a_priority_outside_1_to_99_is_refused(value):
     with pytest.raises(ValueError, match="from 1 to 99"):
         _priority.realtime(value)
@@ -77,11 +80,16 @@ def test_in_a_subprocess_the_system_grants_it_or_the_run_says_why_not(tmp_path):
     """Whichever this machine does (root or an rtprio limit grants it): granted, the run's
     process is under SCHED_FIFO at that priority; refused, one line and exit 2."""
     log = tmp_path / "rt.csv"
-    code = ("import os, sys; from pfcdob.cli import main; "
+    code = ("import os, sys; from pfcdob.cli import main; import pfcdob.hw.runner as R; "
+            "orig = R.run_realtime\n"
+            "def spy(*a, **k):\n"
+            "    print('loop', os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)\n"
+            "    return orig(*a, **k)\n"
+            "R.run_realtime = spy\n"
             f"rc = main(['run', '--plant', 'virtual', *{MODEL!r}, '--duration', '0.2', "
             f"'--no-baseline', '--no-status', '--quiet', '--realtime-priority', '3', "
-            f"'--log', {str(log)!r}]); "
-            "print('policy', os.sched_getscheduler(0), os.sched_getparam(0).sched_priority); "
+            f"'--log', {str(log)!r}])\n"
+            "print('after', os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)\n"
             "sys.exit(rc)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=120)
@@ -90,5 +98,6 @@ def test_in_a_subprocess_the_system_grants_it_or_the_run_says_why_not(tmp_path):
         assert len(p.stderr.strip().splitlines()) == 1
         return
     assert p.returncode in (0, 1), p.stderr
-    assert f"policy {os.SCHED_FIFO} 3" in p.stdout
+    assert f"loop {os.SCHED_FIFO} 3" in p.stdout  # the paced loop ran under it
+    assert f"after {os.SCHED_OTHER} 0" in p.stdout  # and the thread was given back
     assert _header(log)["scheduling"] == {"policy": "SCHED_FIFO", "priority": 3}

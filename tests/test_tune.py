@@ -424,8 +424,22 @@ def test_a_candidate_the_robustness_screen_rejects_is_not_run_and_the_search_goe
     assert not v.verified and v.runs == () and math.isnan(v.settling_time)
     assert v.reasons == ("loop margins: Ms 3 at 1 N (Ms must be <= 2.5): not run on the "
                          "plant",)
-    with pytest.raises(ValueError, match="needs a reason"):
-        verification.not_run(pfcdob.verification.Candidate(0.02, 3.0, True), [])
+    for bad in ([], "loop margins: Ms 3"):  # a plain string is not its list of reasons
+        with pytest.raises(ValueError, match="needs its reasons"):
+            verification.not_run(pfcdob.verification.Candidate(0.02, 3.0, True), bad)
+    # no design: the margins note counts the candidates not run for their margins
+    from pfcdob.tuning import _check_margins
+
+    failed = verification.Verdict(candidate=pfcdob.verification.Candidate(0.1, 3.0, True),
+                                  runs=(), verified=False, reasons=("overshoot 30 %",),
+                                  settling_time=0.3, overshoot_pct=30.0, input_std=0.001,
+                                  sine_rms=0.1, population_failed=0.0)
+    model = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    for verdicts, expect in (((v,), "every candidate is unstable or has Ms > 2.5"),
+                             ((v, failed), "1 of 2 candidates not run"), ((failed,), "")):
+        note = _check_margins(None, verdicts, model, 0.002, object(), [1.0], -0.4, 0.18,
+                              2.5)[3]
+        assert (expect in note) if expect else note == "", (note, expect)
 
 
 def test_when_no_rule_cutoff_candidate_is_verified_the_next_kind_gets_the_line_search(

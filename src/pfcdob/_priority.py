@@ -11,6 +11,7 @@ nice value needs no privilege; where the platform has no per-thread nice value
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import threading
@@ -48,7 +49,8 @@ def _background_thread() -> None:
     if BACKGROUND_NICE > 0:
         import numba
 
-        numba.set_num_threads(1)
+        with contextlib.suppress(ValueError):  # (a worker must start whatever numba says)
+            numba.set_num_threads(1)
 
 
 def background_executor(name: str) -> ThreadPoolExecutor:
@@ -59,7 +61,10 @@ def background_executor(name: str) -> ThreadPoolExecutor:
 
 
 def realtime(priority: int) -> dict[str, object]:
-    """Run this process under the real-time FIFO policy at ``priority`` (Linux).
+    """Run the calling thread under the real-time FIFO policy at ``priority`` (Linux).
+
+    The threads and processes it starts afterwards inherit the policy (the run's
+    empty-loop baseline among them); :func:`restore` puts the thread back.
 
     A paced loop under ``SCHED_FIFO`` is woken ahead of every normal process (a browser,
     the studio, a compile), so their load no longer makes it late; it still sleeps each
@@ -89,6 +94,7 @@ def realtime(priority: int) -> dict[str, object]:
                          f"{priority!r}")
     if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
         raise ValueError("real-time scheduling (SCHED_FIFO) is Linux's: not on this platform")
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError:
@@ -96,4 +102,14 @@ def realtime(priority: int) -> dict[str, object]:
             f"the system refused real-time priority {priority} (SCHED_FIFO): raise this "
             "user's rtprio limit (/etc/security/limits.conf, ulimit -r) to at least "
             f"{priority}, or grant CAP_SYS_NICE") from None
-    return {"policy": "SCHED_FIFO", "priority": priority}
+    return {"policy": "SCHED_FIFO", "priority": priority, "_before": before}
+
+
+def restore(scheduling: dict[str, object]) -> None:
+    """Put the calling thread back under the policy :func:`realtime` found (no-op for a
+    ``scheduling`` that did not change it)."""
+    before = scheduling.get("_before")
+    if before is None:
+        return
+    policy, prio = before  # type: ignore[misc]
+    os.sched_setscheduler(0, int(policy), os.sched_param(int(prio)))

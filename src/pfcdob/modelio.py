@@ -790,7 +790,7 @@ def dumps_model_bank(models: Sequence[FOPDT | ModelMap],
     return "\n".join(lines) + "\n"
 
 
-def save_model_bank(path: str | Path, models: Sequence[FOPDT],
+def save_model_bank(path: str | Path, models: Sequence[FOPDT | ModelMap],
                     coupling: Sequence[Sequence[Mapping[str, float]]] | None = None, *,
                     source: Mapping[str, str] | None = None) -> None:
     """Write a model bank to ``path`` (see :func:`dumps_model_bank`), replacing it.

@@ -263,7 +263,11 @@ class TuneResult:
             return ""
         if not self.verdicts:
             return "no candidate was verified"
-        best = min(self.verdicts, key=lambda v: (len(v.reasons), v.settling_time))
+        # the closest of those that ran (a candidate not run has no figures), its
+        # settling nan counted as the slowest
+        ran = [v for v in self.verdicts if v.runs] or list(self.verdicts)
+        best = min(ran, key=lambda v: (len(v.reasons), math.inf if math.isnan(
+            v.settling_time) else v.settling_time))
         return (f"no candidate design passed its closed-loop verification; the closest, "
                 f"{best.candidate.label}: {'; '.join(best.reasons)}")
 
@@ -1005,11 +1009,14 @@ def _check_margins(chosen: Verdict | None, verdicts: tuple[Verdict, ...], model:
     measured, skipped = _usable_measured(measured)
     plants, where = _margin_plants(plant, model, forces)
     if chosen is None:
-        screened = any(not v.runs and v.reasons and v.reasons[0].startswith("loop margins")
-                       for v in verdicts)
-        return chosen, verdicts, {}, (f"margins on {where}: every candidate is unstable "
-                                      f"or has Ms > {max_ms:g}" if screened
-                                      else ""), {}
+        screened = sum(not v.runs and bool(v.reasons)
+                       and v.reasons[0].startswith("loop margins") for v in verdicts)
+        note = ("" if not screened else
+                f"margins on {where}: every candidate is unstable or has Ms > {max_ms:g}"
+                if screened == len(verdicts) else
+                f"margins on {where}: {screened} of {len(verdicts)} candidates not run (unstable "
+                f"or Ms > {max_ms:g}); no other was verified")
+        return chosen, verdicts, {}, note, {}
     out = list(verdicts)
     rejected = []
     for v in sorted((v for v in verdicts if v.verified), key=lambda v: v.cost):

@@ -393,8 +393,9 @@ def not_run(candidate: Candidate, reasons: Sequence[str]) -> Verdict:
     -------
     Verdict
     """
-    if not reasons:
-        raise ValueError("a candidate that is not run needs a reason")
+    if isinstance(reasons, str) or not reasons:
+        raise ValueError("a candidate that is not run needs its reasons, a sequence of "
+                         f"strings, got {reasons!r}")
     return Verdict(candidate=candidate, runs=(), verified=False,
                    reasons=(*reasons[:-1], f"{reasons[-1]}: not run on the plant"),
                    settling_time=math.nan, overshoot_pct=math.nan, input_std=math.nan,

@@ -355,6 +355,11 @@ def enter_realtime(args: argparse.Namespace) -> dict[str, Any]:
         raise CLIError(f"--realtime-priority {args.realtime_priority}: {exc}") from None
 
 
+def header_scheduling(scheduling: dict[str, Any]) -> dict[str, Any]:
+    """The log header's ``scheduling``: the policy the run had (not what it replaced)."""
+    return {k: v for k, v in scheduling.items() if not k.startswith("_")}
+
+
 #: the variables by which a user chooses BLAS / OpenMP thread counts themselves
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
                          "BLIS_NUM_THREADS")

@@ -20,6 +20,7 @@ from pfcdob.cli import (
     CLIError,
     check_outputs,
     enter_realtime,
+    header_scheduling,
     refuse_inert,
     refuse_unused,
     run_outcome,
@@ -411,6 +412,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         return _run(args, references, log, faults, say)
     finally:
         signal.signal(signal.SIGTERM, old_term)
+        from pfcdob._priority import restore
+
+        restore(args.scheduling)  # the caller's thread as it was (main() in a program)
 
 
 #: run's options that only a source of the design uses: with --design the file holds the
@@ -531,7 +535,7 @@ def _run_with(args: argparse.Namespace, references: list[Any], log: Path, faults
         if args.bench_obj is not None:
             extra["bench"] = {**args.bench_obj.to_dict(), "text": args.bench_obj.text}
         ran = True
-        extra["scheduling"] = args.scheduling
+        extra["scheduling"] = header_scheduling(args.scheduling)
         status = _status_printer() if status_on(args) else None
         try:
             res = run_realtime(ctl, backend, reference, cfg, log=log, model=model_info,

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError, refuse_inert, run_outcome, status_on
+from pfcdob.cli import CLIError, header_scheduling, refuse_inert, run_outcome, status_on
 
 #: run's options the multi-channel loop does not take (yet): refused, never ignored
 NOT_PER_CHANNEL: tuple[str, ...] = ()
@@ -72,7 +72,7 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
         from pfcdob.hw.backends import FaultInjector
 
         backend = FaultInjector(backend, faults)
-    extra["scheduling"] = getattr(args, "scheduling", {"policy": "normal"})
+    extra["scheduling"] = header_scheduling(getattr(args, "scheduling", {"policy": "normal"}))
     status = _status_printer() if status_on(args) else None
     try:
         res = run_bank_realtime(bank, backend, references, cfg, log=log, model=info,
@@ -156,7 +156,13 @@ def _models(args: argparse.Namespace, backend: Any, n: int) -> tuple[list[Any], 
         source = (f"design file {args.design} (every channel)" if args.design
                   else "command line (every channel)")
     else:
-        models, source = _step_tests(args, backend), "a step test per channel"
+        fits = _step_tests(args, backend)
+        models, source = [f.model for f in fits], "a step test per channel"
+        models = [m.rounded(args.ts) for m in models]
+        return models, {"source": source, "channels": [
+            {**m.to_dict(), "warnings": f.warnings} for m, f in zip(models, fits,
+                                                                      strict=True)],
+            "forced": bool(args.force_model)}
     models = [m.rounded(args.ts) for m in models]
     return models, {"source": source, "channels": [m.to_dict() for m in models]}
 
@@ -209,7 +215,8 @@ def _model_file(path: str, n: int) -> list[Any]:
 
 
 def _step_tests(args: argparse.Namespace, backend: Any) -> list[Any]:
-    """``identify --channels``' step tests on the in-process hand (a real plant: a file)."""
+    """``identify --channels``' step tests on the in-process hand (a real plant: a file):
+    each channel's :class:`pfcdob.hand.experiment.ChannelFit`."""
     from dataclasses import replace
 
     from pfcdob.finger import BalloonFinger
@@ -237,7 +244,7 @@ def _step_tests(args: argparse.Namespace, backend: Any) -> list[Any]:
                 print(f"warning: identification: channel {f.channel}: {w} (--force-model "
                       "given)", file=sys.stderr)
     hand.reset(0.0)
-    return [f.model for f in fits]
+    return fits
 
 
 def _status_printer() -> Any:

@@ -508,7 +508,8 @@ def _fig_verification(res: Any) -> str:
     shown = [v for v in res.verdicts if v is res.chosen]
     if res.chosen is None and res.verdicts:
         ran = [v for v in res.verdicts if v.runs]
-        shown = [min(ran, key=lambda v: (len(v.reasons), v.settling_time))] if ran else []
+        shown = [min(ran, key=lambda v: (len(v.reasons), math.inf if math.isnan(
+            v.settling_time) else v.settling_time))] if ran else []
     if not shown:
         return ""
     v = shown[0]

@@ -373,12 +373,14 @@ def _guarded(run: _BankRun, pacer: Pacer, paced: bool,
     whatever happened, the report and the log's end; the control channel served
     throughout and closed last."""
     error: BaseException | None = None
-    printer = None if status[0] is None else _StatusThread(status[0], run, status[1])
-    base = _start_baseline(run.config, run.warnings) if (paced and baseline) else None
+    printer, base = None, None
     try:
         try:
+            base = _start_baseline(run.config, run.warnings) if (paced and baseline) else None
             if control is not None:
                 control.start(run)
+            if status[0] is not None:
+                printer = _StatusThread(status[0], run, status[1])
             run.loop(pacer, paced, progress, base)
         except BaseException as exc:  # the actuators go safe whatever happened
             run.stop_reason, error = f"error: {type(exc).__name__}: {exc}", exc
