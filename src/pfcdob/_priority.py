@@ -60,17 +60,16 @@ def background_executor(name: str) -> ThreadPoolExecutor:
                               initializer=_background_thread)
 
 
-def realtime(priority: int) -> dict[str, object]:
+def realtime(priority: int) -> tuple[int, int]:
     """Run the calling thread under the real-time FIFO policy at ``priority`` (Linux).
 
     The threads and processes it starts afterwards inherit the policy (the run's
-    empty-loop baseline among them); :func:`restore` puts the thread back.
-
-    A paced loop under ``SCHED_FIFO`` is woken ahead of every normal process (a browser,
-    the studio, a compile), so their load no longer makes it late; it still sleeps each
-    period, and Linux keeps 5 % of every second for the others (``sched_rt_runtime_us``).
-    An unprivileged user needs an ``rtprio`` limit of at least ``priority``
-    (``/etc/security/limits.conf``, ``ulimit -r``) or ``CAP_SYS_NICE``.
+    empty-loop baseline among them). A paced loop under ``SCHED_FIFO`` is woken ahead
+    of every normal process (a browser, the studio, a compile), so their load no
+    longer makes it late; it still sleeps each period, and Linux keeps 5 % of every
+    second for the others (``sched_rt_runtime_us``). An unprivileged user needs an
+    ``rtprio`` limit of at least ``priority`` (``/etc/security/limits.conf``,
+    ``ulimit -r``) or ``CAP_SYS_NICE``.
 
     Parameters
     ----------
@@ -79,8 +78,8 @@ def realtime(priority: int) -> dict[str, object]:
 
     Returns
     -------
-    dict
-        ``{"policy": "SCHED_FIFO", "priority": priority}``, for a log header.
+    tuple of int
+        The policy and priority it replaced, for :func:`restore`.
 
     Raises
     ------
@@ -102,14 +101,9 @@ def realtime(priority: int) -> dict[str, object]:
             f"the system refused real-time priority {priority} (SCHED_FIFO): raise this "
             "user's rtprio limit (/etc/security/limits.conf, ulimit -r) to at least "
             f"{priority}, or grant CAP_SYS_NICE") from None
-    return {"policy": "SCHED_FIFO", "priority": priority, "_before": before}
+    return before
 
 
-def restore(scheduling: dict[str, object]) -> None:
-    """Put the calling thread back under the policy :func:`realtime` found (no-op for a
-    ``scheduling`` that did not change it)."""
-    before = scheduling.get("_before")
-    if before is None:
-        return
-    policy, prio = before  # type: ignore[misc]
-    os.sched_setscheduler(0, int(policy), os.sched_param(int(prio)))
+def restore(before: tuple[int, int]) -> None:
+    """Put the calling thread back under the policy and priority :func:`realtime` replaced."""
+    os.sched_setscheduler(0, before[0], os.sched_param(before[1]))

@@ -342,22 +342,24 @@ def status_on(args: argparse.Namespace) -> bool:
     return not args.quiet and sys.stderr.isatty()
 
 
-def enter_realtime(args: argparse.Namespace) -> dict[str, Any]:
-    """``--realtime-priority N``: this process under SCHED_FIFO before anything moves
-    (one line and exit 2 when the system refuses); the log header's ``scheduling``."""
+@contextlib.contextmanager
+def realtime_scope(args: argparse.Namespace) -> Iterator[dict[str, Any]]:
+    """``--realtime-priority N``: the command's thread under SCHED_FIFO for the block
+    (entered before anything moves; one line and exit 2 when the system refuses) and
+    given back after it; yields the log header's ``scheduling``."""
     if args.realtime_priority is None:
-        return {"policy": "normal"}
-    from pfcdob._priority import realtime
+        yield {"policy": "normal"}
+        return
+    from pfcdob._priority import realtime, restore
 
     try:
-        return realtime(args.realtime_priority)
+        before = realtime(args.realtime_priority)
     except (ValueError, PermissionError) as exc:
         raise CLIError(f"--realtime-priority {args.realtime_priority}: {exc}") from None
-
-
-def header_scheduling(scheduling: dict[str, Any]) -> dict[str, Any]:
-    """The log header's ``scheduling``: the policy the run had (not what it replaced)."""
-    return {k: v for k, v in scheduling.items() if not k.startswith("_")}
+    try:
+        yield {"policy": "SCHED_FIFO", "priority": args.realtime_priority}
+    finally:
+        restore(before)  # the caller's thread as it was (main() called in a program)
 
 
 #: the variables by which a user chooses BLAS / OpenMP thread counts themselves

@@ -354,36 +354,47 @@ def _open_hand(args: argparse.Namespace) -> tuple[Any, float, float, float]:
     return backend, lo, hi, timeout
 
 
+def _on_paced_hand(args: argparse.Namespace, backend: Any, timeout: float, planned: float,
+                   what: str, experiment: Any) -> Any:
+    """``experiment(hand)`` on ``backend`` paced at ``--ts`` (a :class:`PacedHand` waiting
+    up to ``timeout`` s for rest), with a progress line of ``planned`` s of plant time
+    saying ``what``; a failure is one line; the safe command is written at the end."""
+    from pfcdob.cli._plant_progress import plant_progress
+    from pfcdob.hw.backends import BackendError, release
+    from pfcdob.hw.steptest import PacedHand
+
+    try:
+        with plant_progress("identify", planned, enabled=not args.no_progress) as tick:
+            hand = PacedHand(backend, args.ts, rest_timeout=timeout,
+                             tick=lambda done: tick(done, what, total=max(planned, done)))
+            return experiment(hand)
+    except (ValueError, BackendError) as exc:  # IdentificationError among them
+        raise CLIError(f"--plant {args.plant}: {exc}") from None
+    finally:
+        release(backend, args.safe_command)
+
+
 def _plant_channels(args: argparse.Namespace, pulse: float) -> tuple[list[Any], str]:
     """The step tests of ``--channels`` on ``--plant``, paced: every channel held at
     ``--u0`` until at rest (``--rest-timeout``), then each in turn pulsed by
     ``--amplitude``; the safe command written at the end."""
-    from pfcdob.cli._plant_progress import plant_progress
     from pfcdob.hand.experiment import identify_channels
-    from pfcdob.hw.backends import BackendError, release
-    from pfcdob.hw.steptest import PacedHand
-    from pfcdob.identify import IdentificationError
+    from pfcdob.hw.backends import release
 
     backend, lo, hi, timeout = _open_hand(args)
     n = args.channels
-    try:
-        for name, v in (("--u0", args.u0), ("--u0 + --amplitude", args.u0 + args.amplitude)):
-            if not (math.isfinite(v) and lo <= v <= hi):
-                raise CLIError(f"{name} = {v:g} MPa is outside the plant's limits "
-                               f"[{lo:g}, {hi:g}]")
-        rest = args.t_step
-        planned = n * (0.5 + rest + 2 * pulse)  # the least rest wait is its 0.5 s window
-        with plant_progress("identify", planned, enabled=not args.no_progress) as tick:
-            hand = PacedHand(backend, args.ts, rest_timeout=timeout,
-                             tick=lambda done: tick(done, f"step tests of {n} channels "
-                                                    f"(at most {timeout:g} s of rest wait "
-                                                    "each)", total=max(planned, done)))
-            fits = identify_channels(hand, args.amplitude, held=[args.u0] * n, rest=rest,
-                                     pulse=pulse)
-    except (IdentificationError, ValueError, BackendError) as exc:
-        raise CLIError(f"--plant {args.plant}: {exc}") from None
-    finally:
-        release(backend, args.safe_command)
+    for name, v in (("--u0", args.u0), ("--u0 + --amplitude", args.u0 + args.amplitude)):
+        if not (math.isfinite(v) and lo <= v <= hi):
+            release(backend, args.safe_command)
+            raise CLIError(f"{name} = {v:g} MPa is outside the plant's limits "
+                           f"[{lo:g}, {hi:g}]")
+    rest = args.t_step
+    planned = n * (0.5 + rest + 2 * pulse)  # the least rest wait is its 0.5 s window
+    fits = _on_paced_hand(
+        args, backend, timeout, planned,
+        f"step tests of {n} channels (at most {timeout:g} s of rest wait each)",
+        lambda hand: identify_channels(hand, args.amplitude, held=[args.u0] * n, rest=rest,
+                                       pulse=pulse))
     source = (f"step tests on {args.plant} ({n} channels): a {args.amplitude:g} MPa pulse "
               f"per channel of {pulse:g} s up and {pulse:g} s back, every channel held at "
               f"{args.u0:g} MPa, paced at {args.ts:g} s")
@@ -448,12 +459,11 @@ def _staircase_channels(args: argparse.Namespace) -> int:
     """``--staircase LEVELS --channels N``: a staircase per channel (the others at rest at
     input 0), each channel's map; ``--save`` writes a model bank of maps."""
     from pfcdob.cli import comma_floats, refuse_inert
-    from pfcdob.finger import BalloonFinger
     from pfcdob.hand import MAX_CHANNELS, Hand
     from pfcdob.hand.experiment import staircase_channels
     from pfcdob.identify import IdentificationError
     from pfcdob.modelio import save_model_bank
-    from pfcdob.staircase import check_levels, identify_staircase
+    from pfcdob.staircase import identify_staircase
 
     refuse_inert([o for o, v in (("--plot", args.plot), ("--save-data", args.save_data))
                   if v is not None]
@@ -475,10 +485,7 @@ def _staircase_channels(args: argparse.Namespace) -> int:
         records, source = _plant_staircases(args, levels, hold)
     else:
         hand = Hand(args.channels, seed=args.seed)
-        fingers = [BalloonFinger(p) for p in hand.params]  # the range every finger takes
-        lo, hi = max(f.u_min for f in fingers), min(f.u_max for f in fingers)
-        try:
-            check_levels(levels, (lo, hi))
+        try:  # the levels within every finger's range: staircase_channels checks them
             records = staircase_channels(hand, levels, held=0.0, hold=hold)
         except ValueError as exc:
             raise CLIError(f"--staircase: {exc}") from None
@@ -518,31 +525,23 @@ def _plant_staircases(args: argparse.Namespace, levels: list[float], hold: float
     """The staircases of ``--channels`` on ``--plant``, paced: every channel at rest at
     input 0 (``--rest-timeout``), then each in turn up and down ``levels``; the safe
     command written at the end."""
-    from pfcdob.cli._plant_progress import plant_progress
     from pfcdob.hand.experiment import staircase_channels
-    from pfcdob.hw.backends import BackendError, release
-    from pfcdob.hw.steptest import PacedHand
+    from pfcdob.hw.backends import release
     from pfcdob.staircase import check_levels, staircase_inputs
 
     backend, lo, hi, timeout = _open_hand(args)
     n = args.channels
     try:
-        try:
-            check_levels(levels, (lo, hi))
-        except ValueError as exc:
-            raise CLIError(f"--staircase: {exc}") from None
-        steps = len(staircase_inputs(levels))
-        planned = n * (0.5 + 0.5 + hold * steps)  # the rest window, t_first, each hold
-        with plant_progress("identify", planned, enabled=not args.no_progress) as tick:
-            hand = PacedHand(backend, args.ts, rest_timeout=timeout,
-                             tick=lambda done: tick(done, f"staircases of {n} channels, "
-                                                    f"{steps} steps of {hold:g} s each",
-                                                    total=max(planned, done)))
-            records = staircase_channels(hand, levels, held=[0.0] * n, hold=hold)
-    except (ValueError, BackendError) as exc:
-        raise CLIError(f"--plant {args.plant}: {exc}") from None
-    finally:
+        check_levels(levels, (lo, hi))
+    except ValueError as exc:
         release(backend, args.safe_command)
+        raise CLIError(f"--staircase: {exc}") from None
+    steps = len(staircase_inputs(levels))
+    planned = n * (0.5 + 0.5 + hold * steps)  # the rest window, t_first, each hold
+    records = _on_paced_hand(
+        args, backend, timeout, planned,
+        f"staircases of {n} channels, {steps} steps of {hold:g} s each",
+        lambda hand: staircase_channels(hand, levels, held=[0.0] * n, hold=hold))
     source = (f"staircases on {args.plant} ({n} channels, levels {args.staircase} MPa, "
               f"{hold:g} s each, up and down, the others at rest at input 0, paced at "
               f"{args.ts:g} s)")

@@ -19,8 +19,7 @@ from typing import Any
 from pfcdob.cli import (
     CLIError,
     check_outputs,
-    enter_realtime,
-    header_scheduling,
+    realtime_scope,
     refuse_inert,
     refuse_unused,
     run_outcome,
@@ -401,20 +400,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         faults = [backends.parse_fault(f, args.ts) for f in args.inject]
     except ValueError as exc:
         raise CLIError(str(exc)) from None
-    # before anything moves: the step test, if one is run, and the loop are paced under it
-    args.scheduling = enter_realtime(args)
-
     def interrupted(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt  # before/after the loop: main() reports it, exit 130
 
-    old_term = signal.signal(signal.SIGTERM, interrupted)
-    try:
-        return _run(args, references, log, faults, say)
-    finally:
-        signal.signal(signal.SIGTERM, old_term)
-        from pfcdob._priority import restore
-
-        restore(args.scheduling)  # the caller's thread as it was (main() in a program)
+    # before anything moves: the step test, if one is run, and the loop are paced under it
+    with realtime_scope(args) as args.scheduling:
+        old_term = signal.signal(signal.SIGTERM, interrupted)
+        try:
+            return _run(args, references, log, faults, say)
+        finally:
+            signal.signal(signal.SIGTERM, old_term)
 
 
 #: run's options that only a source of the design uses: with --design the file holds the
@@ -535,7 +530,7 @@ def _run_with(args: argparse.Namespace, references: list[Any], log: Path, faults
         if args.bench_obj is not None:
             extra["bench"] = {**args.bench_obj.to_dict(), "text": args.bench_obj.text}
         ran = True
-        extra["scheduling"] = header_scheduling(args.scheduling)
+        extra["scheduling"] = args.scheduling
         status = _status_printer() if status_on(args) else None
         try:
             res = run_realtime(ctl, backend, reference, cfg, log=log, model=model_info,

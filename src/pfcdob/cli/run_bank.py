@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pfcdob.cli import CLIError, header_scheduling, refuse_inert, run_outcome, status_on
+from pfcdob.cli import CLIError, refuse_inert, run_outcome, status_on
 
 #: run's options the multi-channel loop does not take (yet): refused, never ignored
 NOT_PER_CHANNEL: tuple[str, ...] = ()
@@ -72,7 +72,7 @@ def run_bank(args: argparse.Namespace, backend: Any, references: list[Any], log:
         from pfcdob.hw.backends import FaultInjector
 
         backend = FaultInjector(backend, faults)
-    extra["scheduling"] = header_scheduling(getattr(args, "scheduling", {"policy": "normal"}))
+    extra["scheduling"] = args.scheduling
     status = _status_printer() if status_on(args) else None
     try:
         res = run_bank_realtime(bank, backend, references, cfg, log=log, model=info,
