@@ -222,6 +222,36 @@ def test_bad_banks_and_samples_are_one_clear_error():
     assert np.array_equal(bank._CS, state)  # no channel's state changed
 
 
+def _readonly(a):
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
+@pytest.mark.parametrize("kind", [
+    lambda v: list(v), lambda v: tuple(v), lambda v: np.asarray(v, dtype=np.float32),
+    lambda v: np.asarray(v, dtype=np.int64),  # (the values are whole numbers)
+    lambda v: np.asarray(v, dtype=">f8"), _readonly,
+    lambda v: np.repeat(np.asarray(v, dtype=float), 2)[::2],  # a strided view
+    lambda v: np.broadcast_to(np.asarray(v, dtype=float), (3,)),
+], ids=["list", "tuple", "float32", "int64", "big-endian", "read-only", "strided",
+        "broadcast"])
+def test_every_kind_of_array_steps_the_bank_as_its_float64_copy(kind):
+    """The bank's kernel takes contiguous writeable float64 arrays directly (its one
+    compiled signature); every other array-like is converted first: the same inputs,
+    bit for bit, as the float64 copy of the same values."""
+    m = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    rng = np.random.default_rng(4)
+    a = pfcdob.ControllerBank([pfcdob.PFCDOB(m, TS, 0.1) for _ in range(3)])
+    b = pfcdob.ControllerBank([pfcdob.PFCDOB(m, TS, 0.1) for _ in range(3)])
+    for _ in range(20):
+        r, y = np.rint(rng.uniform(0.0, 3.0, 3)), np.rint(rng.uniform(0.0, 3.0, 3))
+        active = rng.random(3) < 0.7
+        ua = a.step(kind(r), kind(y), list(active))
+        ub = b.step(np.array(kind(r), dtype=float), np.array(kind(y), dtype=float), active)
+        assert np.array_equal(ua, ub) and np.array_equal(a.d_hat, b.d_hat)
+
+
 # -- the coupling experiment ---------------------------------------------------------------
 def test_the_coupling_experiment_writes_its_contract(tmp_path, capsys):
     """pfcdob hand: hand.json's keys (one value per finger), the coupled hand's held

@@ -22,10 +22,14 @@ from pfcdob._validate import per_channel
 
 __all__ = ["ControllerBank"]
 
-_F64 = np.dtype(np.float64)
+#: the kernel's one signature, compiled (or loaded from the cache) on import: anything
+#: else (a list, a scalar, integers, a strided view) is refused by numba's dispatcher
+#: with a TypeError, and :meth:`ControllerBank.step` then converts it; the loop's own
+#: float arrays go straight in, with no checks in Python (0.4 us of a 2.7 us call)
+_SIGNATURE = "int64(float64[:, ::1], float64[::1], float64[::1], float64[::1], boolean[::1])"
 
 
-@numba.njit(cache=True)
+@numba.njit(_SIGNATURE, cache=True)
 def _bank_step(M, r, y, u, active):
     """Every active channel's :func:`pfcdob._kernels.pfcdob1_core` at its setpoint and
     measurement.
@@ -35,10 +39,13 @@ def _bank_step(M, r, y, u, active):
     measurement), its last d^ and prediction, and ``ws``; ``u`` (N): the inputs out; ``active``
     (N): 0 leaves a channel's state and outputs as they were. One array for the state,
     parameters and outputs keeps the call to few arguments (each array argument costs
-    a type check). Returns -1, or the first active channel whose setpoint or measurement
-    is not finite (then no state has changed).
+    a type check). Returns -1; -2 when an array is not of N (nothing has changed); or
+    the first active channel whose setpoint or measurement is not finite (then no state
+    has changed).
     """
     n, w = M.shape
+    if r.shape[0] != n or y.shape[0] != n or u.shape[0] != n or active.shape[0] != n:
+        return -2
     for i in range(n):
         if active[i] and not (np.isfinite(r[i]) and np.isfinite(y[i])):
             return i
@@ -164,7 +171,9 @@ class ControllerBank:
         return tuple(self._ctls)
 
     def _array(self, v: Any, name: str) -> np.ndarray:
-        return per_channel(v, self._n, name, finite=False)  # finiteness: the kernel's
+        # finiteness: the kernel's; writeable, as its signature asks (a read-only or
+        # broadcast array is copied)
+        return np.require(per_channel(v, self._n, name, finite=False), requirements="W")
 
     def reset(self, u0: Any = 0.0, y0: Any = None) -> None:
         """Every channel at rest, or at its steady operating point (bumpless start).
@@ -215,18 +224,19 @@ class ControllerBank:
         ValueError
             For a wrong number of values or a non-finite one (no channel's state changes).
         """
-        shape = self._shape  # the loop's own float arrays go straight to the kernel
-        if not (type(r) is np.ndarray and r.dtype is _F64 and r.shape == shape):
-            r = self._array(r, "r")
-        if not (type(y) is np.ndarray and y.dtype is _F64 and y.shape == shape):
-            y = self._array(y, "y")
         if active is None:
             active = self._all
-        else:
-            active = np.asarray(active)
-            if active.dtype != np.bool_ or active.shape != shape:
+        try:  # the loop's own float arrays go straight to the kernel (_SIGNATURE)
+            bad = _bank_step(self._M, r, y, self._u, active)
+        except TypeError:  # not contiguous float64 arrays (and bools): converted
+            bad = -2
+        if bad == -2:
+            r, y = self._array(r, "r"), self._array(y, "y")
+            a = np.asarray(active)
+            if a.dtype != np.bool_ or a.shape != self._shape:
                 raise ValueError(f"active must be {self._n} booleans, got {active!r}")
-        bad = _bank_step(self._M, r, y, self._u, active)
+            active = np.require(a, requirements=("C", "W"))
+            bad = _bank_step(self._M, r, y, self._u, active)
         if bad >= 0:
             what = "r" if not np.isfinite(r[bad]) else "y"
             v = r[bad] if what == "r" else y[bad]
