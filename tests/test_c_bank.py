@@ -44,13 +44,18 @@ def _build_bank(tmp_path, ctls, single):
     d.mkdir()
     for name, text in ex.files().items():
         (d / name).write_text(text)
+    return _compile_bank(d, ex.files()), ex
+
+
+def _compile_bank(d, names):
+    """The bank's sources in ``d`` and the harness, as a shared library."""
     (d / "h.c").write_text(_HARNESS)
     lib = d / "libbank.so"
-    srcs = [str(d / n) for n in ex.files() if n.endswith(".c")]
+    srcs = [str(d / n) for n in names if n.endswith(".c")]
     proc = subprocess.run([CC, *ce.CFLAGS, "-fPIC", "-shared", f"-I{d}", str(d / "h.c"),
                            *srcs, "-o", str(lib)], capture_output=True, text=True)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
-    return ctypes.CDLL(str(lib)), ex
+    return ctypes.CDLL(str(lib))
 
 
 @needs_cc
@@ -172,6 +177,64 @@ def test_export_c_writes_a_bank_from_design_files_or_one_design_repeated(tmp_pat
     assert main(["export-c", "--bank", str(a), str(b), "--out", str(tmp_path / "o")]) == 2
     assert main(["export-c", "--bank", str(a), str(b), "--out", str(tmp_path / "o"),
                  "--overwrite"]) == 0
+
+
+@needs_cc
+def test_export_c_from_a_model_bank_designs_each_channel_from_its_own_model(tmp_path, capsys):
+    """``--model BANK`` (identify --channels --save, with or without maps): channel k's C
+    is the single export of the design on channel k's own model or map (the test builds
+    each from the models it wrote), bit for bit over 1000 random samples from a bumpless
+    start, with the shared design options; the bank's own options are refused."""
+    from pfcdob.cli import main
+    from pfcdob.modelio import save_model_bank
+    from pfcdob.models import ModelMap
+
+    a, b = pfcdob.FOPDT(52.8, 0.385, 0.068), pfcdob.FOPDT(45.0, 0.3, 0.07)
+    models = [a, ModelMap([1.0, 3.0], [a, b]), pfcdob.FOPDT(50.0, 0.42, 0.06)]
+    bank = tmp_path / "maps.toml"
+    save_model_bank(bank, models)
+    out = tmp_path / "o"
+    assert main(["export-c", "--model", str(bank), "--tclrt", "0.08", "--u-min", "-0.4",
+                 "--u-max", "0.18", "--schedule", "measurement", "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "channel 1: model map of 2 levels" in said and "scheduled on the measurement" in said
+    names = sorted(p.name for p in out.iterdir())
+    assert "pfcdob_c2_ctl.c" in names and "pfcdob_c3_ctl.c" not in names
+    assert f"model bank: {bank}" in (out / "pfcdob_c0_ctl.c").read_text()
+    lib = _compile_bank(out, names)
+    n, m = 1000, len(models)
+    rng = np.random.default_rng(7)
+    r, y = rng.uniform(0.0, 3.0, (n, m)), rng.uniform(0.0, 3.0, (n, m))
+    u0, y0 = np.array([0.01, 0.02, 0.0]), np.array([0.6, 1.1, 0.0])
+    ptr = ctypes.c_void_p
+    lib.h_init()
+    lib.h_reset_at(ptr(u0.ctypes.data), ptr(y0.ctypes.data))
+    u = np.zeros((n, m))
+    lib.h_run(ctypes.c_long(n), ptr(r.ctypes.data), ptr(y.ctypes.data), ptr(u.ctypes.data))
+    for k, model in enumerate(models):
+        one = tmp_path / f"one{k}"
+        ce.export_c(pfcdob.PFCDOB(model, TS, 0.08, u_min=-0.4, u_max=0.18,
+                                  schedule="measurement"), one)
+        host = ce.HostController(ce.build_host_library(one))
+        host.reset(float(u0[k]), float(y0[k]))
+        want = [host.step(float(p), float(q)) for p, q in zip(r[:, k], y[:, k], strict=True)]
+        assert np.array_equal(u[:, k], want), k
+    plain = tmp_path / "bank.toml"
+    save_model_bank(plain, [a, b])
+    for argv, match in (
+            (["--model", str(bank), "--tclrt", "0.1", "--channels", "3"],
+             "--channels: .* model bank of 3 channel"),
+            (["--model", str(bank), "--tclrt", "0.1", "--save-design", str(tmp_path / "d.toml")],
+             "--save-design: .* a design per channel"),
+            (["--model", str(plain), "--tclrt", "0.1", "--schedule", "setpoint"],
+             "--schedule: .* no model map"),
+            (["--model", str(plain)], "--tclrt is required"),
+            (["--model", str(plain), "--tclrt", "0.1", "--cutoff-hz", "-1"], "^channel 0: ")):
+        assert main(["export-c", *argv, "--out", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert re.search(match, err.removeprefix("pfcdob export-c: error: ")) and \
+            "\n" not in err, err
+    assert not (tmp_path / "x").exists() and not (tmp_path / "d.toml").exists()
 
 
 _QEMU_MAIN = r"""

@@ -85,6 +85,7 @@ __all__ = [
     "dumps_model",
     "dumps_model_bank",
     "dumps_model_map",
+    "format_of",
     "load_design",
     "load_model",
     "load_model_bank",
@@ -632,6 +633,27 @@ def save_model_map(path: str | Path, mm: Any, *, source: Mapping[str, str] | Non
         fh.write(text)
 
 
+def format_of(path: str | Path) -> str | None:
+    """The ``format`` field of a TOML file, or None when it has none or cannot be read
+    (the reader of its kind then says why).
+
+    Parameters
+    ----------
+    path : str or Path
+        Any file.
+
+    Returns
+    -------
+    str or None
+        E.g. ``"pfcdob-model"``, ``"pfcdob-model-map"``, ``"pfcdob-model-bank"``.
+    """
+    try:
+        head = tomllib.loads(Path(path).read_text(encoding="utf-8")).get("format")
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None
+    return head if isinstance(head, str) else None
+
+
 def load_model_map(path: str | Path) -> Any:
     """Read and validate a map file; a model file gives the flat map of its model.
 
@@ -650,10 +672,7 @@ def load_model_map(path: str | Path) -> Any:
         For a missing file, bad TOML, or a missing or invalid field (its name first).
     """
     p = Path(path)
-    try:
-        head = tomllib.loads(p.read_text(encoding="utf-8")).get("format")
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        head = None
+    head = format_of(p)
     if head == FORMAT:
         return ModelMap.flat(load_model(p))
     if head == BANK_FORMAT:

@@ -4,6 +4,7 @@ Examples::
 
     pfcdob export-c --design finger_design.toml --out fw/
     pfcdob export-c --model finger_map.toml --schedule measurement --tclrt 0.1 --out fw/
+    pfcdob export-c --model hand_maps.toml --tclrt 0.1 --u-min -0.4 --u-max 0.18 --out fw/
     pfcdob export-c --model finger.toml --tclrt 0.1 --cutoff-hz 9.55 \\
         --u-min -0.396 --u-max 0.2036 --float --out fw/ --save-design fw/design.toml
 
@@ -70,9 +71,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                      "pfcdob_c<k>_ctl.h and .c, and pfcdob_bank.h and pfcdob_bank.c with "
                      "pfcdob_bank_step(b, r[], y[], u[]) (docs/hand.md)")
     src.add_argument("--model", metavar="MODEL.toml",
-                     help="model file (pfcdob identify --save), or a model map file "
-                     "(identify --staircase --save: the controller is scheduled over it); "
-                     "give --tclrt and the rest")
+                     help="model file (pfcdob identify --save), a model map file "
+                     "(identify --staircase --save: the controller is scheduled over it), "
+                     "or a model bank (identify --channels N --save: a bank export, each "
+                     "channel designed from its own model or map); give --tclrt and the rest")
     g = p.add_argument_group("design (with --model)")
     g.add_argument("--tclrt", type=float, default=None, help="T_CLRT [s] (required)")
     g.add_argument("--ts", type=float, default=None, help="sample time [s] (default 0.002)")
@@ -127,6 +129,42 @@ def _design(args: argparse.Namespace) -> tuple[Any, dict[str, str]]:
     return design, {"model file": str(args.model)}
 
 
+def _bank_file_designs(args: argparse.Namespace) -> list[Any] | None:
+    """``--model BANK``: one design per channel, from its own model or map with the
+    design options given (each channel's error named); None for a model or a map file."""
+    from pfcdob.modelio import BANK_FORMAT, Design, ModelFileError, format_of, load_model_bank
+    from pfcdob.models import ModelMap
+
+    if args.model is None or format_of(args.model) != BANK_FORMAT:
+        return None
+    try:
+        models, _ = load_model_bank(args.model)
+    except ModelFileError as exc:
+        raise CLIError(f"{args.model}: {exc}") from None
+    n = len(models)
+    if args.channels is not None:
+        raise CLIError(f"--channels: {args.model} is a model bank of {n} channel(s), the "
+                       "bank's size (leave it out)")
+    if args.save_design:
+        raise CLIError(f"--save-design: {args.model} gives a design per channel; the export "
+                       "holds each channel's (pfcdob_c<k>_ctl.c, with its provenance)")
+    if args.tclrt is None:
+        raise CLIError("--tclrt is required with --model")
+    if args.schedule and not any(isinstance(m, ModelMap) and not m.is_flat for m in models):
+        raise CLIError(f"--schedule: {args.model} holds a model per channel, no model map")
+    kw = {k: getattr(args, k) for k in _DESIGN_OPTIONS if getattr(args, k) is not None}
+    designs = []
+    for k, m in enumerate(models):
+        if isinstance(m, ModelMap) and m.is_flat:
+            m = m.models[0]
+        try:
+            designs.append(Design(m, dob=not args.no_dob, schedule=args.schedule or "setpoint",
+                                  **kw))
+        except ValueError as exc:
+            raise CLIError(f"channel {k}: {exc}") from None
+    return designs
+
+
 def _check_save_design(args: argparse.Namespace) -> None:
     """``--save-design``'s directory exists (or is the ``--out`` being made)."""
     from pathlib import Path
@@ -146,8 +184,9 @@ def _save_design(args: argparse.Namespace, design: Any) -> None:
         raise CLIError(f"--save-design {args.save_design}: {exc.strerror or exc}") from None
 
 
-def _run_bank(args: argparse.Namespace) -> int:
-    """``--bank`` or ``--channels``: N channels' exports and the bank's entry points."""
+def _run_bank(args: argparse.Namespace, designs: list[Any] | None = None) -> int:
+    """``--bank``, ``--channels`` or a model bank (its ``designs``): N channels' exports
+    and the bank's entry points."""
     from pathlib import Path
 
     from pfcdob.cli import check_outputs
@@ -155,7 +194,11 @@ def _run_bank(args: argparse.Namespace) -> int:
     from pfcdob.hw.c_export import write_export
     from pfcdob.modelio import ModelFileError, load_design
 
-    if args.bank:
+    provenance = None
+    if designs is not None:
+        inputs = {"--model": args.model}
+        provenance = {"model bank": str(args.model)}
+    elif args.bank:
         designs = []
         for f in args.bank:
             try:
@@ -171,7 +214,8 @@ def _run_bank(args: argparse.Namespace) -> int:
         designs = [design] * args.channels
         inputs = {"--design": args.design, "--model": args.model}
     try:
-        ex = render_bank_c([d.controller() for d in designs], single_precision=args.single)
+        ctls = [d.controller() for d in designs]
+        ex = render_bank_c(ctls, single_precision=args.single, provenance=provenance)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     out_dir = Path(args.out)
@@ -191,6 +235,11 @@ def _run_bank(args: argparse.Namespace) -> int:
     print(f"wrote {len(paths)} files into {args.out}: pfcdob_bank.h and pfcdob_bank.c "
           f"(pfcdob_bank_step over {ex.channels} channels) and each channel's "
           f"pfcdob_c<k>_ctl.h and pfcdob_c<k>_ctl.c; {'float' if args.single else 'double'}")
+    open_ = [k for k, c in enumerate(ctls) if not (math.isfinite(c.u_min)
+                                                    and math.isfinite(c.u_max))]
+    if open_:
+        print(f"note: no input limit on one side on channel(s) {', '.join(map(str, open_))}; "
+              "give --u-min/--u-max (your actuators' range)")
     return 0
 
 
@@ -201,8 +250,9 @@ def run(args: argparse.Namespace) -> int:
     from pfcdob.hw.c_export import FILES, render_c, write_export
 
     refuse_unused_options(args)
-    if args.bank or args.channels is not None:
-        return _run_bank(args)
+    bank = _bank_file_designs(args)
+    if bank is not None or args.bank or args.channels is not None:
+        return _run_bank(args, bank)
     design, provenance = _design(args)
     _check_save_design(args)
     out_dir = Path(args.out)
