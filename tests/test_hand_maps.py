@@ -70,6 +70,42 @@ def test_a_channels_staircase_on_an_uncoupled_hand_is_that_finger_alone():
         staircase_channels(hand, (0.02, 0.9), held=0.0)  # beyond the fingers' range
 
 
+def test_each_channels_record_is_handed_over_before_the_next_channel_moves():
+    """``each(j, record)`` sees channel j's record (the one returned) before channel j + 1
+    leaves input 0; an exception it raises ends the experiment there."""
+    hand = Hand(3, seed=4)
+    sent = []
+    step = hand.step
+    hand.step = lambda u: (sent.append(np.array(u, dtype=float)), step(u))[1]
+    seen = []
+
+    def each(j, d):
+        seen.append((j, len(sent), d))
+        if j == 1:
+            raise RuntimeError("stop")
+
+    with pytest.raises(RuntimeError, match="stop"):
+        staircase_channels(hand, LEVELS, held=0.0, hold=1.0, each=each)
+    assert [j for j, _, _ in seen] == [0, 1]
+    u = np.array(sent)
+    n0 = seen[0][1]  # the samples sent when channel 0's record was handed over
+    assert np.all(u[:n0, 1:] == 0.0) and np.any(u[:n0, 0] > 0.0)  # channel 0's staircase
+    assert np.all(u[n0:, 0] == 0.0) and np.all(u[:, 2] == 0.0)  # channel 2 never moved
+    again = staircase_channels(Hand(3, seed=4), LEVELS, held=0.0, hold=1.0)
+    assert np.array_equal(seen[0][2].y, again[0].y)  # the record handed over is the one
+
+
+def test_a_channel_whose_staircase_fails_its_fit_stops_the_others_on_a_paced_plant(capsys):
+    """On a paced plant (the in-process hand, in real time) a hold too short for channel
+    0's fit is said after channel 0's staircase, not after every channel's: one line."""
+    rc = main(["identify", "--plant", "virtual-hand:3", "--channels", "3", "--staircase",
+               "0.03,0.06", "--hold", "0.3", "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "\n" not in err, err
+    assert err.startswith("pfcdob identify: error: channel 0: step 1 (0 -> 0.03): the hold")
+    assert err.endswith("(channels 1 to 2 not run)")
+
+
 def test_identify_saves_a_map_per_channel_and_run_schedules_each_on_its_own(tmp_path,
                                                                              capsys):
     bank = tmp_path / "maps.toml"
@@ -167,10 +203,11 @@ def test_a_served_hands_staircases_over_udp_are_the_in_process_hands(serve_plant
 def test_a_bank_given_where_one_model_is_read_says_what_it_is(tmp_path, capsys):
     bank = tmp_path / "bank.toml"
     bank.write_text(dumps_model_bank([_map(58.5), _map(60.1)]))
-    for argv in (["run", "--plant", "virtual", "--model", str(bank), "--duration", "0.1",
-                  "--log", str(tmp_path / "x.csv")],
-                 ["export-c", "--model", str(bank), "--tclrt", "0.1", "--out",
-                  str(tmp_path / "c")]):
-        assert main(argv) == 2
-        err = capsys.readouterr().err.strip()
-        assert len(err.splitlines()) == 1 and "a model per channel of a hand" in err, err
+    assert main(["run", "--plant", "virtual", "--model", str(bank), "--duration", "0.1",
+                 "--log", str(tmp_path / "x.csv")]) == 2  # a one-channel plant
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "a model per channel of a hand" in err, err
+    # export-c takes it as a bank export (tests/test_c_bank.py checks its C)
+    assert main(["export-c", "--model", str(bank), "--tclrt", "0.1", "--out",
+                 str(tmp_path / "c")]) == 0
+    assert "PFCDOB_BANK_CHANNELS 2" in (tmp_path / "c" / "pfcdob_bank.h").read_text()

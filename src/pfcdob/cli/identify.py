@@ -481,24 +481,28 @@ def _staircase_channels(args: argparse.Namespace) -> int:
     hold = float(args.hold)
     if not (math.isfinite(hold) and hold > 0):
         raise CLIError(f"--hold must be > 0 s, got {args.hold!r}")
+    results = []
+
+    def fit(j: int, d: Any) -> None:  # each channel as soon as its staircase is taken
+        try:
+            res = identify_staircase(d.t, d.u, d.y, strict=args.strict)
+            results.append((res, res.model_map()))
+        except (IdentificationError, ValueError) as exc:
+            later = (f" (channels {j + 1} to {args.channels - 1} not run)"
+                     if j + 1 < args.channels else "")
+            raise CLIError(f"channel {j}: {exc}{later}") from None
+
     if args.plant:
-        records, source = _plant_staircases(args, levels, hold)
+        _, source = _plant_staircases(args, levels, hold, fit)
     else:
         hand = Hand(args.channels, seed=args.seed)
         try:  # the levels within every finger's range: staircase_channels checks them
-            records = staircase_channels(hand, levels, held=0.0, hold=hold)
+            staircase_channels(hand, levels, held=0.0, hold=hold, each=fit)
         except ValueError as exc:
             raise CLIError(f"--staircase: {exc}") from None
         source = (f"virtual hand of {args.channels} fingers (seed {args.seed}): a staircase "
                   f"per channel (levels {args.staircase} MPa, {hold:g} s each, up and down), "
                   "the others at rest at input 0")
-    results = []
-    for j, d in enumerate(records):
-        try:
-            res = identify_staircase(d.t, d.u, d.y, strict=args.strict)
-            results.append((res, res.model_map()))
-        except (IdentificationError, ValueError) as exc:
-            raise CLIError(f"channel {j}: {exc}") from None
     if args.save:
         try:
             save_model_bank(args.save, [mm for _, mm in results], source={"data": source})
@@ -520,11 +524,11 @@ def _staircase_channels(args: argparse.Namespace) -> int:
     return 0
 
 
-def _plant_staircases(args: argparse.Namespace, levels: list[float], hold: float
-                      ) -> tuple[list[Any], str]:
+def _plant_staircases(args: argparse.Namespace, levels: list[float], hold: float,
+                      each: Any = None) -> tuple[list[Any], str]:
     """The staircases of ``--channels`` on ``--plant``, paced: every channel at rest at
-    input 0 (``--rest-timeout``), then each in turn up and down ``levels``; the safe
-    command written at the end."""
+    input 0 (``--rest-timeout``), then each in turn up and down ``levels`` (``each(j,
+    record)`` as soon as channel j's is taken); the safe command written at the end."""
     from pfcdob.hand.experiment import staircase_channels
     from pfcdob.hw.backends import release
     from pfcdob.staircase import check_levels, staircase_inputs
@@ -541,7 +545,7 @@ def _plant_staircases(args: argparse.Namespace, levels: list[float], hold: float
     records = _on_paced_hand(
         args, backend, timeout, planned,
         f"staircases of {n} channels, {steps} steps of {hold:g} s each",
-        lambda hand: staircase_channels(hand, levels, held=[0.0] * n, hold=hold))
+        lambda hand: staircase_channels(hand, levels, held=[0.0] * n, hold=hold, each=each))
     source = (f"staircases on {args.plant} ({n} channels, levels {args.staircase} MPa, "
               f"{hold:g} s each, up and down, the others at rest at input 0, paced at "
               f"{args.ts:g} s)")

@@ -12,6 +12,7 @@ is measured, never tuned (docs/hand.md).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -151,7 +152,8 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
 
 
 def staircase_channels(hand: Hand, levels: Any, *, held: Any = None, hold: float = 3.0,
-                       t_first: float = 0.5) -> list[Any]:
+                       t_first: float = 0.5,
+                       each: Callable[[int, Any], Any] | None = None) -> list[Any]:
     """One staircase per channel (:func:`pfcdob.staircase.staircase_test`), the others held.
 
     Each channel in turn: the hand at rest with the others at ``held`` and this channel
@@ -171,6 +173,11 @@ def staircase_channels(hand: Hand, levels: Any, *, held: Any = None, hold: float
         The inputs the other channels hold (MPa); default the hand's resting inputs.
     hold, t_first : float
         Seconds at each level, and at rest before the first step.
+    each : callable, optional
+        ``each(j, record)``, called with channel ``j``'s record as soon as it is taken,
+        before the next channel moves (e.g. to fit it: an exception it raises stops the
+        experiment there, with the plant where that channel's staircase left it: the
+        caller's cleanup writes its safe command).
 
     Returns
     -------
@@ -208,6 +215,8 @@ def staircase_channels(hand: Hand, levels: Any, *, held: Any = None, hold: float
             raise ValueError(f"channel {j}'s staircase: only {int(good.sum())} of {n} "
                              f"samples read {UNREAD_WHY}")
         out.append(StepTestData(t[good], sig[good], y[good], ts))
+        if each is not None:
+            each(j, out[-1])
     if isinstance(hand, Hand):
         hand.reset(u_init=held)
     else:
