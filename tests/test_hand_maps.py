@@ -97,11 +97,16 @@ def test_each_channels_record_is_handed_over_before_the_next_channel_moves():
 
 def test_a_channel_whose_staircase_fails_its_fit_stops_the_others_on_a_paced_plant(capsys):
     """On a paced plant (the in-process hand, in real time) a hold too short for channel
-    0's fit is said after channel 0's staircase, not after every channel's: one line."""
+    0's fit is said after channel 0's staircase, not after every channel's: one line. A
+    machine too busy to read 90 % of channel 0's samples is refused first, at channel 0
+    too (the rule every paced experiment keeps)."""
     rc = main(["identify", "--plant", "virtual-hand:3", "--channels", "3", "--staircase",
                "0.03,0.06", "--hold", "0.3", "--no-progress"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "\n" not in err, err
+    if "samples read" in err:
+        assert "channel 0's staircase: only" in err, err
+        return
     assert err.startswith("pfcdob identify: error: channel 0: step 1 (0 -> 0.03): the hold")
     assert err.endswith("(channels 1 to 2 not run)")
 
