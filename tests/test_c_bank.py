@@ -200,7 +200,10 @@ def test_export_c_from_a_model_bank_designs_each_channel_from_its_own_model(tmp_
     assert "channel 1: model map of 2 levels" in said and "scheduled on the measurement" in said
     names = sorted(p.name for p in out.iterdir())
     assert "pfcdob_c2_ctl.c" in names and "pfcdob_c3_ctl.c" not in names
-    assert f"model bank: {bank}" in (out / "pfcdob_c0_ctl.c").read_text()
+    assert "channel(s) 0, 2 hold one model (not scheduled)" in said
+    for k, model in enumerate(("FOPDT K=52.8,", "model map of 2 levels", "FOPDT K=50.0,")):
+        head = (out / f"pfcdob_c{k}_ctl.c").read_text().split("*/", 1)[0]
+        assert f"model bank: {bank}" in head and f"model: {model}" in head, head
     lib = _compile_bank(out, names)
     n, m = 1000, len(models)
     rng = np.random.default_rng(7)

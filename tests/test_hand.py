@@ -233,9 +233,9 @@ def _readonly(a):
     lambda v: np.asarray(v, dtype=np.int64),  # (the values are whole numbers)
     lambda v: np.asarray(v, dtype=">f8"), _readonly,
     lambda v: np.repeat(np.asarray(v, dtype=float), 2)[::2],  # a strided view
-    lambda v: np.broadcast_to(np.asarray(v, dtype=float), (3,)),
+    lambda v: np.column_stack((v, v)).astype(float)[:, 0],  # a column of a table
 ], ids=["list", "tuple", "float32", "int64", "big-endian", "read-only", "strided",
-        "broadcast"])
+        "column"])
 def test_every_kind_of_array_steps_the_bank_as_its_float64_copy(kind):
     """The bank's kernel takes contiguous writeable float64 arrays directly (its one
     compiled signature); every other array-like is converted first: the same inputs,
@@ -250,6 +250,28 @@ def test_every_kind_of_array_steps_the_bank_as_its_float64_copy(kind):
         ua = a.step(kind(r), kind(y), list(active))
         ub = b.step(np.array(kind(r), dtype=float), np.array(kind(y), dtype=float), active)
         assert np.array_equal(ua, ub) and np.array_equal(a.d_hat, b.d_hat)
+
+
+def test_a_scalar_is_the_same_value_for_every_channel_and_bad_arrays_are_one_error():
+    m = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    y = np.array([0.0, 0.5, 1.0])
+    want = pfcdob.ControllerBank([pfcdob.PFCDOB(m, TS, 0.1) for _ in range(3)]).step(
+        np.full(3, 1.5), y)
+    for r in (1.5, np.float64(1.5), np.array(1.5), np.broadcast_to(1.5, (3,)), [1.5] * 3):
+        bank = pfcdob.ControllerBank([pfcdob.PFCDOB(m, TS, 0.1) for _ in range(3)])
+        assert np.array_equal(bank.step(r, y), want), r
+    bank = pfcdob.ControllerBank([pfcdob.PFCDOB(m, TS, 0.1) for _ in range(3)])
+    state = bank._CS.copy()
+    for r, active, match in (([], None, r"r must have one value per channel \(3\)"),
+                             ([[]], None, "r must have one value per channel"),
+                             (np.ones(4), None, "r must have one value per channel"),
+                             ("1,2,3", None, "r must be real numbers"),
+                             (np.ones(3), np.ones(3), "active must be 3 booleans"),
+                             (np.ones(3), [1, 1, 1], "active must be 3 booleans"),
+                             (np.ones(3), np.ones(2, bool), "active must be 3 booleans")):
+        with pytest.raises(ValueError, match=match):
+            bank.step(r, y, active)
+    assert np.array_equal(bank._CS, state)  # no channel's state changed
 
 
 # -- the coupling experiment ---------------------------------------------------------------

@@ -22,15 +22,23 @@ from pfcdob._validate import per_channel
 
 __all__ = ["ControllerBank"]
 
-#: the kernel's one signature, compiled (or loaded from the cache) on import: anything
-#: else (a list, a scalar, integers, a strided view) is refused by numba's dispatcher
-#: with a TypeError, and :meth:`ControllerBank.step` then converts it; the loop's own
-#: float arrays go straight in, with no checks in Python (0.4 us of a 2.7 us call)
-_SIGNATURE = "int64(float64[:, ::1], float64[::1], float64[::1], float64[::1], boolean[::1])"
+_F64 = np.dtype(np.float64)
+_ND = np.ndarray
+_IN = numba.types.Array(numba.float64, 1, "C", readonly=True)  # (a writeable one matches)
+_STATE = numba.types.Array(numba.float64, 2, "C")
+_OUT = numba.types.Array(numba.float64, 1, "C")
+#: the kernels' signatures, compiled (or loaded from the cache) on import: contiguous
+#: float64 setpoints and measurements (read-only or not) and booleans go straight in,
+#: with no checks in Python but their types (the checks took 0.4 us of a 2.7 us call);
+#: a strided array is refused by numba's dispatcher with a TypeError, and
+#: :meth:`ControllerBank.step` then converts it, as it converts anything else first
+_SIGNATURE = numba.int64(_STATE, _IN, _IN, _OUT,
+                         numba.types.Array(numba.boolean, 1, "C", readonly=True))
+_SIGNATURE_ALL = numba.int64(_STATE, _IN, _IN, _OUT)
 
 
-@numba.njit(_SIGNATURE, cache=True)
-def _bank_step(M, r, y, u, active):
+@numba.njit(cache=True)
+def _rows(M, r, y, u, active):
     """Every active channel's :func:`pfcdob._kernels.pfcdob1_core` at its setpoint and
     measurement.
 
@@ -64,6 +72,18 @@ def _bank_step(M, r, y, u, active):
         row[o + 2] = b
         row[o + 3] = c
     return -1
+
+
+@numba.njit(_SIGNATURE, cache=True)
+def _bank_step(M, r, y, u, active):
+    """:func:`_rows` of the ``active`` channels."""
+    return _rows(M, r, y, u, active)
+
+
+@numba.njit(_SIGNATURE_ALL, cache=True)
+def _bank_step_all(M, r, y, u):
+    """:func:`_rows` of every channel (one argument fewer to check: the usual call)."""
+    return _rows(M, r, y, u, np.ones(M.shape[0], dtype=np.bool_))
 
 
 class ControllerBank:
@@ -171,9 +191,7 @@ class ControllerBank:
         return tuple(self._ctls)
 
     def _array(self, v: Any, name: str) -> np.ndarray:
-        # finiteness: the kernel's; writeable, as its signature asks (a read-only or
-        # broadcast array is copied)
-        return np.require(per_channel(v, self._n, name, finite=False), requirements="W")
+        return per_channel(v, self._n, name, finite=False)  # finiteness: the kernel's
 
     def reset(self, u0: Any = 0.0, y0: Any = None) -> None:
         """Every channel at rest, or at its steady operating point (bumpless start).
@@ -224,19 +242,21 @@ class ControllerBank:
         ValueError
             For a wrong number of values or a non-finite one (no channel's state changes).
         """
-        if active is None:
-            active = self._all
-        try:  # the loop's own float arrays go straight to the kernel (_SIGNATURE)
-            bad = _bank_step(self._M, r, y, self._u, active)
-        except TypeError:  # not contiguous float64 arrays (and bools): converted
-            bad = -2
-        if bad == -2:
+        bad = -2
+        if type(r) is _ND and type(y) is _ND and r.dtype is _F64 and y.dtype is _F64:
+            try:  # the loop's own float arrays go straight to the kernel (_SIGNATURE)
+                if active is None:
+                    bad = _bank_step_all(self._M, r, y, self._u)
+                elif type(active) is _ND:
+                    bad = _bank_step(self._M, r, y, self._u, active)
+            except TypeError:  # not contiguous (numba's refusal costs about 0.1 ms)
+                pass
+        if bad == -2:  # anything else (a list, a scalar, a wrong length) converted first
             r, y = self._array(r, "r"), self._array(y, "y")
-            a = np.asarray(active)
+            a = self._all if active is None else np.asarray(active)
             if a.dtype != np.bool_ or a.shape != self._shape:
                 raise ValueError(f"active must be {self._n} booleans, got {active!r}")
-            active = np.require(a, requirements=("C", "W"))
-            bad = _bank_step(self._M, r, y, self._u, active)
+            bad = _bank_step(self._M, r, y, self._u, np.ascontiguousarray(a))
         if bad >= 0:
             what = "r" if not np.isfinite(r[bad]) else "y"
             v = r[bad] if what == "r" else y[bad]

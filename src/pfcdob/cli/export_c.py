@@ -214,8 +214,8 @@ def _run_bank(args: argparse.Namespace, designs: list[Any] | None = None) -> int
         designs = [design] * args.channels
         inputs = {"--design": args.design, "--model": args.model}
     try:
-        ctls = [d.controller() for d in designs]
-        ex = render_bank_c(ctls, single_precision=args.single, provenance=provenance)
+        ctls = [d.controller() for d in designs]  # (a design's error, one line)
+        ex = render_bank_c(designs, single_precision=args.single, provenance=provenance)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     out_dir = Path(args.out)
@@ -240,6 +240,10 @@ def _run_bank(args: argparse.Namespace, designs: list[Any] | None = None) -> int
     if open_:
         print(f"note: no input limit on one side on channel(s) {', '.join(map(str, open_))}; "
               "give --u-min/--u-max (your actuators' range)")
+    plain = [k for k, d in enumerate(designs) if not d.scheduled]
+    if getattr(args, "schedule", None) and plain:
+        print(f"note: --schedule acts on the channels with a map; channel(s) "
+              f"{', '.join(map(str, plain))} hold one model (not scheduled)")
     return 0
 
 
