@@ -476,6 +476,15 @@ def test_the_documented_hand_example_runs_with_a_verdict_ok(tmp_path, capsys, mo
     assert main([*EXAMPLE, "--log", "h.csv", "--no-status", "--quiet", "--report",
                  str(rep)]) == 0, capsys.readouterr().out
     assert json.loads(rep.read_text())["verdict"]["ok"]
+    readme = " ".join((root / "README.md").read_text().split())
+    assert "pfcdob " + " ".join(FIRMWARE) in readme  # and its firmware, as written
+    assert main(FIRMWARE) == 0
+    assert "PFCDOB_BANK_CHANNELS 4" in (tmp_path / "fw" / "pfcdob_bank.h").read_text()
+
+
+#: README's firmware of the documented hand (limits within every finger's range)
+FIRMWARE = ["export-c", "--model", "bank.toml", "--tclrt", "0.1", "--u-min", "-0.41",
+            "--u-max", "0.17", "--out", "fw/"]
 
 
 # -- identify --channels on a plant --------------------------------------------------
