@@ -46,6 +46,30 @@ def test_import_pfcdob_and_a_whole_simulation_leave_the_heavy_modules_unloaded()
     assert not any(loaded[m] for m in HEAVY), loaded
 
 
+def test_a_c_export_of_a_scheduled_bank_leaves_the_heavy_modules_unloaded():
+    """The C export reads the Q filter's numbers (DisturbanceObserver.q_coefficients), not
+    a python-control object: importing python-control took 3.5 s of a 5.8 s export."""
+    loaded = _loaded_after(
+        "import pfcdob\nfrom pfcdob.hw.c_bank import render_bank_c\n"
+        "m = pfcdob.FOPDT(52.8, 0.385, 0.068)\n"
+        "mm = pfcdob.ModelMap([1.0, 3.0], [m, pfcdob.FOPDT(45.0, 0.3, 0.068)])\n"
+        "ex = render_bank_c([pfcdob.PFCDOB(mm, 0.002, 0.1), pfcdob.PFCDOB(m, 0.002, 0.1)])\n"
+        "assert 'pfcdob_bank_step' in ex.files()['pfcdob_bank.c']\n")
+    assert not any(loaded[m] for m in HEAVY), loaded
+
+
+def test_the_q_coefficients_are_those_of_python_controls_q_discrete():
+    m = pfcdob.FOPDT(52.8, 0.385, 0.068)
+    for ts, cutoff in ((0.002, 9.549), (0.001, 3.0), (0.004, 40.0)):
+        dob = pfcdob.PFCDOB(m, ts, 0.1, cutoff_hz=cutoff).dob
+        q = dob.q_discrete
+        num, den = dob.q_coefficients
+        assert np.array_equal(num, np.asarray(q.num[0][0], dtype=float))
+        assert np.array_equal(den, np.asarray(q.den[0][0], dtype=float))
+        num[0] = 99.0  # a copy: the observer's own numbers stay
+        assert dob.q_coefficients[0][0] != 99.0
+
+
 def test_import_pfcdob_alone_loads_nothing_but_the_package():
     loaded = _loaded_after("import pfcdob")
     assert not any(loaded.values()), loaded

@@ -189,6 +189,12 @@ class DisturbanceObserver:
 
         return control.tf(*self._q_coeffs, self.ts)
 
+    @property
+    def q_coefficients(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(num, den)`` of ``Q_d(z)`` in descending powers of z: the numbers
+        :attr:`q_discrete` holds, without importing python-control (3 s)."""
+        return self._q_coeffs[0].copy(), self._q_coeffs[1].copy()
+
     def kernel_params(self) -> np.ndarray | None:
         """The parameter vector of the compiled kernel (a copy), or ``None`` if not compiled."""
         return self._impl.params.copy() if isinstance(self._impl, _CompiledDOB) else None

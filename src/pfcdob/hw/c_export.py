@@ -50,7 +50,7 @@ raises and leaves its state unchanged. ``fault`` stays 1 until
 Every number comes from public attributes of the Python objects: the PFC's
 ``model`` (A, B, C, delay), ``gains`` (``vx``, ``k0``, ``error_gains``,
 ``prediction_error_gains``, ``setpoint_now_gain``, ``nu``, ``coincidence``),
-limits and ``ts``; the DOB's ``model.tf_coefficients()``, ``q_discrete``,
+limits and ``ts``; the DOB's ``model.tf_coefficients()``, ``q_coefficients``,
 ``delay_samples`` and ``relative_degree``, from which its filter follows as
 :mod:`pfcdob.dob` derives it: the residual ``s(k) = D(z^-1) y(k) - N(z^-1)
 u(k-d-r)`` filtered by ``Qn / (Qd N)``.
@@ -239,9 +239,7 @@ def _law(controller: Any) -> _Law:
     dob_law = None
     if dob is not None:
         num, den = dob.model.tf_coefficients()
-        q = dob.q_discrete
-        qnum = np.atleast_1d(np.asarray(q.num[0][0], dtype=float))
-        qden = np.atleast_1d(np.asarray(q.den[0][0], dtype=float))
+        qnum, qden = (np.atleast_1d(np.asarray(v, dtype=float)) for v in dob.q_coefficients)
         if len(qnum) != 2 or len(qden) != 3:
             raise ValueError("unexpected ZOH discretisation of the Q filter (need 2nd order)")
         qnum, qden = qnum / qden[0], qden / qden[0]
