@@ -102,28 +102,38 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _file_error(path: str, exc: Exception) -> CLIError:
+    """A model or design file's error in one line, the file named once."""
+    return CLIError(str(exc) if str(exc).startswith(str(path)) else f"{path}: {exc}")
+
+
+def _design_of(args: argparse.Namespace, model: Any) -> Any:
+    """The design of ``model`` (a model or a map) from the design options given."""
+    from pfcdob.modelio import Design
+
+    kw = {k: getattr(args, k) for k in _DESIGN_OPTIONS if getattr(args, k) is not None}
+    return Design(model, dob=not args.no_dob, schedule=args.schedule or "setpoint", **kw)
+
+
 def _design(args: argparse.Namespace) -> tuple[Any, dict[str, str]]:
-    from pfcdob.modelio import Design, ModelFileError, load_design, load_model_map
+    from pfcdob.modelio import ModelFileError, load_design, load_model_map
 
     if args.design is not None:
         try:
             return load_design(args.design), {"design file": str(args.design)}
         except ModelFileError as exc:
-            raise CLIError(f"{args.design}: {exc}" if not str(exc).startswith(args.design)
-                           else str(exc)) from None
+            raise _file_error(args.design, exc) from None
     if args.tclrt is None:
         raise CLIError("--tclrt is required with --model")
     try:
         mm = load_model_map(args.model)  # a model file reads as its flat map
     except ModelFileError as exc:
-        raise CLIError(f"{args.model}: {exc}" if not str(exc).startswith(args.model)
-                       else str(exc)) from None
+        raise _file_error(args.model, exc) from None
     if mm.is_flat and args.schedule:
         raise CLIError(f"--schedule: {args.model} holds one model, not a model map")
     model = mm.models[0] if mm.is_flat else mm
-    kw = {k: getattr(args, k) for k in _DESIGN_OPTIONS if getattr(args, k) is not None}
     try:
-        design = Design(model, dob=not args.no_dob, schedule=args.schedule or "setpoint", **kw)
+        design = _design_of(args, model)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     return design, {"model file": str(args.model)}
@@ -132,7 +142,7 @@ def _design(args: argparse.Namespace) -> tuple[Any, dict[str, str]]:
 def _bank_file_designs(args: argparse.Namespace) -> list[Any] | None:
     """``--model BANK``: one design per channel, from its own model or map with the
     design options given (each channel's error named); None for a model or a map file."""
-    from pfcdob.modelio import BANK_FORMAT, Design, ModelFileError, format_of, load_model_bank
+    from pfcdob.modelio import BANK_FORMAT, ModelFileError, format_of, load_model_bank
     from pfcdob.models import ModelMap
 
     if args.model is None or format_of(args.model) != BANK_FORMAT:
@@ -140,7 +150,7 @@ def _bank_file_designs(args: argparse.Namespace) -> list[Any] | None:
     try:
         models, _ = load_model_bank(args.model)
     except ModelFileError as exc:
-        raise CLIError(f"{args.model}: {exc}") from None
+        raise _file_error(args.model, exc) from None
     n = len(models)
     if args.channels is not None:
         raise CLIError(f"--channels: {args.model} is a model bank of {n} channel(s), the "
@@ -152,14 +162,12 @@ def _bank_file_designs(args: argparse.Namespace) -> list[Any] | None:
         raise CLIError("--tclrt is required with --model")
     if args.schedule and not any(isinstance(m, ModelMap) and not m.is_flat for m in models):
         raise CLIError(f"--schedule: {args.model} holds a model per channel, no model map")
-    kw = {k: getattr(args, k) for k in _DESIGN_OPTIONS if getattr(args, k) is not None}
     designs = []
     for k, m in enumerate(models):
         if isinstance(m, ModelMap) and m.is_flat:
             m = m.models[0]
         try:
-            designs.append(Design(m, dob=not args.no_dob, schedule=args.schedule or "setpoint",
-                                  **kw))
+            designs.append(_design_of(args, m))
         except ValueError as exc:
             raise CLIError(f"channel {k}: {exc}") from None
     return designs
@@ -204,8 +212,7 @@ def _run_bank(args: argparse.Namespace, designs: list[Any] | None = None) -> int
             try:
                 designs.append(load_design(f))
             except ModelFileError as exc:
-                raise CLIError(f"{f}: {exc}" if not str(exc).startswith(f) else str(exc)) \
-                    from None
+                raise _file_error(f, exc) from None
         inputs = {f"--bank {f}": f for f in args.bank}
     else:
         if not 1 <= args.channels <= MAX_BANK:
@@ -214,7 +221,6 @@ def _run_bank(args: argparse.Namespace, designs: list[Any] | None = None) -> int
         designs = [design] * args.channels
         inputs = {"--design": args.design, "--model": args.model}
     try:
-        ctls = [d.controller() for d in designs]  # (a design's error, one line)
         ex = render_bank_c(designs, single_precision=args.single, provenance=provenance)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
@@ -235,8 +241,7 @@ def _run_bank(args: argparse.Namespace, designs: list[Any] | None = None) -> int
     print(f"wrote {len(paths)} files into {args.out}: pfcdob_bank.h and pfcdob_bank.c "
           f"(pfcdob_bank_step over {ex.channels} channels) and each channel's "
           f"pfcdob_c<k>_ctl.h and pfcdob_c<k>_ctl.c; {'float' if args.single else 'double'}")
-    open_ = [k for k, c in enumerate(ctls) if not (math.isfinite(c.u_min)
-                                                    and math.isfinite(c.u_max))]
+    open_ = [k for k, d in enumerate(designs) if d.u_min is None or d.u_max is None]
     if open_:
         print(f"note: no input limit on one side on channel(s) {', '.join(map(str, open_))}; "
               "give --u-min/--u-max (your actuators' range)")

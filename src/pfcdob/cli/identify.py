@@ -493,7 +493,7 @@ def _staircase_channels(args: argparse.Namespace) -> int:
             raise CLIError(f"channel {j}: {exc}{later}") from None
 
     if args.plant:
-        _, source = _plant_staircases(args, levels, hold, fit)
+        source = _plant_staircases(args, levels, hold, fit)
     else:
         hand = Hand(args.channels, seed=args.seed)
         try:  # the levels within every finger's range: staircase_channels checks them
@@ -525,10 +525,11 @@ def _staircase_channels(args: argparse.Namespace) -> int:
 
 
 def _plant_staircases(args: argparse.Namespace, levels: list[float], hold: float,
-                      each: Any = None) -> tuple[list[Any], str]:
+                      each: Any) -> str:
     """The staircases of ``--channels`` on ``--plant``, paced: every channel at rest at
     input 0 (``--rest-timeout``), then each in turn up and down ``levels`` (``each(j,
-    record)`` as soon as channel j's is taken); the safe command written at the end."""
+    record)`` as soon as channel j's is taken: the records go there); the safe command
+    written at the end. Returns the records' source."""
     from pfcdob.hand.experiment import staircase_channels
     from pfcdob.hw.backends import release
     from pfcdob.staircase import check_levels, staircase_inputs
@@ -542,14 +543,14 @@ def _plant_staircases(args: argparse.Namespace, levels: list[float], hold: float
         raise CLIError(f"--staircase: {exc}") from None
     steps = len(staircase_inputs(levels))
     planned = n * (0.5 + 0.5 + hold * steps)  # the rest window, t_first, each hold
-    records = _on_paced_hand(
+    _on_paced_hand(
         args, backend, timeout, planned,
         f"staircases of {n} channels, {steps} steps of {hold:g} s each",
         lambda hand: staircase_channels(hand, levels, held=[0.0] * n, hold=hold, each=each))
     source = (f"staircases on {args.plant} ({n} channels, levels {args.staircase} MPa, "
               f"{hold:g} s each, up and down, the others at rest at input 0, paced at "
               f"{args.ts:g} s)")
-    return records, source
+    return source
 
 
 def _staircase_data(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, np.ndarray,
