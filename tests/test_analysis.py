@@ -316,6 +316,32 @@ def _stable_with(ctl, plant_model, gain: float = 1.0, extra_delay: int = 0) -> b
     return bool(np.max(np.abs(np.linalg.eigvals(A))) < 1.0)
 
 
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_the_loops_own_realization_is_to_lti(name):
+    """``loop`` realizes the controller from plain arrays as it computes (the observer fed
+    ``u(k-1)``, one more state), not through python-control: the same K_r, K_y as
+    ``to_lti`` (1e-9, the bound of test_the_factor_responses_equal_the_lti_objects), and
+    the same stability verdict as the closed loop with ``to_lti`` while the plant's gain is
+    scaled through the stability boundary and past it."""
+    from pfcdob.analysis import _controller_matrices
+
+    ctl = CONTROLLERS[name]()
+    S, K = _controller_matrices(ctl), to_lti(ctl)
+    z = np.exp(2j * np.pi * np.geomspace(0.01, 249.0, 60) * TS)
+    rtol = 1e-9 + 1e-12 / np.abs(z - 1.0)
+    for j in range(2):
+        got, want = np.squeeze(S.lti()[0, j](z)), np.squeeze(K[0, j](z))
+        assert np.all(np.abs(got - want) <= rtol * np.abs(want) + 1e-9 * np.max(np.abs(want)))
+    plant = SYS2 if name == "second-order" else FINGER_MODEL
+    verdicts = []
+    for gain in (0.2, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 30.0, 100.0, 300.0):
+        p = plant * gain if name == "second-order" else pfcdob.FOPDT(
+            FINGER_MODEL.gain * gain, FINGER_MODEL.time_constant, FINGER_MODEL.delay)
+        verdicts.append(loop(ctl, p).stable)
+        assert verdicts[-1] == _stable_with(ctl, plant, gain), gain
+    assert set(verdicts) == {True, False}, verdicts  # the scan crosses the boundary
+
+
 @pytest.mark.parametrize("name", ["pfc", "pfcdob", "second-order"])
 def test_margins_agree_with_brute_force_pole_scans(name):
     """The gain margin is where scaling the loop gain moves a closed-loop pole onto the

@@ -58,6 +58,20 @@ def test_a_c_export_of_a_scheduled_bank_leaves_the_heavy_modules_unloaded():
     assert not any(loaded[m] for m in HEAVY), loaded
 
 
+def test_a_loop_analysis_on_an_fopdt_leaves_the_heavy_modules_unloaded():
+    """The loop's numbers (stability, margins, peaks) are computed from plain arrays: only
+    the LTI objects a user asks for (``res.L``, ``res.closed``, ...) import python-control,
+    which took about 2-3 s of a 5 s ``pfcdob analyze``."""
+    loaded = _loaded_after(
+        "import pfcdob\nfrom pfcdob.analysis import loop\n"
+        "m = pfcdob.FOPDT(52.8, 0.385, 0.068)\n"
+        "for ctl in (pfcdob.PFC(m, 0.002, 0.1), pfcdob.PFCDOB(m, 0.002, 0.1)):\n"
+        "    res = loop(ctl, pfcdob.FOPDT(45.0, 0.3, 0.07))\n"
+        "    assert res.stable and res.gain_margin_db > 0\n"
+        "    res.response([1.0, 2.0])\n")
+    assert not any(loaded[m] for m in HEAVY), loaded
+
+
 def test_the_q_coefficients_are_those_of_python_controls_q_discrete():
     m = pfcdob.FOPDT(52.8, 0.385, 0.068)
     for ts, cutoff in ((0.002, 9.549), (0.001, 3.0), (0.004, 40.0)):

@@ -31,13 +31,43 @@ import numpy as np
 __all__ = ["LoopAnalysis", "MeasuredLoop", "loop", "loop_measured", "to_lti"]
 
 
+@dataclass(frozen=True)
+class _SS:
+    """A discrete state space as plain arrays (``A``, ``B``, ``C``, ``D``, ``dt``): what the
+    loop's stability and responses need, without python-control."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float
+
+    @property
+    def nstates(self) -> int:
+        return int(self.A.shape[0])
+
+    def lti(self) -> Any:
+        """The same system as a python-control ``StateSpace``."""
+        import control
+
+        return control.ss(self.A, self.B, self.C, self.D, self.dt)
+
+
+def _as_lti(sys: Any) -> Any:
+    """A python-control object for ``sys`` (an :class:`_SS`, or one already)."""
+    return sys.lti() if isinstance(sys, _SS) else sys
+
+
 def _pfc_ss(pfc: Any, k0: float | None = None) -> Any:
     """The PFC's law as a StateSpace with inputs (r, y) and output u (its model input).
 
     ``k0`` replaces the gain on the setpoint (1.0: the input is the setpoint term itself).
     """
-    import control
+    return _pfc_matrices(pfc, k0).lti()
 
+
+def _pfc_matrices(pfc: Any, k0: float | None = None) -> _SS:
+    """:func:`_pfc_ss` as plain arrays."""
     dm, g = pfc.model, pfc.gains
     A, B, C = (np.atleast_2d(np.asarray(dm.A, dtype=float)),
                np.asarray(dm.B, dtype=float).reshape(-1),
@@ -78,7 +108,63 @@ def _pfc_ss(pfc: Any, k0: float | None = None) -> Any:
         Bm[ih, 1] = 1.0
         for j in range(1, W - 1):
             Am[ih + j, ih + j - 1] = 1.0
-    return control.ss(Am, Bm, u_state.reshape(1, -1), u_in.reshape(1, -1), pfc.ts)
+    return _SS(Am, Bm, u_state.reshape(1, -1), u_in.reshape(1, -1), float(pfc.ts))
+
+
+def _dob_matrices(dob: Any) -> _SS:
+    """The observer's row ``d^ = F_u u_prev + F_y y`` as one realization (inputs
+    ``(u_prev, y)``): both share the denominator ``fden``, as the observer filters one
+    residual; the observable canonical form in ``z^-1`` (scipy.signal.lfilter's
+    transposed direct form)."""
+    fnum = np.asarray(dob._fnum, dtype=float)
+    a = np.concatenate([[1.0], np.asarray(dob._fden, dtype=float)])
+    nu = np.concatenate([np.zeros(int(dob._u_lag)), np.asarray(dob._N, dtype=float)])
+    bu = -np.convolve(fnum, nu)
+    by = np.convolve(fnum, np.asarray(dob._D, dtype=float))
+    m = max(a.size, bu.size, by.size)
+    a, bu, by = (np.concatenate([v, np.zeros(m - v.size)]) for v in (a, bu, by))
+    b = np.stack([bu, by], axis=1)  # (m, 2): z^-i coefficients of each input
+    n = m - 1
+    A = np.zeros((n, n))
+    C = np.zeros((1, n))
+    if n:
+        A[:, 0] = -a[1:]
+        A[:-1, 1:] = np.eye(n - 1)
+        C[0, 0] = 1.0
+    B = b[1:] - np.outer(a[1:], b[0])
+    return _SS(A, B, C, b[:1].copy(), float(dob.ts))
+
+
+def _controller_matrices(ctl: Any) -> _SS:
+    """The controller ``u = K (r, y)`` of a PFC or PFCDOB (setpoint held) as plain arrays,
+    realized as it computes: the PFC's law fed ``(r, y)``, the observer fed ``(u(k-1), y)``
+    with ``u(k-1)`` one more state, and ``u = u_pfc - d^``. The same transfer as
+    :func:`to_lti` (tested), with the controller's own states."""
+    pfc = getattr(ctl, "pfc", ctl)
+    P = _pfc_matrices(pfc)
+    dob = getattr(ctl, "dob", None)
+    if dob is None:
+        return P
+    F = _dob_matrices(dob)
+    n_p, n_d = P.nstates, F.nstates
+    N = n_p + n_d + 1
+    iq = N - 1  # q(k) = u(k-1)
+    # u = Cp xp - Cd xd - Du q + (Dp_r) r + (Dp_y - Dy) y
+    C = np.zeros((1, N))
+    C[0, :n_p] = P.C[0]
+    C[0, n_p:iq] = -F.C[0]
+    C[0, iq] = -F.D[0, 0]
+    D = np.array([[P.D[0, 0], P.D[0, 1] - F.D[0, 1]]])
+    A = np.zeros((N, N))
+    B = np.zeros((N, 2))
+    A[:n_p, :n_p] = P.A
+    B[:n_p] = P.B
+    A[n_p:iq, n_p:iq] = F.A
+    A[n_p:iq, iq] = F.B[:, 0]
+    B[n_p:iq, 1] = F.B[:, 1]
+    A[iq] = C[0]  # q+ = u
+    B[iq] = D[0]
+    return _SS(A, B, C, D, float(ctl.ts))
 
 
 def _zpoly_tf(num_zinv: Any, den_zinv: Any, ts: float) -> Any:
@@ -405,7 +491,7 @@ class LoopAnalysis:
         """The loop transfer at the plant input, ``-K_y P`` (a StateSpace)."""
         import control
 
-        return control.ss(-self._K[0, 1]) * control.ss(self._P)
+        return control.ss(-_as_lti(self._K)[0, 1]) * control.ss(_as_lti(self._P))
 
     @functools.cached_property
     def S(self) -> Any:
@@ -426,13 +512,40 @@ class LoopAnalysis:
         """The closed loop from the setpoint r to the plant output y (a StateSpace)."""
         import control
 
-        Acl, Bcl, Ccl = _closed_loop(self._K, control.ss(self._P))
+        Acl, Bcl, Ccl = _closed_loop(self._K, self._P)
         return control.ss(Acl, Bcl, Ccl, 0.0, self._K.dt)
 
     @functools.cached_property
     def inner(self) -> Any:
         """The observer's inner loop ``F_u z^-1 + F_y P`` (None without an observer)."""
-        return _inner(self._controller, self._P)
+        return _inner(self._controller, _as_lti(self._P))
+
+
+def _plant_matrices(plant_model: Any, ts: float) -> Any:
+    """The discrete plant at ``ts``: an FOPDT as plain arrays (its ZOH states fed through a
+    delay line of its dead time in whole samples), else :func:`_plant_lti`'s object."""
+    from pfcdob.models import FOPDT, discretize
+
+    if not isinstance(plant_model, FOPDT):
+        return _plant_lti(plant_model, ts)
+    dm = discretize(plant_model.rounded(ts), ts)
+    Ax = np.atleast_2d(np.asarray(dm.A, dtype=float))
+    Bx = np.asarray(dm.B, dtype=float).reshape(-1)
+    Cx = np.asarray(dm.C, dtype=float).reshape(-1)
+    n, d = Ax.shape[0], int(dm.delay)
+    # states: the delay line w_1..w_d (w_1+ = u, w_j+ = w_{j-1}), then x+ = A x + B w_d
+    A = np.zeros((d + n, d + n))
+    B = np.zeros((d + n, 1))
+    C = np.zeros((1, d + n))
+    A[d:, d:] = Ax
+    C[0, d:] = Cx
+    if d:
+        B[0, 0] = 1.0
+        A[1:d, :d - 1] = np.eye(d - 1)
+        A[d:, d - 1] = Bx
+    else:
+        B[d:, 0] = Bx
+    return _SS(A, B, C, np.zeros((1, 1)), float(ts))
 
 
 def _plant_lti(plant_model: Any, ts: float) -> Any:
@@ -486,9 +599,11 @@ def loop(controller: Any, plant_model: Any, *, n_freq: int = 4000) -> LoopAnalys
     -------
     LoopAnalysis
     """
-    import control
+    from pfcdob.models import is_control_lti
 
-    if isinstance(controller, control.LTI):
+    if is_control_lti(controller):
+        import control
+
         K = control.ss(controller)
         if K.ninputs != 2 or K.noutputs != 1 or not K.isdtime(strict=True):
             raise ValueError("a controller given as an LTI object must be discrete, with "
@@ -500,12 +615,16 @@ def loop(controller: Any, plant_model: Any, *, n_freq: int = 4000) -> LoopAnalys
             raise TypeError(f"controller must be a pfcdob PFC or PFCDOB or a python-control "
                             f"StateSpace, got {type(controller).__name__}")
         ts = float(controller.ts)
-        K = to_lti(controller)
+        K = _controller_matrices(controller)
     n_freq = int(n_freq)
     if n_freq < 10:
         raise ValueError(f"n_freq must be an integer >= 10, got {n_freq}")
-    P = _plant_lti(plant_model, ts)
-    Acl, _, _ = _closed_loop(K, control.ss(P))
+    P = _plant_matrices(plant_model, ts)
+    if not isinstance(P, _SS):
+        import control
+
+        P = control.ss(P)
+    Acl, _, _ = _closed_loop(K, P)
     stable = bool(np.all(np.abs(np.linalg.eigvals(Acl)) < 1.0 - 1e-9)) if Acl.size else True
     w = np.pi / ts * np.geomspace(1e-6, 1.0, n_freq)[:-1]
     fr = _responses(controller, K, plant_model, P, np.exp(1j * w * ts))

@@ -331,7 +331,10 @@ def _panels(name: str, results: dict[tuple[str, float], Any]) -> Any:
     for ax in (a_ph, a_st, a_qd):
         ax.set_xlabel("frequency [Hz]")
     fig.suptitle({"pfc": "PFC alone", "pfc_dob": "PFC+DOB"}[name], fontsize=10)
-    fig.tight_layout()
+    # fixed margins that fit the labels: tight_layout and a tight bounding box measured
+    # every label again, 1.4 s of a figure's 2.3 s
+    fig.subplots_adjust(left=0.055, right=0.99, bottom=0.075, top=0.9, wspace=0.22,
+                        hspace=0.3)
     return fig
 
 
@@ -339,7 +342,9 @@ def _curves(res: Any) -> tuple[Any, Any, Any]:
     """``(hz, L, |Q_d Delta| or None)`` of a model's loop (a fine grid) or a measured one."""
     import numpy as np
 
-    if isinstance(res.L, np.ndarray):  # measured: its own frequencies
+    from pfcdob.analysis import MeasuredLoop
+
+    if isinstance(res, MeasuredLoop):  # measured: its own frequencies
         return res.freqs_hz, res.L, None if res.inner is None else np.abs(res.inner)
     ts = res.ts
     hz = 0.5 / ts * np.geomspace(1e-4, 1.0, 800)[:-1]
@@ -373,7 +378,7 @@ def _html(summary: dict[str, Any], results: dict[tuple[str, float], Any]) -> str
     for name in ("pfc", "pfc_dob"):
         fig = _panels(name, results)
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+        fig.savefig(buf, format="png", dpi=100)
         plt.close(fig)
         figs.append(f"<figure id='fig-{name}'><img alt='loop of {name}' "
                     "src='data:image/png;base64,"
