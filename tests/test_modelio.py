@@ -113,6 +113,20 @@ def test_missing_file_and_model_file_are_errors(tmp_path):
         load_model(tmp_path / "d.toml")
 
 
+@pytest.mark.parametrize("fmt", ["pfcdob-model-1", "pfcdob-design", None])
+def test_a_reader_of_models_or_maps_names_both_formats(tmp_path, fmt):
+    """``load_model_map`` takes a model file too: a wrong format names both."""
+    from pfcdob.modelio import load_model_map
+
+    save_model(tmp_path / "m.toml", MODEL)
+    text = (tmp_path / "m.toml").read_text()
+    head = "" if fmt is None else f'format = "{fmt}"'
+    (tmp_path / "m.toml").write_text(text.replace('format = "pfcdob-model"', head))
+    with pytest.raises(ModelFileError, match=r"^format: expected 'pfcdob-model' or "
+                       r"'pfcdob-model-map', got " + repr(fmt) + "$"):
+        load_model_map(tmp_path / "m.toml")
+
+
 @pytest.mark.parametrize("kw, message", [
     (dict(ts=0.0), "ts must be > 0"),
     (dict(tclrt=math.nan), "tclrt must be finite"),

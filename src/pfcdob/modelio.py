@@ -237,13 +237,16 @@ def _number(doc: Mapping[str, Any], table: str, field: str) -> float:
     return v
 
 
-def _read_toml(path: str | Path, kind: str, fmt: str, version: int) -> dict[str, Any]:
-    """Read a TOML file and check its ``format`` and ``version`` keys."""
+def _read_toml(path: str | Path, kind: str, fmt: str, version: int,
+               also: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Read a TOML file and check its ``format`` and ``version`` keys (``also``: the other
+    formats the caller accepts, named in the error)."""
     from pfcdob._tomlio import read_toml
 
     doc, _ = read_toml(path, kind, ModelFileError)
     if doc.get("format") != fmt:
-        raise ModelFileError(f"format: expected {fmt!r}, got {doc.get('format')!r}")
+        names = " or ".join(repr(f) for f in (*also, fmt))
+        raise ModelFileError(f"format: expected {names}, got {doc.get('format')!r}")
     if doc.get("version") != version:
         raise ModelFileError(f"version: expected {version}, got {doc.get('version')!r}")
     return doc
@@ -678,7 +681,7 @@ def load_model_map(path: str | Path) -> Any:
     if head == BANK_FORMAT:
         raise ModelFileError(f"format: {BANK_FORMAT!r} is a model per channel of a hand "
                              "(a multi-channel plant takes it); give a model or a model map")
-    doc = _read_toml(p, "model or model map", MAP_FORMAT, MAP_VERSION)
+    doc = _read_toml(p, "model or model map", MAP_FORMAT, MAP_VERSION, also=(FORMAT,))
     unknown = sorted(set(doc) - {"format", "version", "level", "source"})
     if unknown:
         raise ModelFileError(f"{unknown[0]}: unknown field (a map file has format, version, "
