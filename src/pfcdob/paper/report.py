@@ -44,10 +44,29 @@ def _plt() -> Any:
     return plt
 
 
+def _fixed_margins(fig: Any) -> None:
+    """Margins in inches that fit the report's labels (a y label and tick labels on the
+    left, an x label below, a title above, and a suptitle when there is one): what
+    tight_layout found, without measuring every label again (about 0.2 s a figure)."""
+    w, h = fig.get_size_inches()
+    left, right, bottom = 0.8, 0.15, 0.55
+    top = 0.42 + (0.3 if fig.get_suptitle() else 0.0)
+    gs = fig.axes[0].get_subplotspec().get_gridspec()
+    rows, cols = gs.get_geometry()
+
+    def space(gap: float, size: float, n: int) -> float:
+        # subplots_adjust's spacing is a fraction of the mean axes size: a gap in inches
+        return gap * n / max(size - gap * (n - 1), 1e-3) if n > 1 else 0.2
+
+    fig.subplots_adjust(left=left / w, right=1.0 - right / w, bottom=bottom / h,
+                        top=1.0 - top / h, wspace=space(0.75, w - left - right, cols),
+                        hspace=space(0.6, h - bottom - top, rows))
+
+
 def _save(fig: Any, path: Path) -> Path:
     from pfcdob._jsonio import atomic_open
 
-    fig.tight_layout()
+    _fixed_margins(fig)
     with atomic_open(path, "wb") as fh:
         fig.savefig(fh, dpi=110, format="png")
     _plt().close(fig)

@@ -185,14 +185,15 @@ def population(cfg: ExperimentConfig, model: FOPDT, params: FingerParams, n: int
     n = int(n)
     drawn = [params.sample(np.random.default_rng([seed, i]), spread) for i in range(n)]
     specs = [FingerSpec.from_params(p, seed=cfg.seed + i) for i, p in enumerate(drawn)]
-    fingers = [BalloonFinger(p, seed=cfg.seed + i) for i, p in enumerate(drawn)]
+    first = BalloonFinger(drawn[0], seed=cfg.seed)
     period = 1.0 / cfg.sinusoid_frequency
     table: dict[str, Any] = {"finger": np.arange(n)}
     # one design, each finger's own regulator range as its limits (the limits enter only
-    # the clip: the same runs as a design per finger, tests/test_batch.py)
-    lims = [(f.u_min, f.u_max) for f in fingers]
+    # the clip: the same runs as a design per finger, tests/test_batch.py); the range is
+    # BalloonFinger's u_min, u_max, read from the parameters (a finger each cost ~0.5 ms)
+    lims = [(p.p0 - p.p_max, p.p0) for p in drawn]
     for c, dob in (("pfc", False), ("pfc_dob", True)):
-        ctls = [_design(cfg, model, fingers[0], dob)] * n
+        ctls = [_design(cfg, model, first, dob)] * n
         st = run_batch(ctls, specs, Step(cfg.steps[1]), cfg.step_duration,
                        preview=cfg.preview_for(STEP_EXPERIMENTS[1]), u_limits=lims)
         sn = run_batch(ctls, specs, cfg.sinusoid(), cfg.sinusoid_periods * period,
