@@ -330,6 +330,8 @@ def _panels(name: str, results: dict[tuple[str, float], Any]) -> Any:
             ax.legend(fontsize=7)
     for ax in (a_ph, a_st, a_qd):
         ax.set_xlabel("frequency [Hz]")
+    for ax in (a_mag, a_st, a_qd):
+        ax.yaxis.minorticks_off()  # decades suffice; the minor ticks cost an eighth
     fig.suptitle({"pfc": "PFC alone", "pfc_dob": "PFC+DOB"}[name], fontsize=10)
     # fixed margins that fit the labels: tight_layout and a tight bounding box measured
     # every label again, 1.4 s of a figure's 2.3 s
@@ -376,9 +378,12 @@ def _html(summary: dict[str, Any], results: dict[tuple[str, float], Any]) -> str
 
     figs = []
     for name in ("pfc", "pfc_dob"):
-        fig = _panels(name, results)
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=100)
+        # titles at a fixed height: matplotlib's search for tick labels above each axes
+        # took about a tenth of the page
+        with matplotlib.rc_context({"axes.titley": 1.0}):
+            fig = _panels(name, results)
+            buf = io.BytesIO()
+            fig.savefig(buf, format="png", dpi=100)
         plt.close(fig)
         figs.append(f"<figure id='fig-{name}'><img alt='loop of {name}' "
                     "src='data:image/png;base64,"

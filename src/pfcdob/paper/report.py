@@ -84,6 +84,16 @@ def write_figures(res: ReproduceResult,
     progress : callable, optional
         ``progress(fraction)`` after each figure (of at most ``len(FIGURES)``).
     """
+    import matplotlib
+
+    # titles at a fixed height: no figure has tick labels above its axes, and matplotlib's
+    # search for them costs a tenth of a figure
+    with matplotlib.rc_context({"axes.titley": 1.0}):
+        return _write_figures(res, progress)
+
+
+def _write_figures(res: ReproduceResult,
+                   progress: Callable[[float], None] | None) -> list[Path]:
     plt = _plt()
     out = res.out
     paths: list[Path] = []
