@@ -717,7 +717,7 @@ def test_cli_argument_errors(tmp_path, capsys):
         (["--design", str(tmp_path / "d.toml"), "--tclrt", "0.2", "--out", "o"],
          "--tclrt: no effect with --design"),
         (["--model", str(tmp_path / "missing.toml"), "--tclrt", "0.1", "--out", "o"],
-         "no such model or model map file"),
+         "no such model, model map or model bank file"),
     ]
     for argv, message in cases:
         rc, _, err = _cli(capsys, *argv)

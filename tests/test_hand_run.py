@@ -880,3 +880,33 @@ def test_cli_refuses_schedule_with_one_model_per_channel(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "--schedule: " in err and "nothing to schedule" in err, err
     assert "\n" not in err and not (tmp_path / "r.csv").exists()
+
+
+@pytest.mark.parametrize("schedule", [False, True])
+@pytest.mark.parametrize("kind, message", [
+    ("missing", "no such model, model map or model bank file"),
+    ("json", "not valid TOML"),
+    ("design", "format: expected 'pfcdob-model', 'pfcdob-model-map' or "
+               "'pfcdob-model-bank', got 'pfcdob-design'"),
+    ("bank-of-3", "a bank of 3 channel(s); the plant has 2"),
+])
+def test_a_hands_model_file_is_read_once_by_its_format(tmp_path, capsys, kind, message,
+                                                      schedule):
+    """A hand's ``--model`` is a model, a map or a bank, read by one reader: a file that is
+    none of them gets that reader's one line, with or without ``--schedule`` (a missing
+    file gave "nothing to schedule" with it, "no such model bank file" without)."""
+    from pfcdob.modelio import Design, save_design, save_model_bank
+
+    path = tmp_path / "m.toml"
+    if kind == "json":
+        path.write_text('{"gain": 50}\n')
+    elif kind == "design":
+        save_design(path, Design(pfcdob.FOPDT(50.0, 0.4, 0.07)))
+    elif kind == "bank-of-3":
+        save_model_bank(path, [pfcdob.FOPDT(50.0, 0.4, 0.07)] * 3)
+    argv = ["run", "--plant", "virtual-hand:2", "--model", str(path), "--duration", "0.3",
+            "--no-status", "--log", str(tmp_path / "r.csv")]
+    rc = main(argv + (["--schedule", "measurement"] if schedule else []))
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and message in err and "\n" not in err, err
+    assert not (tmp_path / "r.csv").exists()

@@ -86,6 +86,7 @@ __all__ = [
     "dumps_model_bank",
     "dumps_model_map",
     "format_of",
+    "load_any_model",
     "load_design",
     "load_model",
     "load_model_bank",
@@ -245,7 +246,8 @@ def _read_toml(path: str | Path, kind: str, fmt: str, version: int,
 
     doc, _ = read_toml(path, kind, ModelFileError)
     if doc.get("format") != fmt:
-        names = " or ".join(repr(f) for f in (*also, fmt))
+        *rest, last = [repr(f) for f in (*also, fmt)]
+        names = f"{', '.join(rest)} or {last}" if rest else last
         raise ModelFileError(f"format: expected {names}, got {doc.get('format')!r}")
     if doc.get("version") != version:
         raise ModelFileError(f"version: expected {version}, got {doc.get('version')!r}")
@@ -655,6 +657,38 @@ def format_of(path: str | Path) -> str | None:
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return None
     return head if isinstance(head, str) else None
+
+
+def load_any_model(path: str | Path) -> tuple[str, Any]:
+    """Read a model, model map or model bank file, by its ``format``.
+
+    Parameters
+    ----------
+    path : str or Path
+        A file written by :func:`save_model`, :func:`save_model_map` or
+        :func:`save_model_bank`.
+
+    Returns
+    -------
+    tuple of (str, object)
+        ``("map", ModelMap)`` for a model or map file (a model reads as its flat
+        map), ``("bank", models)`` for a bank (one FOPDT or ModelMap per channel).
+
+    Raises
+    ------
+    ModelFileError
+        For a missing file, bad TOML, another format (naming the three), or a missing
+        or invalid field (its name first).
+    """
+    head = format_of(path)
+    if head == BANK_FORMAT:
+        return "bank", load_model_bank(path)[0]
+    if head in (FORMAT, MAP_FORMAT):
+        return "map", load_model_map(path)
+    # raises: no such file, not TOML, or another format
+    _read_toml(path, "model, model map or model bank", BANK_FORMAT, BANK_VERSION,
+               also=(FORMAT, MAP_FORMAT))
+    raise ModelFileError(f"format: expected {FORMAT!r}, {MAP_FORMAT!r} or {BANK_FORMAT!r}")
 
 
 def load_model_map(path: str | Path) -> Any:

@@ -116,7 +116,7 @@ def _design_of(args: argparse.Namespace, model: Any) -> Any:
 
 
 def _design(args: argparse.Namespace) -> tuple[Any, dict[str, str]]:
-    from pfcdob.modelio import ModelFileError, load_design, load_model_map
+    from pfcdob.modelio import ModelFileError, load_any_model, load_design
 
     if args.design is not None:
         try:
@@ -126,7 +126,8 @@ def _design(args: argparse.Namespace) -> tuple[Any, dict[str, str]]:
     if args.tclrt is None:
         raise CLIError("--tclrt is required with --model")
     try:
-        mm = load_model_map(args.model)  # a model file reads as its flat map
+        # a model reads as its flat map; a bank was taken by _bank_file_designs
+        _, mm = load_any_model(args.model)
     except ModelFileError as exc:
         raise _file_error(args.model, exc) from None
     if mm.is_flat and args.schedule:

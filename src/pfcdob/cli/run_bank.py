@@ -99,10 +99,13 @@ def _bank(args: argparse.Namespace, backend: Any, n: int, limits: tuple[float, f
     source = f"design file {args.design} (every channel)"
     if args.model and any(v is not None for v in (args.gain, args.time_constant, args.delay)):
         raise CLIError("give either --model or --gain/--time-constant/--delay, not both")
-    if design_map is None and args.model:
-        design_map = _model_map(args.model)  # a model map file: scheduled over it
+    read = _model_file(args.model, n) if design_map is None and args.model else None
+    maps = None
+    if read is not None and read[0] == "map":  # a model map file: scheduled over it
+        design_map = read[1]
         source = f"model map file {args.model} (every channel)"
-    maps = _map_bank(args.model, n) if design_map is None and args.model else None
+    elif read is not None and read[0] == "maps":
+        maps = read[1]
     if design_map is not None:
         models = [design_map] * n
         info = {"source": source, "map": design_map.to_dict(), "schedule": args.schedule}
@@ -114,7 +117,7 @@ def _bank(args: argparse.Namespace, backend: Any, n: int, limits: tuple[float, f
         if "schedule" in getattr(args, "given", {}) and args.design is None:
             raise CLIError("--schedule: the channels' models are one model each, not a "
                            "model map (nothing to schedule; leave it out)")
-        models, info = _models(args, backend, n)
+        models, info = _models(args, backend, n, None if read is None else read[1])
     try:
         bank = ControllerBank([
             PFCDOB(m, args.ts, args.tclrt, cutoff_hz=args.cutoff_hz, dob=not args.no_dob,
@@ -139,13 +142,15 @@ def _bank(args: argparse.Namespace, backend: Any, n: int, limits: tuple[float, f
     return bank, info
 
 
-def _models(args: argparse.Namespace, backend: Any, n: int) -> tuple[list[Any], dict[str, Any]]:
-    """One FOPDT per channel: a model bank file, one model for all, or step tests."""
+def _models(args: argparse.Namespace, backend: Any, n: int, from_file: list[Any] | None
+            ) -> tuple[list[Any], dict[str, Any]]:
+    """One FOPDT per channel: a model bank file or one model for all (``from_file``, read
+    by :func:`_model_file`), one model from the options, or step tests."""
     from pfcdob.models import FOPDT
 
     given = [args.gain, args.time_constant, args.delay]  # (not both with --model: _bank)
-    if args.model:
-        models, source = _model_file(args.model, n), f"model file {args.model}"
+    if from_file is not None:
+        models, source = from_file, f"model file {args.model}"
     elif any(v is not None for v in given):
         if any(v is None for v in given):
             raise CLIError("--gain, --time-constant and --delay must be given together")
@@ -167,51 +172,26 @@ def _models(args: argparse.Namespace, backend: Any, n: int) -> tuple[list[Any], 
     return models, {"source": source, "channels": [m.to_dict() for m in models]}
 
 
-def _model_map(path: str) -> Any:
-    """The model map of ``path`` when it is one (not flat), else None."""
-    from pfcdob.modelio import ModelFileError, load_model_map
-
-    try:
-        mm = load_model_map(path)
-    except ModelFileError:
-        return None  # a model bank, or an error _model_file reports
-    return None if mm.is_flat else mm
-
-
-def _map_bank(path: str, n: int) -> list[Any] | None:
-    """The channels' maps when ``path`` is a model bank with a map on any channel (a
-    channel of one model: a flat map), else None (a bank of models, or not a bank)."""
-    from pfcdob.modelio import ModelFileError, load_model_bank
+def _model_file(path: str, n: int) -> tuple[str, Any]:
+    """A hand's ``--model`` file, read once by its format: ``("map", ModelMap)`` for a map
+    (every channel scheduled over it), ``("maps", [ModelMap] * n)`` for a bank with a map
+    on any channel (a channel of one model: a flat map), ``("models", [FOPDT] * n)`` for a
+    bank of models or one model file (every channel)."""
+    from pfcdob.modelio import ModelFileError, load_any_model
     from pfcdob.models import ModelMap
 
     try:
-        models, _ = load_model_bank(path)
-    except ModelFileError:
-        return None  # not a bank: _model_file reads it, or says why not
-    if not any(isinstance(m, ModelMap) for m in models):
-        return None
-    if len(models) != n:
-        raise CLIError(f"--model {path}: a bank of {len(models)} channel(s); the plant has "
+        kind, what = load_any_model(path)
+    except ModelFileError as exc:
+        raise CLIError(f"--model: {exc}") from None
+    if kind == "map":
+        return ("models", [what.models[0]] * n) if what.is_flat else ("map", what)
+    if len(what) != n:
+        raise CLIError(f"--model {path}: a bank of {len(what)} channel(s); the plant has "
                        f"{n}")
-    return [m if isinstance(m, ModelMap) else ModelMap.flat(m) for m in models]
-
-
-def _model_file(path: str, n: int) -> list[Any]:
-    """A model bank of ``n`` channels, or one model file for every channel."""
-    from pfcdob.modelio import ModelFileError, load_model_bank, load_model_map
-
-    try:
-        models, _ = load_model_bank(path)
-    except ModelFileError as bank_error:
-        try:
-            mm = load_model_map(path)
-        except ModelFileError:
-            raise CLIError(f"--model: {bank_error}") from None
-        return [mm.models[0]] * n  # (a model map was taken by _bank: scheduled)
-    if len(models) != n:
-        raise CLIError(f"--model {path}: a bank of {len(models)} channel(s); the plant has "
-                       f"{n}")
-    return models
+    if any(isinstance(m, ModelMap) for m in what):
+        return "maps", [m if isinstance(m, ModelMap) else ModelMap.flat(m) for m in what]
+    return "models", list(what)
 
 
 def _step_tests(args: argparse.Namespace, backend: Any) -> list[Any]:
