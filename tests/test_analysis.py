@@ -257,7 +257,11 @@ CONTROLLERS = {
                                             error_degree=1),
     "second-order": lambda: pfcdob.PFCDOB(SYS2, TS, 0.1, delay=0.02, cutoff_hz=9.549),
     "two-basis": lambda: pfcdob.PFCDOB(FINGER_MODEL, TS, 0.1, n_basis=2, dob=False),
+    # no dead time: the observer's u(k-1) enters d^ directly (its feedthrough is not zero)
+    "no-delay": lambda: pfcdob.PFCDOB(pfcdob.FOPDT(52.8, 0.385, 0.0), TS, 0.1),
 }
+#: the nominal plant of a controller that is not designed on FINGER_MODEL
+PLANTS = {"second-order": SYS2, "no-delay": pfcdob.FOPDT(52.8, 0.385, 0.0)}
 
 
 @pytest.mark.parametrize("name", list(CONTROLLERS))
@@ -288,8 +292,10 @@ def test_the_factor_responses_equal_the_lti_objects(name):
                                    control.c2d(control.ss(SYS2), TS)],
                          ids=["fopdt", "fopdt-2", "tf-3rd", "ss-discrete"])
 def test_the_loop_response_equals_the_lti_objects(plant):
-    """L and the inner loop by factors against the LTI objects, 1e-9 relative (as above).
-    The inner loop ``F_u z^-1 + F_y P`` is a sum of terms of size up to ``|F_u|`` (about 1)
+    """L, S = 1/(1+L), T = L/(1+L) and the inner loop by factors against the LTI objects,
+    1e-9 relative (as above). S and T: a relative error e in L is one of e |T| in S and
+    e |S| in T, and Mt, Ms <= 2.5 on these four plants, within the bound's margin. The
+    inner loop ``F_u z^-1 + F_y P`` is a sum of terms of size up to ``|F_u|`` (about 1)
     that cancel on the nominal plant: compared to 1e-9 of that size, not of itself."""
     from pfcdob.analysis import _dob_response
 
@@ -299,7 +305,9 @@ def test_the_loop_response_equals_the_lti_objects(plant):
     fr = res.response(f)
     z = np.exp(2j * np.pi * f * TS)
     size = np.max(np.abs(_dob_response(ctl.dob, z)[0]))
-    for key, obj, scale in (("L", res.L, None), ("inner", res.inner, size)):
+    fr["S"], fr["T"] = 1.0 / (1.0 + fr["L"]), fr["L"] / (1.0 + fr["L"])
+    for key, obj, scale in (("L", res.L, None), ("inner", res.inner, size), ("S", res.S, None),
+                            ("T", res.T, None)):
         want = np.squeeze(obj(z))
         floor = 1e-9 * (np.max(np.abs(want)) if scale is None else scale)
         np.testing.assert_allclose(fr[key], want, rtol=1e-9, atol=floor, err_msg=key)
@@ -332,11 +340,11 @@ def test_the_loops_own_realization_is_to_lti(name):
     for j in range(2):
         got, want = np.squeeze(S.lti()[0, j](z)), np.squeeze(K[0, j](z))
         assert np.all(np.abs(got - want) <= rtol * np.abs(want) + 1e-9 * np.max(np.abs(want)))
-    plant = SYS2 if name == "second-order" else FINGER_MODEL
+    plant = PLANTS.get(name, FINGER_MODEL)  # the nominal plant
     verdicts = []
     for gain in (0.2, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 30.0, 100.0, 300.0):
         p = plant * gain if name == "second-order" else pfcdob.FOPDT(
-            FINGER_MODEL.gain * gain, FINGER_MODEL.time_constant, FINGER_MODEL.delay)
+            plant.gain * gain, plant.time_constant, plant.delay)
         verdicts.append(loop(ctl, p).stable)
         assert verdicts[-1] == _stable_with(ctl, plant, gain), gain
     assert set(verdicts) == {True, False}, verdicts  # the scan crosses the boundary
@@ -364,6 +372,24 @@ def test_margins_agree_with_brute_force_pole_scans(name):
         n += 1
         assert n < 500
     assert n * TS * 1e3 <= res.delay_margin_ms <= (n + 1) * TS * 1e3 + 1e-9
+
+
+def test_a_scheduled_controller_is_analysed_at_an_operating_point():
+    """A scheduled controller's loop depends on the operating force: ``loop`` refuses it,
+    as ``to_lti`` does, and ``ctl.at(force)`` is analysed (it gave the nominal design's
+    margins, silently, before)."""
+    from pfcdob.analysis import loop_measured
+
+    mm = pfcdob.ModelMap([1.0, 3.0], [FINGER_MODEL, pfcdob.FOPDT(30.0, 0.25, 0.068)])
+    ctl = pfcdob.PFCDOB(mm, TS, 0.1)
+    with pytest.raises(ValueError, match="linear only at an operating point"):
+        loop(ctl, FINGER_MODEL)
+    with pytest.raises(ValueError, match="linear only at an operating point"):
+        loop_measured(ctl, [1.0, 2.0, 3.0], [1.0, 1.0, 1.0])
+    at3 = loop(ctl.at(3.0), pfcdob.FOPDT(30.0, 0.25, 0.068))
+    direct = loop(pfcdob.PFCDOB(pfcdob.FOPDT(30.0, 0.25, 0.068), TS, 0.1),
+                  pfcdob.FOPDT(30.0, 0.25, 0.068))
+    assert at3.ms == pytest.approx(direct.ms, rel=1e-9)
 
 
 def test_to_lti_names_its_signals():

@@ -31,7 +31,7 @@ import numpy as np
 __all__ = ["LoopAnalysis", "MeasuredLoop", "loop", "loop_measured", "to_lti"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _SS:
     """A discrete state space as plain arrays (``A``, ``B``, ``C``, ``D``, ``dt``): what the
     loop's stability and responses need, without python-control."""
@@ -498,14 +498,17 @@ class LoopAnalysis:
         """The sensitivity ``1 / (1 + L)``."""
         import control
 
-        return control.feedback(control.tf([1.0], [1.0], self._K.dt), self.L)
+        # a state-space unit gain: with a transfer function, feedback converts the loop's
+        # ~100 states to polynomials and loses every digit
+        one = control.ss([], [], [], [[1.0]], self._K.dt)
+        return control.feedback(one, self.L)
 
     @functools.cached_property
     def T(self) -> Any:
         """The complementary sensitivity ``L / (1 + L)``."""
         import control
 
-        return control.feedback(self.L, control.tf([1.0], [1.0], self._K.dt))
+        return control.feedback(self.L, control.ss([], [], [], [[1.0]], self._K.dt))
 
     @functools.cached_property
     def closed(self) -> Any:
@@ -598,10 +601,22 @@ def loop(controller: Any, plant_model: Any, *, n_freq: int = 4000) -> LoopAnalys
     Returns
     -------
     LoopAnalysis
+
+    Raises
+    ------
+    ValueError
+        For a scheduled controller (linear only at an operating point: analyse
+        ``ctl.at(force)``), ``n_freq`` below 10, an LTI controller that is not discrete
+        with inputs ``(r, y)`` and output ``u``, or a plant model at another sample time.
+    TypeError
+        For a controller or plant model of another kind.
     """
+    import sys
+
     from pfcdob.models import is_control_lti
 
-    if is_control_lti(controller):
+    ctrl = sys.modules.get("control")  # loaded: any LTI object (a user's subclass too)
+    if is_control_lti(controller) or (ctrl is not None and isinstance(controller, ctrl.LTI)):
         import control
 
         K = control.ss(controller)
@@ -614,6 +629,9 @@ def loop(controller: Any, plant_model: Any, *, n_freq: int = 4000) -> LoopAnalys
         if not callable(getattr(controller, "to_lti", None)) or not hasattr(controller, "ts"):
             raise TypeError(f"controller must be a pfcdob PFC or PFCDOB or a python-control "
                             f"StateSpace, got {type(controller).__name__}")
+        if getattr(controller, "model_map", None) is not None:
+            raise ValueError("a scheduled controller is linear only at an operating point: "
+                             "use loop(ctl.at(force), ...)")
         ts = float(controller.ts)
         K = _controller_matrices(controller)
     n_freq = int(n_freq)
@@ -819,10 +837,14 @@ def loop_measured(controller: Any, freqs_hz: Any, response: Any) -> MeasuredLoop
     ------
     ValueError
         For frequencies that are not increasing, positive and below Nyquist, a
-        response of another length or with non-finite values.
+        response of another length or with non-finite values, or a scheduled
+        controller (analyse ``ctl.at(force)``).
     """
     f = np.asarray(freqs_hz, dtype=float).reshape(-1)
     P = np.asarray(response, dtype=complex).reshape(-1)
+    if getattr(controller, "model_map", None) is not None:
+        raise ValueError("a scheduled controller is linear only at an operating point: "
+                         "use loop_measured(ctl.at(force), ...)")
     ts = float(controller.ts)
     if f.size < 3 or P.shape != f.shape:
         raise ValueError(f"need at least 3 frequencies and as many responses, got {f.size} "

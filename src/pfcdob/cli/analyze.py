@@ -330,8 +330,6 @@ def _panels(name: str, results: dict[tuple[str, float], Any]) -> Any:
             ax.legend(fontsize=7)
     for ax in (a_ph, a_st, a_qd):
         ax.set_xlabel("frequency [Hz]")
-    for ax in (a_mag, a_st, a_qd):
-        ax.yaxis.minorticks_off()  # decades suffice; the minor ticks cost an eighth
     fig.suptitle({"pfc": "PFC alone", "pfc_dob": "PFC+DOB"}[name], fontsize=10)
     # fixed margins that fit the labels: tight_layout and a tight bounding box measured
     # every label again, 1.4 s of a figure's 2.3 s

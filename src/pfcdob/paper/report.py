@@ -51,8 +51,8 @@ def _fixed_margins(fig: Any) -> None:
     w, h = fig.get_size_inches()
     left, right, bottom = 0.8, 0.15, 0.55
     top = 0.42 + (0.3 if fig.get_suptitle() else 0.0)
-    gs = fig.axes[0].get_subplotspec().get_gridspec()
-    rows, cols = gs.get_geometry()
+    spec = fig.axes[0].get_subplotspec() if fig.axes else None
+    rows, cols = (1, 1) if spec is None else spec.get_gridspec().get_geometry()
 
     def space(gap: float, size: float, n: int) -> float:
         # subplots_adjust's spacing is a fraction of the mean axes size: a gap in inches
