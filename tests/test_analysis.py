@@ -325,21 +325,28 @@ def _stable_with(ctl, plant_model, gain: float = 1.0, extra_delay: int = 0) -> b
 
 
 @pytest.mark.parametrize("name", list(CONTROLLERS))
-def test_the_loops_own_realization_is_to_lti(name):
+def test_the_loops_own_realization_is_the_controller(name):
     """``loop`` realizes the controller from plain arrays as it computes (the observer fed
-    ``u(k-1)``, one more state), not through python-control: the same K_r, K_y as
-    ``to_lti`` (1e-9, the bound of test_the_factor_responses_equal_the_lti_objects), and
+    ``u(k-1)``, one more state), not through python-control. Against the controller itself:
+    the realization stepped on 800 random samples is ``ctl.step`` to 1e-9 of max |u| (as
+    test_to_lti_is_step_on_random_inputs: a stable recursion of about 80 states in double
+    precision, each sample a few hundred operations, rounding about 1e-13 relative). And
     the same stability verdict as the closed loop with ``to_lti`` while the plant's gain is
     scaled through the stability boundary and past it."""
     from pfcdob.analysis import _controller_matrices
 
     ctl = CONTROLLERS[name]()
-    S, K = _controller_matrices(ctl), to_lti(ctl)
-    z = np.exp(2j * np.pi * np.geomspace(0.01, 249.0, 60) * TS)
-    rtol = 1e-9 + 1e-12 / np.abs(z - 1.0)
-    for j in range(2):
-        got, want = np.squeeze(S.lti()[0, j](z)), np.squeeze(K[0, j](z))
-        assert np.all(np.abs(got - want) <= rtol * np.abs(want) + 1e-9 * np.max(np.abs(want)))
+    S = _controller_matrices(ctl)
+    rng = np.random.default_rng(2)
+    r, y = rng.normal(2.0, 0.3, 800), rng.normal(1.0, 0.5, 800)
+    ctl.reset()
+    want = np.array([ctl.step(ri, yi) for ri, yi in zip(r, y, strict=True)])
+    x, got = np.zeros(S.nstates), np.empty(800)
+    for k in range(800):
+        v = np.array([r[k], y[k]])
+        got[k] = S.C[0] @ x + S.D[0] @ v
+        x = S.A @ x + S.B @ v
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * max(1.0, np.max(np.abs(want))))
     plant = PLANTS.get(name, FINGER_MODEL)  # the nominal plant
     verdicts = []
     for gain in (0.2, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 30.0, 100.0, 300.0):

@@ -111,16 +111,22 @@ def _pfc_matrices(pfc: Any, k0: float | None = None) -> _SS:
     return _SS(Am, Bm, u_state.reshape(1, -1), u_in.reshape(1, -1), float(pfc.ts))
 
 
+def _dob_polys(dob: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(a, b_u, b_y)``: the observer ``d^ = (b_u u_prev + b_y y) / a`` as coefficients of
+    ``z^-i`` (``a[0] = 1``): the residual ``s = D y - N z^-(lag) u_prev`` filtered by
+    ``fnum / fden`` (``u(k-1-lag-i)`` from ``u_prev = u(k-1)``: ``z^-(lag+i)``)."""
+    fnum = np.asarray(dob._fnum, dtype=float)
+    a = np.concatenate([[1.0], np.asarray(dob._fden, dtype=float)])
+    nu = np.concatenate([np.zeros(int(dob._u_lag)), np.asarray(dob._N, dtype=float)])
+    return a, -np.convolve(fnum, nu), np.convolve(fnum, np.asarray(dob._D, dtype=float))
+
+
 def _dob_matrices(dob: Any) -> _SS:
     """The observer's row ``d^ = F_u u_prev + F_y y`` as one realization (inputs
     ``(u_prev, y)``): both share the denominator ``fden``, as the observer filters one
     residual; the observable canonical form in ``z^-1`` (scipy.signal.lfilter's
     transposed direct form)."""
-    fnum = np.asarray(dob._fnum, dtype=float)
-    a = np.concatenate([[1.0], np.asarray(dob._fden, dtype=float)])
-    nu = np.concatenate([np.zeros(int(dob._u_lag)), np.asarray(dob._N, dtype=float)])
-    bu = -np.convolve(fnum, nu)
-    by = np.convolve(fnum, np.asarray(dob._D, dtype=float))
+    a, bu, by = _dob_polys(dob)
     m = max(a.size, bu.size, by.size)
     a, bu, by = (np.concatenate([v, np.zeros(m - v.size)]) for v in (a, bu, by))
     b = np.stack([bu, by], axis=1)  # (m, 2): z^-i coefficients of each input
@@ -181,16 +187,8 @@ def _zpoly_tf(num_zinv: Any, den_zinv: Any, ts: float) -> Any:
 
 def _dob_tf(dob: Any) -> tuple[Any, Any]:
     """The observer as two transfer functions: d^ = F_u u_prev + F_y y."""
-    fnum = np.asarray(dob._fnum, dtype=float)
-    fden = np.concatenate([[1.0], np.asarray(dob._fden, dtype=float)])
-    D = np.asarray(dob._D, dtype=float)
-    Nn = np.asarray(dob._N, dtype=float)
-    lag = int(dob._u_lag)
-    F_y = _zpoly_tf(np.convolve(fnum, D), fden, dob.ts)
-    # u(k-1-lag-i) from u_prev = u(k-1): z^-(lag+i) on u_prev
-    nu = np.concatenate([np.zeros(lag), Nn])
-    F_u = _zpoly_tf(-np.convolve(fnum, nu), fden, dob.ts)
-    return F_u, F_y
+    a, bu, by = _dob_polys(dob)
+    return _zpoly_tf(bu, a, dob.ts), _zpoly_tf(by, a, dob.ts)
 
 
 def _row(a: Any, b: Any, ts: float) -> Any:
@@ -371,12 +369,9 @@ def _pfc_response(pfc: Any, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _dob_response(dob: Any, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(F_u, F_y)`` of the observer, ``d^ = F_u u_prev + F_y y`` (see :func:`_dob_tf`)."""
     zinv = 1.0 / z
-    fnum = np.asarray(dob._fnum, dtype=float)
-    fden = _zinv_poly(np.concatenate([[1.0], np.asarray(dob._fden, dtype=float)]), zinv)
-    nu = np.concatenate([np.zeros(int(dob._u_lag)), np.asarray(dob._N, dtype=float)])
-    F_y = _zinv_poly(np.convolve(fnum, np.asarray(dob._D, dtype=float)), zinv) / fden
-    F_u = -_zinv_poly(np.convolve(fnum, nu), zinv) / fden
-    return F_u, F_y
+    a, bu, by = _dob_polys(dob)
+    den = _zinv_poly(a, zinv)
+    return _zinv_poly(bu, zinv) / den, _zinv_poly(by, zinv) / den
 
 
 def controller_response(controller: Any, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
