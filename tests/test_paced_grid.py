@@ -213,3 +213,61 @@ def test_a_pause_inside_a_step_test_is_said_as_a_warning(monkeypatch):
     said = [str(w.message) for w in seen if "pause" in str(w.message)]
     assert len(said) == 1 and said[0].startswith("identification step test: 1 pause(s)")
     assert len(data.t) == 1001  # every sample read (the pause resumed, nothing owed)
+
+
+class _Echo:
+    """A served plant whose output is the command it was stepped with (so each reply
+    names the command it answers); its steps for the commands in ``slow`` take 1.5
+    periods, and two of them in a row leave the client, at the second one's deadline,
+    only the first's late reply: a measurement that does not answer the last command."""
+
+    ts = 0.02
+
+    def __init__(self, slow, n: int | None = None):
+        self.slow, self.n = set(slow), n
+        self.reset()
+
+    def reset(self) -> None:
+        self.output = 0.0 if self.n is None else np.zeros(self.n)
+
+    def step(self, u) -> None:
+        import time
+
+        v = float(np.ravel(u)[0])
+        if round(v * 1e3) in self.slow:
+            time.sleep(1.5 * self.ts)
+        self.output = v if self.n is None else np.full(self.n, v)
+
+
+@pytest.mark.parametrize("n", [None, 3])
+def test_a_measurement_that_does_not_answer_the_command_is_a_sample_not_read(n):
+    """Over UDP the newest measurement is returned when the read's time is up even if it
+    answers an earlier command (``stale_ack``; the control loop uses it). In a paced
+    record on a lock-step plant that is an earlier sample (seen: a -0.1 N outlier in a
+    hand's step test after a burst of owed commands): it is left out. Whatever the
+    machine's timing, every sample read is the answer to its own command; the slow
+    steps make at least one stale measurement certain unless the client itself stalls
+    for over a period at just those steps (20 ms)."""
+    from pfcdob.hw.backends import PlantServer, UDPBackend, UDPHandBackend
+
+    slow = {10, 11, 25, 26, 40, 41}  # the commands (in mMPa) whose steps are slow
+    srv = PlantServer(_Echo(slow, n), free_run_after=60.0, channels=n)
+    srv.start_thread()
+    host, port = srv.address
+    backend = UDPBackend(host, port) if n is None else UDPHandBackend(host, port, channels=n)
+    try:
+        if n is None:
+            paced = PacedPlant(backend, _Echo.ts)
+            paced.reset()
+        else:
+            paced = PacedHand(backend, _Echo.ts)
+            paced.reset(np.zeros(n))
+        cmds = [1e-3 * k for k in range(1, 50)]
+        got = [np.ravel(paced.step(c if n is None else np.full(n, c)))[0] for c in cmds]
+    finally:
+        backend.close()
+        srv.stop()
+    read = [(c, y) for c, y in zip(cmds, got, strict=True) if math.isfinite(y)]
+    assert [y for _, y in read] == [c for c, _ in read]  # each sample answers its command
+    assert backend.events["stale_ack"] >= 1  # the case arose
+    assert len(read) >= len(cmds) // 2  # and not every one refused

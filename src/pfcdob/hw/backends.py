@@ -58,6 +58,7 @@ __all__ = [
     "VirtualBackend",
     "backend_events",
     "parse_fault",
+    "read_answer",
     "release",
     "serial_checksum",
 ]
@@ -126,6 +127,40 @@ def backend_events(backend: Any, before: Counter | None = None) -> Counter:
     if before is None:
         return now
     return Counter({k: v - before.get(k, 0) for k, v in now.items() if v - before.get(k, 0)})
+
+
+def read_answer(backend: Any, timeout: float) -> Any:
+    """The measurement that answers the command just written, or :class:`ReadTimeout`.
+
+    ``backend.read`` returns the newest measurement; over UDP one that does not yet
+    acknowledge the last command is still returned when the time is up (counted as
+    ``stale_ack``), which is right for a control loop (the newest is the best there is)
+    but not for a paced record: on a lock-step plant (one step per command) it is an
+    earlier sample, and after a burst of owed commands several samples earlier. A record
+    (the step tests, the round trips) reads through here, and such a measurement is a
+    sample not read.
+
+    Parameters
+    ----------
+    backend : Backend
+        Any backend; one that does not count ``stale_ack`` is read as it is.
+    timeout : float
+        Seconds to wait (``backend.read``'s).
+
+    Raises
+    ------
+    ReadTimeout
+        If no measurement answers the last command within ``timeout``.
+    BackendError
+        From ``backend.read``.
+    """
+    events = getattr(backend, "events", None)
+    before = events.get("stale_ack", 0) if events is not None else 0
+    y = backend.read(timeout)
+    if events is not None and events.get("stale_ack", 0) != before:
+        raise ReadTimeout(f"no measurement answered the last command within "
+                          f"{timeout * 1e3:.3g} ms")
+    return y
 
 
 def describe_backend(backend: Any) -> dict[str, Any]:

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from pfcdob.hw.backends import Backend, BackendError
+from pfcdob.hw.backends import Backend, BackendError, read_answer
 from pfcdob.hw.pacing import Pacer, miss_warning, timing_stats
 from pfcdob.hw.steptest import PacedPlant, wait_for_rest
 
@@ -302,7 +302,7 @@ def _loop(res: CheckResult, backend: Backend, ts: float, safe: float, seconds: f
         t0 = clock()
         backend.write(float(safe))
         try:
-            y = float(backend.read(0.9 * ts))
+            y = float(read_answer(backend, 0.9 * ts))
             ok = math.isfinite(y)
         except (BackendError, TypeError, ValueError):
             ok = False

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from pfcdob.hw.backends import Backend, BackendError
+from pfcdob.hw.backends import Backend, BackendError, read_answer
 from pfcdob.hw.runner import Pacer
 from pfcdob.identify import UNREAD_WHY, StepTestData, step_test
 from pfcdob.rest import (  # the rest judgement is the core's (tune uses it too)
@@ -101,8 +101,9 @@ class PacedPlant(_OnGrid):
 
     Notes
     -----
-    A sample that cannot be read (timeout, bad packet, disconnection), or whose
-    deadline a late wait skipped (:class:`_OnGrid`), is ``nan``;
+    A sample that cannot be read (timeout, bad packet, disconnection, a measurement that
+    does not answer the command written: :func:`pfcdob.hw.backends.read_answer`), or
+    whose deadline a late wait skipped (:class:`_OnGrid`), is ``nan``;
     :func:`step_test_realtime` drops those samples and keeps the others' times.
     """
 
@@ -120,7 +121,7 @@ class PacedPlant(_OnGrid):
 
     def _read(self) -> float:
         try:
-            return float(self.backend.read(0.3 * self.ts))
+            return float(read_answer(self.backend, 0.3 * self.ts))
         except (BackendError, TypeError, ValueError):
             return math.nan
 
@@ -272,8 +273,8 @@ class PacedHand(_OnGrid):
 
     Notes
     -----
-    A sample that cannot be read, or whose deadline a late wait skipped
-    (:class:`_OnGrid`), is N NaNs and counted in :attr:`unread`; the fit leaves such
+    A sample that cannot be read (as :class:`PacedPlant`'s), or whose deadline a late
+    wait skipped (:class:`_OnGrid`), is N NaNs and counted in :attr:`unread`; the fit leaves such
     samples out, and the others keep their deadlines' times.
     """
 
@@ -295,7 +296,7 @@ class PacedHand(_OnGrid):
 
     def _read(self) -> np.ndarray:
         try:
-            y = np.asarray(self.backend.read(0.3 * self.ts), dtype=float)
+            y = np.asarray(read_answer(self.backend, 0.3 * self.ts), dtype=float)
         except (BackendError, TypeError, ValueError):
             y = None
         if y is None or y.shape != (self.n,):
