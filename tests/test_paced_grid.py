@@ -71,15 +71,14 @@ LATE = {5: 2.5 * TS, 12: 1.2 * TS}
 
 def _on_grid(y: np.ndarray, first: float) -> None:
     """Each read sample of a free-running plant against its deadline's time ``first +
-    i ts``: never early; late by less than a period except the samples read at a late
-    wake itself (by less than that lateness and a period); and the samples after the
-    last late wake on time, so no lateness carried into later samples."""
+    i ts``: never early, and late by less than a period, the sample read at a late wake
+    too (LateClock's lateness is a sleep that overslept, which the wait cannot foresee:
+    before, that sample was filed at the deadline it slept for, up to its lateness
+    late), and no lateness carried into later samples (before: the skipped periods)."""
     read = np.flatnonzero(np.isfinite(y))
     lag = y[read] - (first + read * TS)
     assert np.all(lag >= -1e-12), lag / TS
-    assert np.all(lag < max(LATE.values()) + TS), lag / TS
-    assert np.sum(lag >= TS) <= len(LATE), lag / TS
-    assert np.all(lag[-10:] < TS), lag / TS  # before: (the skipped periods) ts behind
+    assert np.all(lag < TS), lag / TS
 
 
 def test_a_free_running_plants_record_stays_on_the_grid_when_a_wait_is_late():

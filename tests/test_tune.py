@@ -542,3 +542,64 @@ def test_offline_tune_from_epoch_timestamps_writes_the_record_sample_time(tmp_pa
     assert main(["run", "--design", str(tmp_path / "o" / "design.toml"), "--plant", "virtual",
                  "--duration", "0.1", "--no-baseline", "--quiet", "--no-status", "--log",
                  str(tmp_path / "r.csv")]) in (0, 1)  # accepted: it ran (a verdict, not 2)
+
+
+class _Stalling:
+    """An FOPDT plant (the finger's model, 0.01 N sensor noise) on a paced link that
+    misses ``drop`` samples in a row, 0.1 s after the step's onset (the input's first
+    move; past the dead time, in the rise): NaN, as
+    :class:`pfcdob.hw.steptest.PacedPlant` gives a sample not read."""
+
+    TRUE = pfcdob.FOPDT(52.82, 0.3852, 0.068)
+
+    def __init__(self, drop: int, after: int = 50):
+        from pfcdob.plants import LTIPlant
+
+        self.p = LTIPlant(self.TRUE, 0.002, noise_std=0.01, seed=0)
+        self.drop, self.after, self.u0, self.k = drop, after, None, None
+        self.ts = self.p.ts
+
+    @property
+    def output(self):
+        return self.p.output
+
+    def reset(self):
+        self.p.reset()
+
+    def step(self, u):
+        y = self.p.step(u)
+        if self.u0 is None:
+            self.u0 = u
+        if self.k is None and u != self.u0:
+            self.k = 0
+        if self.k is not None:
+            self.k += 1
+            if self.after < self.k <= self.after + self.drop:
+                return math.nan
+        return y
+
+
+def test_the_step_tests_unread_samples_are_left_out_of_the_fit_not_held():
+    """tune's step test on a paced plant: a sample not read is left out of the fit (before,
+    it held the last one, a sample of another time: with the stall below, 8 % of the
+    record held flat in the rise, the fit gave T 0.242 s and L 0.247 s for the plant's
+    0.385 s and 0.068 s). With them left
+    out, the fit is the plant's own model within the noise's standard errors: 0.01 N on
+    a 2.64 N step, K from about 1000 settled samples (1e-4 relative), T and L from the
+    rise's 200 samples (about 1e-3 relative, and 0.4 ms); 1 % and one sample (2 ms)
+    allowed. More than 10 % missing is refused in one line."""
+    from pfcdob.tuning import _identify, _SafePlant
+
+    def fit(drop):
+        p = _Stalling(drop)
+        return _identify(_SafePlant(p, -0.4, 0.2), 0.05, 3.0, 0.5, 0.0, 0.3, strict=False)
+
+    got, data = fit(120)  # 8 % of 1501 samples: 0.24 s of the rise
+    assert len(data) == 1501 - 120 and np.all(np.isfinite(data.y))
+    true = _Stalling.TRUE
+    assert got.model.gain == pytest.approx(true.gain, rel=0.01)
+    assert got.model.time_constant == pytest.approx(true.time_constant, rel=0.01)
+    assert abs(got.model.delay - true.delay) <= 0.002
+    with pytest.raises(ValueError, match=r"^identification step test: only 1350 of 1501 "
+                                         r"samples read \("):
+        fit(151)

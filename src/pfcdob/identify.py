@@ -1217,6 +1217,16 @@ class StepTestData:
                 w.writerow([repr(float(v)) for v in row])
 
 
+def _samples_read(data: StepTestData, what: str) -> StepTestData:
+    """The samples of a paced record that could be read (NaN: not read); ValueError if
+    fewer than 90 % were."""
+    good = np.isfinite(data.y)
+    n = len(data)
+    if good.sum() < 0.9 * n:
+        raise ValueError(f"{what}: only {int(good.sum())} of {n} samples read {UNREAD_WHY}")
+    return StepTestData(t=data.t[good], u=data.u[good], y=data.y[good], ts=data.ts)
+
+
 def step_test(
     plant: Any, amplitude: float = 0.05, *, duration: float = 3.0, t_step: float = 0.5,
     u0: float = 0.0, settle: float = 0.0, reset: bool = True,

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from pfcdob.dob import BUTTERWORTH_DAMPING
-from pfcdob.identify import FitResult, StepTestData, fit_fopdt, step_test
+from pfcdob.identify import FitResult, StepTestData, _samples_read, fit_fopdt, step_test
 from pfcdob.loop import ClosedLoopResult, Step, simulate
 from pfcdob.metrics import oscillation, settling_time
 from pfcdob.modelio import Design
@@ -349,11 +349,14 @@ class TuneResult:
 
 
 class _SafePlant:
-    """The plant behind safe limits: every input clipped; a missing sample holds the last one."""
+    """The plant behind safe limits: every input clipped; a missing sample holds the last
+    one (a closed loop's input needs a value), or is NaN while :attr:`hold_missing` is
+    False (a record to fit, which leaves it out)."""
 
     def __init__(self, plant: Any, lo: float, hi: float) -> None:
         self.plant, self.lo, self.hi = plant, lo, hi
         self.ts = float(plant.ts)
+        self.hold_missing = True
         self.missing = 0
         self.samples = 0  # the plant time spent: samples x ts
         self.output = 0.0
@@ -370,6 +373,8 @@ class _SafePlant:
             self.output = y
         else:
             self.missing += 1
+            if not self.hold_missing:
+                return math.nan
         return self.output
 
     def _fused_finger(self) -> tuple[Any, float, float, bool, Any] | None:
@@ -381,7 +386,7 @@ class _SafePlant:
         inner = hand() if hand is not None else None
         if inner is None or inner[1:4] != (-math.inf, math.inf, False):
             return None
-        return inner[0], self.lo, self.hi, True, self._fused_done
+        return inner[0], self.lo, self.hi, self.hold_missing, self._fused_done
 
     def _fused_done(self, stepped: int, missing: int, y: float) -> None:
         self.samples += stepped
@@ -569,7 +574,13 @@ def _identify(safe: _SafePlant, amplitude: float, duration: float, t_step: float
         if not r.at_rest:
             raise ValueError(not_at_rest(dataclasses.replace(r, waited=r.waited + rest),
                                          u_safe, "--rest-timeout"))
-    data = step_test(safe, amplitude, duration=duration, t_step=t_step, u0=u_safe, reset=False)
+    safe.hold_missing = False  # a sample not read is left out of the fit, not held
+    try:
+        data = step_test(safe, amplitude, duration=duration, t_step=t_step, u0=u_safe,
+                         reset=False)
+    finally:
+        safe.hold_missing = True
+    data = _samples_read(data, "identification step test")  # at most 10 % left out
     try:
         fit = fit_fopdt(data.t, data.u, data.y, u_limits=(safe.lo, safe.hi))
     except ValueError as exc:

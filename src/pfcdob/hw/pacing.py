@@ -113,6 +113,35 @@ class Pacer:
             now = clock()
         return self.k, deadline, now
 
+    def catch_up(self, wake: float) -> int:
+        """After a wait that returned at ``wake`` a period or more after its deadline (the
+        sleep itself overslept: :meth:`wait` measures lateness before it sleeps, so it
+        returned the deadline it slept for), jump :attr:`k` to the most recent deadline
+        at or before ``wake``, counted in :attr:`skipped` and :attr:`last_skip`.
+
+        A paced record calls it so that what it reads at that wake is filed at the
+        deadline it belongs to; a control loop does not, and logs the wake's lateness.
+
+        Parameters
+        ----------
+        wake : float
+            The last :meth:`wait`'s ``wake``, on ``clock``.
+
+        Returns
+        -------
+        int
+            The deadlines jumped over (0 for a wake within a period of its deadline).
+        """
+        if self.t0 is None:
+            return 0
+        over = int((wake - (self.t0 + self.k * self.period)) // self.period)
+        if over < 1:
+            return 0
+        self.k += over
+        self.skipped += over
+        self._last_skip += over
+        return over
+
     def resume(self) -> None:
         """Move the deadlines so that the next :meth:`wait` returns one period from now
         (after a pause of the caller: nothing is skipped; :attr:`k` and :attr:`skipped`

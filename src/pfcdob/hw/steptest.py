@@ -19,7 +19,7 @@ import numpy as np
 
 from pfcdob.hw.backends import Backend, BackendError, read_answer
 from pfcdob.hw.runner import Pacer
-from pfcdob.identify import UNREAD_WHY, StepTestData, step_test
+from pfcdob.identify import StepTestData, _samples_read, step_test
 from pfcdob.rest import (  # the rest judgement is the core's (tune uses it too)
     REST_FLOOR,
     REST_SIGMAS,
@@ -42,8 +42,9 @@ class _OnGrid:
     """The deadline grid of a paced plant: each ``step`` is one deadline, also when a late
     wait skipped some (:class:`pfcdob.hw.pacing.Pacer`).
 
-    A wait that wakes ``s`` periods late owes ``s`` samples: that step and the next
-    ``s - 1`` return NaN at once (never read: their deadlines have passed), the ``s``-th
+    A wait that wakes ``s`` periods late (late before it sleeps, or from a sleep that
+    overslept: :meth:`pfcdob.hw.pacing.Pacer.catch_up`) owes ``s`` samples: that step and
+    the next ``s - 1`` return NaN at once (never read: their deadlines have passed), the ``s``-th
     reads without waiting (its deadline is now). So the record stays ``ts`` apart with
     the missed samples NaN, never stretched; the commands of those steps are still
     written, one after another, so a lock-step plant (which steps once a command) takes
@@ -74,7 +75,8 @@ class _OnGrid:
         if self._owed:
             self._owed -= 1
             return self._owed == 0
-        pacer.wait()
+        _, _, wake = pacer.wait()
+        pacer.catch_up(wake)  # a sleep that overslept: its wake's sample is a later one
         self._owed = pacer.last_skip
         return self._owed == 0
 
@@ -366,15 +368,6 @@ class _Nothing:
 
     def step(self, u: float) -> float:
         return 0.0
-
-
-def _samples_read(data: StepTestData, what: str) -> StepTestData:
-    """The samples that could be read; ValueError if fewer than 90 % were."""
-    good = np.isfinite(data.y)
-    n = len(data)
-    if good.sum() < 0.9 * n:
-        raise ValueError(f"{what}: only {int(good.sum())} of {n} samples read {UNREAD_WHY}")
-    return StepTestData(t=data.t[good], u=data.u[good], y=data.y[good], ts=data.ts)
 
 
 def staircase_test_realtime(backend: Backend, ts: float, levels: Any, hold: float = 3.0,
