@@ -5,6 +5,7 @@ refused in one line, the map's interpolation, the CLI's JSON and map file."""
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -241,3 +242,30 @@ def test_plot_with_the_staircase_draws_the_record_the_fits_and_the_map(tmp_path,
     for lv in res.levels:  # the fit at its own times in the record: residual ~ the noise
         k = np.searchsorted(d.t, lv.t0 + lv.fit.t - 1e-9)
         assert np.sqrt(np.mean((d.y[k] - lv.fit.predict()) ** 2)) < 3 * lv.fit.residual_rms
+
+
+@pytest.mark.parametrize("missed", [100, 400])
+def test_cli_static_map_on_a_plant_refuses_a_ramp_that_missed_over_a_tenth(missed, capsys,
+                                                                           monkeypatch):
+    """``identify --static-map --plant``: the ramp's unread samples are left out, and more
+    than 10 % unread is refused in one line, as the step test and the staircase are
+    (before, any number was left out silently). The ramp: 0.5 s at rest and 1 s each way,
+    1251 samples at 2 ms; ``missed`` reads time out from the 200th."""
+    import pfcdob.cli.run as cli_run
+    from pfcdob.cli import main
+    from pfcdob.hw.backends import FaultInjector, InjectedFault, VirtualBackend
+
+    def backend(*args, **kwargs):
+        return FaultInjector(VirtualBackend(), [InjectedFault("timeout", 200, missed)]), None
+
+    monkeypatch.setattr(cli_run, "open_backend", backend)
+    rc = main(["identify", "--static-map", "0.08", "--ramp-time", "1", "--lag", "0.45",
+               "--plant", "udp://127.0.0.1:9", "--u-min", "-0.41", "--u-max", "0.18",
+               "--no-progress"])
+    out, err = capsys.readouterr()
+    if missed < 0.1 * 1251:
+        assert rc == 0 and "hysteresis" in out, err
+    else:
+        assert rc == 2 and err.count("\n") == 1, err
+        assert re.search(r"error: --static-map: ramp: only 85\d of 1251 samples read \(",
+                         err), err
