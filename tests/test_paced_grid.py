@@ -270,3 +270,58 @@ def test_a_measurement_that_does_not_answer_the_command_is_a_sample_not_read(n):
     assert [y for _, y in read] == [c for c, _ in read]  # each sample answers its command
     assert backend.events["stale_ack"] >= 1  # the case arose
     assert len(read) >= len(cmds) // 2  # and not every one refused
+
+
+class _Counting:
+    """A served plant whose output is the number of steps it has taken."""
+
+    ts = 0.02
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self) -> None:
+        self.k, self.output = 0, 0.0
+
+    def step(self, u) -> None:
+        self.k += 1
+        self.output = float(self.k)
+
+
+def test_a_free_run_during_a_late_wake_is_counted_and_said():
+    """``serve-plant`` steps once a command, and on its own when commands stop (free run,
+    after ``free_run_after``). A record's late wake then writes the owed commands, each
+    a step too: the plant ends ahead of the record by its own steps. The record cannot
+    undo that; it counts them (``ahead``, from the FREE_RUN measurements) and says so
+    once. Checked against the plant's own step count: whatever the timing, ``ahead`` is
+    how far the plant is ahead at the end (one stall of 0.15 s, 7.5 periods, at the 15th
+    sleep; free runs after 2.5 periods)."""
+    import time
+
+    from pfcdob.hw.backends import PlantServer, UDPBackend
+
+    srv = PlantServer(_Counting(), free_run_after=2.5 * _Counting.ts)
+    srv.start_thread()
+    n = [0]
+
+    def sleep(s):
+        n[0] += 1
+        time.sleep(s + (0.15 if n[0] == 15 else 0.0))
+
+    backend = UDPBackend(*srv.address)
+    try:
+        paced = PacedPlant(backend, _Counting.ts, sleep=sleep)
+        paced.reset()
+        start = paced.output  # the steps taken before the record (none, or a free run's)
+        with pytest.warns(UserWarning, match=r"stepped \d+ time\(s\) on its own"):
+            y = [paced.step(0.0) for _ in range(40)]
+    finally:
+        backend.close()
+        srv.stop()
+    last = max(i for i, v in enumerate(y) if math.isfinite(v))
+    assert paced.ahead >= 1  # premise: the plant free-ran during the stall
+    lead = y[last] - start - (last + 1)
+    if paced.resumed == 0:
+        assert lead == paced.ahead  # exactly the plant's lead
+    else:  # a busy machine also paused this loop past a free run: that lead is a resume's
+        assert lead >= paced.ahead

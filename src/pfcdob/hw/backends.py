@@ -335,7 +335,8 @@ class UDPBackend:
     (not from the server's address), ``unexpected_kind``, ``duplicate`` (a seq
     already seen), ``reordered`` (older than the newest seen), ``superseded``
     (a valid measurement replaced by a newer one before it was used), ``lost``
-    (gaps in the server's seq), ``stale_ack`` (the newest measurement does not
+    (gaps in the server's seq), ``free_run`` (not bad input: a measurement of a step
+    the plant took without a new command), ``stale_ack`` (the newest measurement does not
     yet answer the newest command when the read timeout expires: it is still
     used). :meth:`read` raises :class:`ReadTimeout` if no fresh measurement
     arrives.
@@ -449,6 +450,8 @@ class UDPBackend:
                 continue
             if self._last_rx >= 0 and s > self._last_rx + 1:
                 ev["lost"] += s - self._last_rx - 1
+            if pkt.flags & proto.FLAG_FREE_RUN:
+                ev["free_run"] += 1  # the plant stepped without a new command
             self._seen.append(s)
             self._last_rx = s
             if self._pending is not None:

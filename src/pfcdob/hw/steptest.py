@@ -63,6 +63,11 @@ class _OnGrid:
     _returned: float | None = None
     #: the caller's pauses between steps that resumed the deadlines
     resumed = 0
+    #: steps the plant took on its own (a free run) that a late wake's commands then
+    #: stepped again: a plant that otherwise steps once a command is that far ahead
+    ahead = 0
+    _late = False  # a late wake since the last read
+    _free_seen: int | None = None  # the backend's ``free_run`` count at the last read
 
     def _due(self) -> bool:
         """Wait for the next deadline; whether its sample is to be read now."""
@@ -78,7 +83,34 @@ class _OnGrid:
         _, _, wake = pacer.wait()
         pacer.catch_up(wake)  # a sleep that overslept: its wake's sample is a later one
         self._owed = pacer.last_skip
+        self._late = self._late or self._owed > 0
         return self._owed == 0
+
+    def _free_runs(self, t: float) -> None:
+        """After a read (at record time ``t``, s): the plant's own steps since the last
+        read (the backend's ``free_run`` count: UDP's FREE_RUN measurements). After a late
+        wake they were followed by the owed commands, each a step too; a plant that
+        steps once a command otherwise (``pfcdob serve-plant``, which free-runs when
+        commands stop) is then ahead of the record: counted in :attr:`ahead`, said once.
+        A plant on its own clock (free-running) is not, and the warning says so."""
+        events = getattr(self.backend, "events", None)
+        n = int(events.get("free_run", 0)) if events is not None else 0
+        new = 0 if self._free_seen is None else n - self._free_seen
+        self._free_seen, late, self._late = n, self._late, False
+        if not (late and new > 0):
+            return
+        first = self.ahead == 0
+        self.ahead += new
+        if first:
+            import warnings
+
+            warnings.warn(
+                f"the plant stepped {new} time(s) on its own (a free run) while this process "
+                f"was late, before the late samples' commands: if it otherwise steps once a "
+                f"command (pfcdob serve-plant), the record from t = {t:.3f} s on is {new} "
+                "sample(s) ahead of the plant; repeat the test, or serve the plant with a "
+                "longer --free-run-after (a plant on its own clock is not affected)",
+                UserWarning, stacklevel=4)
 
     def _stepped(self) -> None:
         """The step returns now (the start of the caller's time before the next)."""
@@ -123,9 +155,11 @@ class PacedPlant(_OnGrid):
 
     def _read(self) -> float:
         try:
-            return float(read_answer(self.backend, 0.3 * self.ts))
+            y = float(read_answer(self.backend, 0.3 * self.ts))
         except (BackendError, TypeError, ValueError):
-            return math.nan
+            y = math.nan
+        self._free_runs(self.samples * self.ts)
+        return y
 
     def reset(self) -> None:
         """Start the pacing clock and take the first sample (the plant itself is not reset)."""
@@ -301,6 +335,7 @@ class PacedHand(_OnGrid):
             y = np.asarray(read_answer(self.backend, 0.3 * self.ts), dtype=float)
         except (BackendError, TypeError, ValueError):
             y = None
+        self._free_runs(self.samples * self.ts)
         if y is None or y.shape != (self.n,):
             self.unread += 1
             return np.full(self.n, math.nan)
