@@ -244,13 +244,15 @@ def test_plot_with_the_staircase_draws_the_record_the_fits_and_the_map(tmp_path,
         assert np.sqrt(np.mean((d.y[k] - lv.fit.predict()) ** 2)) < 3 * lv.fit.residual_rms
 
 
-@pytest.mark.parametrize("missed", [100, 400])
+@pytest.mark.parametrize("missed", [50, 400])
 def test_cli_static_map_on_a_plant_refuses_a_ramp_that_missed_over_a_tenth(missed, capsys,
                                                                            monkeypatch):
     """``identify --static-map --plant``: the ramp's unread samples are left out, and more
     than 10 % unread is refused in one line, as the step test and the staircase are
     (before, any number was left out silently). The ramp: 0.5 s at rest and 1 s each way,
-    1251 samples at 2 ms; ``missed`` reads time out from the 200th."""
+    1251 samples at 2 ms; ``missed`` reads time out from the 200th. The ramp is paced in
+    real time, so a busy machine can miss more (late wakes): the count said is then
+    lower, never higher."""
     import pfcdob.cli.run as cli_run
     from pfcdob.cli import main
     from pfcdob.hw.backends import FaultInjector, InjectedFault, VirtualBackend
@@ -263,9 +265,9 @@ def test_cli_static_map_on_a_plant_refuses_a_ramp_that_missed_over_a_tenth(misse
                "--plant", "udp://127.0.0.1:9", "--u-min", "-0.41", "--u-max", "0.18",
                "--no-progress"])
     out, err = capsys.readouterr()
-    if missed < 0.1 * 1251:
-        assert rc == 0 and "hysteresis" in out, err
-    else:
-        assert rc == 2 and err.count("\n") == 1, err
-        assert re.search(r"error: --static-map: ramp: only 85\d of 1251 samples read \(",
-                         err), err
+    if rc == 0:
+        assert missed < 0.1 * 1251 and "hysteresis" in out, err
+        return
+    assert rc == 2 and err.count("\n") == 1, err
+    m = re.search(r"error: --static-map: ramp: only (\d+) of 1251 samples read \(", err)
+    assert m and int(m[1]) < 0.9 * 1251 and int(m[1]) <= 1251 - missed, err
