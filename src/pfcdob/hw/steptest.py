@@ -107,9 +107,10 @@ class _OnGrid:
             warnings.warn(
                 f"the plant stepped {new} time(s) on its own (a free run) while this process "
                 f"was late, before the late samples' commands: if it otherwise steps once a "
-                f"command (pfcdob serve-plant), the record from t = {t:.3f} s on is {new} "
-                "sample(s) ahead of the plant; repeat the test, or serve the plant with a "
-                "longer --free-run-after (a plant on its own clock is not affected)",
+                f"command (pfcdob serve-plant), from t = {t:.3f} s on it is {new} sample(s) "
+                "ahead of the record (its response looks that much early); repeat the test, "
+                "or serve the plant with a longer --free-run-after (a plant on its own "
+                "clock is not affected)",
                 UserWarning, stacklevel=4)
 
     def _stepped(self) -> None:
