@@ -251,8 +251,10 @@ def test_cli_run_sigterm_sends_the_safe_command_over_udp(server, tmp_path):
                                  "--log", str(tmp_path / "t.csv")),
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
-        t_end = time.monotonic() + 20
-        while server.events["commands"] < 200 and time.monotonic() < t_end:
+        # the child's start-up on a fresh or busy machine: a generous wait, left when met
+        t_end = time.monotonic() + 120
+        while server.events["commands"] < 200 and time.monotonic() < t_end \
+                and proc.poll() is None:
             time.sleep(0.02)
         assert server.events["commands"] >= 200
         proc.send_signal(signal.SIGTERM)
@@ -263,7 +265,9 @@ def test_cli_run_sigterm_sends_the_safe_command_over_udp(server, tmp_path):
             proc.wait()
     assert proc.returncode == 130
     assert "stop: SIGTERM" in out
-    time.sleep(0.05)
+    t_end = time.monotonic() + 5  # the server thread takes the last datagram when it runs
+    while server.last_command != -0.05 and time.monotonic() < t_end:
+        time.sleep(0.01)
     assert server.last_command == -0.05 and server.last_flags & proto.FLAG_SAFE
     assert rt.read_log_header(tmp_path / "t.csv")["report"]["stop_reason"] == "SIGTERM"
 
@@ -281,7 +285,10 @@ _line = line
 
 class Board(LineBoard):
     """A fake microcontroller: the virtual finger behind the serial line protocol, one
-    M line per C line, with garbage mixed in."""
+    M line per C line, with garbage mixed in (its streamed initial lines repeat one seq:
+    ``LineBoard.repeat_initial``, as the lock-step comparison needs)."""
+
+    repeat_initial = True
 
     def __init__(self, fd: int, garbage: bool = True, echo_safe: bool = True) -> None:
         super().__init__(fd, echo_safe)  # acknowledge an S line by sending it back

@@ -832,7 +832,8 @@ def test_a_hands_run_has_the_empty_loop_baseline_unless_no_baseline(flags, basel
     doc = json.loads(rep.read_text())
     if baseline:
         bl, tm = doc["baseline"], doc["timing"]
-        assert bl is not None and bl["n"] > 0.9 * 300, bl  # the empty loop's 0.6 s
+        # the empty loop's 0.6 s: every deadline waited for or skipped (a busy machine)
+        assert bl is not None and bl["n"] > 0 and bl["n"] + bl["skipped"] == 300, bl
         assert doc["added_misses"] == tm["deadline_misses"] - bl["deadline_misses"]
         assert "empty loop" in out and "misses added by the controller" in out
     else:

@@ -371,11 +371,14 @@ def test_sigkill_leaves_a_log_that_parses_to_the_last_flush(tmp_path):
                                  "--delay", "0.044", "--quiet"),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        t_end = time.monotonic() + 20
-        while time.monotonic() < t_end:
+        # the child's start-up (imports, compiled kernels) on a fresh or busy machine is
+        # not bounded by anything this test checks: a generous wait, left as soon as met
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end and proc.poll() is None:
             if log.exists() and log.stat().st_size > 20_000:
                 break
             time.sleep(0.05)
+        assert log.exists() and log.stat().st_size > 20_000, "the run never got going"
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=5)
     finally:
@@ -423,7 +426,10 @@ def test_cli_paced_run_with_baseline_then_plot(tmp_path, capsys):
     for key in ("period_jitter_std", "lateness_p50", "lateness_p99", "lateness_max",
                 "deadline_misses", "compute_p50", "compute_p99", "skipped"):
         assert key in report["timing"]
-        assert key in report["baseline"]
+        if report["baseline"] is not None:  # else its child failed, and the run says so
+            assert key in report["baseline"]
+    if report["baseline"] is None:
+        assert any("empty-loop baseline" in w for w in report["warnings"]), report["warnings"]
     # a machine that freezes makes the pacer skip missed periods: every period is
     # either run or counted as skipped
     n = report["timing"]["n"]

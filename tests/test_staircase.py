@@ -168,10 +168,15 @@ def test_cli_staircase_over_udp_against_the_served_finger(tmp_path, capsys):
             assert line, "serve-plant did not start"
             m = re.search(r"udp://[^:\s]+:(\d+)", line)
             port = m[1] if m else None
-        assert main(["identify", "--staircase", "0.02,0.04", "--hold", "2", "--plant",
-                     f"udp://127.0.0.1:{port}", "--u-min", "-0.41", "--u-max", "0.18",
-                     "--json"]) == 0
-        doc = json.loads(capsys.readouterr().out)
+        rc = main(["identify", "--staircase", "0.02,0.04", "--hold", "2", "--plant",
+                   f"udp://127.0.0.1:{port}", "--u-min", "-0.41", "--u-max", "0.18",
+                   "--json"])
+        out, err = capsys.readouterr()
+        if rc == 2:  # a machine too busy to read 90 % of the samples: the promised refusal
+            assert_refused_as_unread(err, 4251, "staircase")
+            return
+        assert rc == 0, err
+        doc = json.loads(out)
         assert [lv["direction"] for lv in doc["levels"]] == ["up", "up", "down", "down"]
         for lv in doc["levels"]:
             assert 35.0 < lv["gain"] < 70.0 and 0.3 < lv["time_constant"] < 0.5

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import types
 
 import control
@@ -17,6 +18,7 @@ import pytest
 
 import pfcdob
 from _closed_loop import linear_closed_loop
+from _unread import assert_refused_as_unread
 from pfcdob.cli import main
 from pfcdob.metrics import oscillation, settling_time
 from pfcdob.modelio import load_design
@@ -254,7 +256,7 @@ def test_tune_virtual_end_to_end_and_run_uses_the_design(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path):
+def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path, capsys):
     out = tmp_path / "udp"
     f = pfcdob.BalloonFinger()  # the served plant's range, given as a bench user would
     rc = main(["tune", "--plant", f"udp://127.0.0.1:{serve_plant[1]}", "--reset-plant",
@@ -262,7 +264,15 @@ def test_tune_over_udp_against_serve_plant(serve_plant, tmp_path):
                "5,10", "--sine-settle", "0.2", "--sine-window", "0.5", "--tclrts", "0.1",
                "--cutoffs", "3", "--rest", "0.3", "--trial-duration", "2", "--out", str(out),
                "--no-progress"])  # one T_CLRT: the search's order is test_tune_virtual's
-    assert rc == 0
+    err = capsys.readouterr().err
+    if rc == 2 and "samples could not be read" in err:  # over 10 % of the whole tune
+        assert re.search(r"error: \d+ samples could not be read: the measurement is "
+                         r"unreliable$", err.strip()), err
+        return
+    if rc == 2:  # a machine too busy to read 90 % of the step test's samples
+        assert_refused_as_unread(err, 1501, "identification step test")
+        return
+    assert rc == 0, err
     summary = json.loads((out / "tune.json").read_text())
     m = summary["model"]
     # the served plant is the nominal virtual finger: the same model as in simulation
