@@ -325,3 +325,47 @@ def test_a_free_run_during_a_late_wake_is_counted_and_said():
         assert lead == paced.ahead  # exactly the plant's lead
     else:  # a busy machine also paused this loop past a free run: that lead is a resume's
         assert lead >= paced.ahead
+
+
+class _Served:
+    """A backend whose ``free_run`` count grows at given reads (a served plant's free
+    runs, as UDPBackend counts its FREE_RUN measurements); every read gives 1.0."""
+
+    def __init__(self, bump: dict[int, int]):
+        from collections import Counter
+
+        self.events, self.bump, self.reads = Counter(), bump, 0
+
+    def write(self, u, safe: bool = False) -> None:
+        pass
+
+    def read(self, timeout: float) -> float:
+        self.reads += 1
+        self.events["free_run"] += self.bump.get(self.reads, 0)
+        return 1.0
+
+
+@pytest.mark.parametrize("bump, pause, ahead", [
+    ({6: 2}, False, 2),  # seen by the read after the late wake
+    ({5: 2}, False, 2),  # seen by the read before it (a stall between write and read)
+    ({3: 2}, False, 0),  # no late wake follows: no owed commands stepped it again
+    ({6: 2}, True, 0),   # the caller paused after the late wake: a resume, nothing owed
+])
+def test_free_runs_count_as_ahead_only_before_a_late_wakes_commands(bump, pause, ahead):
+    """Reads 1 (reset) to 5 (step 4) on time; the 5th sleep oversleeps 3.5 periods, so
+    steps 5-7 owe their samples and step 8 reads (read 6); with ``pause`` the caller then
+    pauses 10 s before step 6, which resumes the grid and drops what was owed."""
+    import warnings
+
+    clock = LateClock({5: 3.5 * TS})
+    plant = PacedPlant(_Served(bump), TS, spin=0.0, clock=clock, sleep=clock.sleep)
+    plant.reset()
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        y = [plant.step(0.0) for _ in range(5)]
+        if pause:
+            clock.now += 10.0
+        y += [plant.step(0.0) for _ in range(10)]
+    assert [math.isnan(v) for v in y[4:7]] == [True, not pause, not pause]  # premise
+    assert plant.ahead == ahead
+    assert len([w for w in said if "on its own" in str(w.message)]) == (ahead > 0)

@@ -380,8 +380,8 @@ class _SafePlant:
     def _fused_finger(self) -> tuple[Any, float, float, bool, Any] | None:
         """The virtual finger behind the limits for :mod:`pfcdob._fused` (inputs clipped,
         a missing sample held as :meth:`step` does), or None for another plant."""
-        if "step" in self.__dict__:
-            return None
+        if "step" in self.__dict__ or not self.hold_missing:  # NaN for a sample not read:
+            return None  # the Python loop's (the compiled one holds or counts nothing)
         hand = getattr(self.plant, "_fused_finger", None)
         inner = hand() if hand is not None else None
         if inner is None or inner[1:4] != (-math.inf, math.inf, False):
@@ -808,7 +808,8 @@ def tune(
     ----------
     plant : Plant
         Any plant (``ts``, ``output``, ``step(u)``, ``reset()``); on hardware a
-        :class:`pfcdob.hw.steptest.PacedPlant` (missing samples hold the last one).
+        :class:`pfcdob.hw.steptest.PacedPlant` (a sample not read is left out of the step
+        test's fit, and holds the last one in the later phases).
     forces : sequence of float
         Operating points in N (> 0): the sine tests are made about each and
         the T_CLRT trials step to each from rest.

@@ -15,8 +15,8 @@ methods and one attribute (see :class:`Backend`):
 - ``sync()`` (optional): discard input that piled up before the run; the
   runner calls it just before the first sample.
 - ``events``: a dict of counters of bad input the backend discarded
-  (malformed, duplicated, reordered... packets or lines). The runner copies it
-  into its report.
+  (malformed, duplicated, reordered... packets or lines), and of what it noticed
+  (stale acknowledgements, a plant's free runs). The runner copies it into its report.
 
 Backends here: :class:`VirtualBackend` (the in-process
 :class:`pfcdob.BalloonFinger`), :class:`UDPBackend` (protocol in

@@ -213,7 +213,8 @@ class RunResult:
 
     ``report`` holds ``stop_reason``, ``samples``, ``faults`` (counts by kind),
     ``fault_events`` (first sample, kind, action of each fault episode),
-    ``backend_events`` (bad input the backend discarded during the run;
+    ``backend_events`` (the backend's event counts during the run: bad input it
+    discarded, stale acknowledgements, a served plant's free runs;
     ``backend_events_before_run`` before it), ``timing``,
     ``baseline`` (the empty loop's timing, if run), ``added_misses``,
     ``safe_command_written`` (true only when the plant acknowledged the safe

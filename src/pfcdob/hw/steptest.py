@@ -68,6 +68,7 @@ class _OnGrid:
     ahead = 0
     _late = False  # a late wake since the last read
     _free_seen: int | None = None  # the backend's ``free_run`` count at the last read
+    _free_prior = 0  # free runs seen by the last read, before a late wake the next finds
 
     def _due(self) -> bool:
         """Wait for the next deadline; whether its sample is to be read now."""
@@ -75,6 +76,7 @@ class _OnGrid:
         if self._returned is not None and \
                 pacer.clock() - self._returned > max(RESUME_AFTER, pacer.period):
             self._owed = 0
+            self._late, self._free_prior = False, 0  # its free runs are the pause's time
             pacer.resume()
             self.resumed += 1
         if self._owed:
@@ -91,17 +93,21 @@ class _OnGrid:
         read (the backend's ``free_run`` count: UDP's FREE_RUN measurements). After a late
         wake they were followed by the owed commands, each a step too; a plant that
         steps once a command otherwise (``pfcdob serve-plant``, which free-runs when
-        commands stop) is then ahead of the record: counted in :attr:`ahead`, said once.
-        A plant on its own clock (free-running) is not, and the warning says so."""
+        commands stop) is then ahead of the record: counted in :attr:`ahead`, said for
+        each such stall. The free runs a read sees before the late wake is found (a stall
+        between the write and the read) count with it; those of a pause (a resume) do
+        not. A plant on its own clock (free-running) is not ahead, and the warning says
+        so."""
         events = getattr(self.backend, "events", None)
         n = int(events.get("free_run", 0)) if events is not None else 0
         new = 0 if self._free_seen is None else n - self._free_seen
         self._free_seen, late, self._late = n, self._late, False
-        if not (late and new > 0):
+        if not late:  # a stall after the write: the late wake is the next wait's
+            self._free_prior = new
             return
-        first = self.ahead == 0
-        self.ahead += new
-        if first:
+        new, self._free_prior = new + self._free_prior, 0
+        if new > 0:
+            self.ahead += new
             import warnings
 
             warnings.warn(
