@@ -369,3 +369,72 @@ def test_free_runs_count_as_ahead_only_before_a_late_wakes_commands(bump, pause,
     assert [math.isnan(v) for v in y[4:7]] == [True, not pause, not pause]  # premise
     assert plant.ahead == ahead
     assert len([w for w in said if "on its own" in str(w.message)]) == (ahead > 0)
+
+
+def test_a_pause_inside_a_staircase_is_said_as_a_warning(monkeypatch):
+    """As the step test's: a stall of the caller inside a staircase stretches it there."""
+    import warnings
+
+    import pfcdob.hw.steptest as st
+
+    clock = LateClock({})
+
+    class Stalling(PacedPlant):
+        def step(self, u):
+            if self.samples == 700:
+                clock.now += 0.2
+            return super().step(u)
+
+    monkeypatch.setattr(st, "PacedPlant", lambda backend, ts, spin, tick=None: Stalling(
+        backend, ts, 0.0, clock=clock, sleep=clock.sleep))
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        st.staircase_test_realtime(FreeRunning(clock), TS, [0.02], hold=1.0)
+    said = [str(w.message) for w in seen if "pause" in str(w.message)]
+    assert len(said) == 1 and said[0].startswith("staircase: 1 pause(s)"), said
+
+
+def test_a_pause_inside_a_hands_pulse_is_said_naming_the_channel(monkeypatch):
+    """A hand's step tests: a stall inside channel 1's pulse is said, naming it; the
+    caller's own time between two channels' records (channel 0's fit, 0.2 s here) falls
+    in channel 1's rest wait, before its record, and is not said."""
+    import types
+    import warnings
+
+    import pfcdob.identify as ident
+    from pfcdob.hand.experiment import identify_channels
+
+    clock = LateClock({})
+    mark = []
+
+    class AtRest:  # a plant at rest: every reading 0.5 N
+        channels, events = 2, {}
+
+        def write(self, u, safe=False):
+            pass
+
+        def read(self, timeout):
+            return np.full(2, 0.5)
+
+    class Stalling(PacedHand):
+        def step(self, u):
+            # channel 1's rest wait takes 0.5 s (250 samples), then its record 1250
+            if mark and self.samples == mark[0] + 800:
+                clock.now += 0.2
+            return super().step(u)
+
+    def fit(*args, **kwargs):  # the caller's time between records
+        mark.append(hand.samples)
+        clock.now += 0.2
+        return types.SimpleNamespace(check=lambda strict: [],
+                                     rounded_model=lambda ts: None)
+
+    monkeypatch.setattr(ident, "fit_fopdt", fit)
+    hand = Stalling(AtRest(), TS, rest_timeout=2.0, spin=0.0, clock=clock, sleep=clock.sleep)
+    hand.reset(np.zeros(2))
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        identify_channels(hand, 0.05, held=[0.0, 0.0], rest=0.5, pulse=1.0)
+    said = [str(w.message) for w in seen if "pause" in str(w.message)]
+    assert len(mark) == 2 and hand.resumed >= 2  # premise: both pauses resumed the grid
+    assert len(said) == 1 and said[0].startswith("channel 1's step test: 1 pause(s)"), said

@@ -596,7 +596,7 @@ def _static_map(args: argparse.Namespace) -> int:
         if args.plant:
             from pfcdob.cli.run import open_backend, plant_limits
             from pfcdob.hw.backends import BackendError, release
-            from pfcdob.hw.steptest import PacedPlant
+            from pfcdob.hw.steptest import PacedPlant, _say_resumed
             from pfcdob.identify import _samples_read
 
             check_levels([args.static_map], plant_limits(args, None, "--static-map on --plant"))
@@ -610,6 +610,7 @@ def _static_map(args: argparse.Namespace) -> int:
                     plant = PacedPlant(backend, args.ts, tick=lambda done: tick(
                         done, f"ramp to {args.static_map:g} MPa and back"))
                     data = static_map_test(plant, args.static_map, ramp_time=args.ramp_time)
+                _say_resumed(plant, 0, "ramp")
                 data = _samples_read(data, "ramp")  # as the step test: 90 % read, or refused
             except BackendError as exc:
                 raise CLIError(f"--plant {args.plant}: {exc}") from None

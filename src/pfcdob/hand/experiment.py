@@ -123,9 +123,11 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
         u[n_rest:n_rest + n_half, j] += amplitude
         y = np.empty((n, hand.n))
         y0 = hand.output
+        resumed = getattr(hand, "resumed", 0)  # a paced plant's pauses (a stalled caller)
         for k in range(n):
             y[k] = y0  # y(t_k), measured before u(t_k) acts (as identify.step_test)
             y0 = hand.step(u[k])
+        _say_paused(hand, resumed, f"channel {j}'s step test")
         good = np.isfinite(y).all(axis=1)  # a paced plant's unread samples: left out
         if good.sum() < 0.9 * n:
             raise ValueError(f"channel {j}'s step test: only {int(good.sum())} of {n} "
@@ -207,9 +209,11 @@ def staircase_channels(hand: Hand, levels: Any, *, held: Any = None, hold: float
         u[:, j] = sig
         y = np.empty(n)
         y0 = hand.output
+        resumed = getattr(hand, "resumed", 0)
         for k in range(n):
             y[k] = y0[j]  # y(t_k), measured before u(t_k) acts (as identify.record_input)
             y0 = hand.step(u[k])
+        _say_paused(hand, resumed, f"channel {j}'s staircase")
         good = np.isfinite(y)
         if good.sum() < 0.9 * n:
             raise ValueError(f"channel {j}'s staircase: only {int(good.sum())} of {n} "
@@ -357,3 +361,12 @@ def coupling_experiment(channels: int = 4, *, seed: int = 0, spread: float = 0.1
     coupled, uncoupled = _measure(hand, fits, start), _measure(twin, fits, start)
     traces = {"coupled": coupled.pop("traces"), "uncoupled": uncoupled.pop("traces")}
     return HandExperiment(channels, hand.ts, supply, fits, coupled, uncoupled, traces)
+
+
+def _say_paused(hand: Any, before: int, what: str) -> None:
+    """A paced plant's warning for a record stretched by pauses of the caller
+    (:func:`pfcdob.hw.steptest._say_resumed`); nothing for an in-process hand."""
+    if getattr(hand, "resumed", 0) != before:
+        from pfcdob.hw.steptest import _say_resumed
+
+        _say_resumed(hand, before, what)

@@ -278,14 +278,15 @@ def step_test_realtime(backend: Backend, ts: float, amplitude: float, duration: 
     return _samples_read(data, "identification step test")
 
 
-def _say_resumed(plant: PacedPlant, before: int) -> None:
-    """A warning when the record resumed after a pause between two of its samples (the
-    machine stalled the caller: the record is stretched there, by the pause)."""
-    n = plant.resumed - before
+def _say_resumed(plant: Any, before: int, what: str = "identification step test") -> None:
+    """A warning when the record ``what`` resumed after a pause between two of its
+    samples (the machine stalled the caller: the record is stretched there, by the
+    pause); ``before``: the plant's ``resumed`` when the record began."""
+    n = getattr(plant, "resumed", 0) - before
     if n:
         import warnings
 
-        warnings.warn(f"identification step test: {n} pause(s) of over "
+        warnings.warn(f"{what}: {n} pause(s) of over "
                       f"{RESUME_AFTER * 1e3:g} ms between two samples (a busy machine); "
                       "the record resumed after each, so it is stretched there: repeat "
                       "the test if the fit looks wrong", UserWarning, stacklevel=3)
@@ -453,9 +454,10 @@ def staircase_test_realtime(backend: Backend, ts: float, levels: Any, hold: floa
     """
     from pfcdob.staircase import staircase_test
 
+    plant = PacedPlant(backend, ts, spin, tick=tick)
     try:
-        data = staircase_test(PacedPlant(backend, ts, spin, tick=tick), levels, hold=hold,
-                              t_first=t_first)
+        data = staircase_test(plant, levels, hold=hold, t_first=t_first)
+        _say_resumed(plant, 0, "staircase")
     finally:
         with contextlib.suppress(BackendError):
             backend.write(float(safe_command), True)
