@@ -613,3 +613,22 @@ def test_the_step_tests_unread_samples_are_left_out_of_the_fit_not_held():
     with pytest.raises(ValueError, match=r"^identification step test: only 1350 of 1501 "
                                          r"samples read \("):
         fit(151)
+
+
+def test_a_pause_inside_tunes_step_test_is_said():
+    """On a paced plant a pause of the caller inside the step test (counted in its
+    ``resumed``, as :class:`pfcdob.hw.steptest.PacedPlant` counts it) stretches the
+    record there: said, as identify --plant says it."""
+    from pfcdob.tuning import _identify, _SafePlant
+
+    class Paused(_Stalling):
+        resumed = 0
+
+        def step(self, u):
+            if self.k == 300:  # in the record's rise
+                self.resumed += 1
+            return super().step(u)
+
+    p = Paused(0)
+    with pytest.warns(UserWarning, match=r"^identification step test: 1 pause\(s\) of over"):
+        _identify(_SafePlant(p, -0.4, 0.2), 0.05, 3.0, 0.5, 0.0, 0.3, strict=False)

@@ -575,11 +575,16 @@ def _identify(safe: _SafePlant, amplitude: float, duration: float, t_step: float
             raise ValueError(not_at_rest(dataclasses.replace(r, waited=r.waited + rest),
                                          u_safe, "--rest-timeout"))
     safe.hold_missing = False  # a sample not read is left out of the fit, not held
+    resumed = getattr(safe.plant, "resumed", 0)  # a paced plant's pauses (a stalled caller)
     try:
         data = step_test(safe, amplitude, duration=duration, t_step=t_step, u0=u_safe,
                          reset=False)
     finally:
         safe.hold_missing = True
+    if getattr(safe.plant, "resumed", 0) != resumed:
+        from pfcdob.hw.steptest import _say_resumed
+
+        _say_resumed(safe.plant, resumed)
     data = _samples_read(data, "identification step test")  # at most 10 % left out
     try:
         fit = fit_fopdt(data.t, data.u, data.y, u_limits=(safe.lo, safe.hi))
