@@ -64,6 +64,12 @@ __all__ = [
 UNREAD_WHY = ("(the others were not read in time, or a late wake skipped their deadlines: "
               "a busy machine or a slow link)")
 
+#: a pause of the caller between two steps of a paced record longer than this (s)
+#: resumes its deadlines (:class:`pfcdob.hw.steptest.PacedPlant`); a shorter one is
+#: lateness, whose skipped deadlines are unread samples
+RESUME_AFTER = 0.05
+
+
 #: Fewest samples accepted by :func:`fit_fopdt`.
 MIN_SAMPLES = 10
 #: Most input changes accepted (the fit superposes one step per change).
@@ -1215,6 +1221,20 @@ class StepTestData:
             arrs = [self.t, self.u, self.y] + ([self.y_true] if self.y_true is not None else [])
             for row in zip(*arrs, strict=True):
                 w.writerow([repr(float(v)) for v in row])
+
+
+def _say_resumed(plant: Any, before: int, what: str = "identification step test") -> None:
+    """A warning when the record ``what`` resumed after a pause between two of its
+    samples (the machine stalled the caller: the record is stretched there, by the
+    pause); ``before``: the plant's ``resumed`` when the record began."""
+    n = getattr(plant, "resumed", 0) - before
+    if n:
+        import warnings
+
+        warnings.warn(f"{what}: {n} pause(s) of over "
+                      f"{RESUME_AFTER * 1e3:g} ms between two samples (a busy machine); "
+                      "the record resumed after each, so it is stretched there: repeat "
+                      "the test if the fit looks wrong", UserWarning, stacklevel=3)
 
 
 def _samples_read(data: StepTestData, what: str) -> StepTestData:

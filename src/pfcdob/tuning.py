@@ -46,7 +46,14 @@ from typing import Any
 import numpy as np
 
 from pfcdob.dob import BUTTERWORTH_DAMPING
-from pfcdob.identify import FitResult, StepTestData, _samples_read, fit_fopdt, step_test
+from pfcdob.identify import (
+    FitResult,
+    StepTestData,
+    _samples_read,
+    _say_resumed,
+    fit_fopdt,
+    step_test,
+)
 from pfcdob.loop import ClosedLoopResult, Step, simulate
 from pfcdob.metrics import oscillation, settling_time
 from pfcdob.modelio import Design
@@ -582,8 +589,6 @@ def _identify(safe: _SafePlant, amplitude: float, duration: float, t_step: float
     finally:
         safe.hold_missing = True
     if getattr(safe.plant, "resumed", 0) != resumed:
-        from pfcdob.hw.steptest import _say_resumed
-
         _say_resumed(safe.plant, resumed)
     data = _samples_read(data, "identification step test")  # at most 10 % left out
     try:

@@ -367,6 +367,6 @@ def _say_paused(hand: Any, before: int, what: str) -> None:
     """A paced plant's warning for a record stretched by pauses of the caller
     (:func:`pfcdob.hw.steptest._say_resumed`); nothing for an in-process hand."""
     if getattr(hand, "resumed", 0) != before:
-        from pfcdob.hw.steptest import _say_resumed
+        from pfcdob.identify import _say_resumed
 
         _say_resumed(hand, before, what)

@@ -19,7 +19,13 @@ import numpy as np
 
 from pfcdob.hw.backends import Backend, BackendError, read_answer
 from pfcdob.hw.runner import Pacer
-from pfcdob.identify import StepTestData, _samples_read, step_test
+from pfcdob.identify import (  # the pause's rule and warning are the core's
+    RESUME_AFTER,
+    StepTestData,
+    _samples_read,
+    _say_resumed,
+    step_test,
+)
 from pfcdob.rest import (  # the rest judgement is the core's (tune uses it too)
     REST_FLOOR,
     REST_SIGMAS,
@@ -32,10 +38,6 @@ from pfcdob.rest import (  # the rest judgement is the core's (tune uses it too)
 __all__ = ["REST_FLOOR", "REST_SIGMAS", "PacedHand", "PacedPlant", "Rest", "judge_rest",
            "not_at_rest", "step_test_realtime", "wait_for_rest"]
 
-
-#: a pause of the caller between two steps longer than this (s) resumes the deadlines;
-#: a shorter one is lateness, whose skipped deadlines are unread samples (_OnGrid)
-RESUME_AFTER = 0.05
 
 
 class _OnGrid:
@@ -276,20 +278,6 @@ def step_test_realtime(backend: Backend, ts: float, amplitude: float, duration: 
                          reset=False)
         _say_resumed(plant, resumed)
     return _samples_read(data, "identification step test")
-
-
-def _say_resumed(plant: Any, before: int, what: str = "identification step test") -> None:
-    """A warning when the record ``what`` resumed after a pause between two of its
-    samples (the machine stalled the caller: the record is stretched there, by the
-    pause); ``before``: the plant's ``resumed`` when the record began."""
-    n = getattr(plant, "resumed", 0) - before
-    if n:
-        import warnings
-
-        warnings.warn(f"{what}: {n} pause(s) of over "
-                      f"{RESUME_AFTER * 1e3:g} ms between two samples (a busy machine); "
-                      "the record resumed after each, so it is stretched there: repeat "
-                      "the test if the fit looks wrong", UserWarning, stacklevel=3)
 
 
 class PacedHand(_OnGrid):
