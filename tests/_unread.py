@@ -13,12 +13,20 @@ from pfcdob.identify import UNREAD_WHY
 WARNING = re.compile(r"^(pfcdob [\w-]+: )?warning: ")
 
 
-def assert_refused_as_unread(err: str, n: int, what: str = "step test") -> None:
+def assert_refused_as_unread(err: str, n: int | None, what: str = "step test") -> None:
     """``err`` ends in that one error line for a record of ``n`` samples (fewer than 90 %
-    read), ``what`` naming the record; any line before it is one of the command's
-    warnings."""
+    read; None: any number), ``what`` naming the record; any line before it is one of
+    the command's warnings."""
+    line = error_line(err)
+    count = r"\d+" if n is None else str(n)
+    m = re.search(rf"{re.escape(what)}: only (\d+) of ({count}) samples read "
+                  rf"{re.escape(UNREAD_WHY)}$", line)
+    assert m and int(m.group(1)) < 0.9 * int(m.group(2)), err
+
+
+def error_line(err: str) -> str:
+    """The one error line that ends ``err``; any line before it must be one of the
+    command's warnings (a busy machine's pauses, a served plant's free runs)."""
     lines = [ln for ln in err.strip().splitlines() if ln.strip()]
-    m = re.search(rf"{re.escape(what)}: only (\d+) of {n} samples read "
-                  rf"{re.escape(UNREAD_WHY)}$", lines[-1]) if lines else None
-    assert m and int(m.group(1)) < 0.9 * n, err
-    assert all(WARNING.match(ln) for ln in lines[:-1]), err
+    assert lines and all(WARNING.match(ln) for ln in lines[:-1]), err
+    return lines[-1]

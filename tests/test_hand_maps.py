@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import pfcdob
+from _unread import assert_refused_as_unread, error_line
 from pfcdob.cli import main
 from pfcdob.hand import Hand
 from pfcdob.hand.experiment import staircase_channels
@@ -102,8 +103,8 @@ def test_a_channel_whose_staircase_fails_its_fit_stops_the_others_on_a_paced_pla
     too (the rule every paced experiment keeps)."""
     rc = main(["identify", "--plant", "virtual-hand:3", "--channels", "3", "--staircase",
                "0.03,0.06", "--hold", "0.3", "--no-progress"])
-    err = capsys.readouterr().err.strip()
-    assert rc == 2 and "\n" not in err, err
+    err = error_line(capsys.readouterr().err)  # after any of a busy machine's warnings
+    assert rc == 2, err
     if "samples read" in err:
         assert "channel 0's staircase: only" in err, err
         return
@@ -178,8 +179,8 @@ def test_a_served_hands_staircases_over_udp_are_the_in_process_hands(serve_plant
                "0.1", "--hold", "2", "--save", str(bank), "--no-progress"])
     out, err = capsys.readouterr()
     if rc == 2:
-        assert "staircase: only" in err and "samples read" in err, err
-        assert len(err.strip().splitlines()) == 1 and not bank.exists()
+        assert_refused_as_unread(err, None, "staircase")
+        assert not bank.exists()
         return
     assert rc == 0, err
     assert "staircases on udp://" in out and "model bank of maps written" in out

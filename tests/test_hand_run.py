@@ -16,6 +16,7 @@ import pytest
 import pfcdob
 from _boards import LineBoard, line, on_a_pty
 from _flaky import Flaky as _Flaky
+from _unread import assert_refused_as_unread
 from pfcdob.cli import main
 from pfcdob.hand import Hand
 from pfcdob.hw.backends import ReadTimeout, VirtualBackend
@@ -587,9 +588,8 @@ def test_cli_identifies_a_served_hand_per_channel_and_run_takes_its_bank(serve_p
                "0.1", "--u0", "0.02", "--save", str(bank), "--no-progress"])
     out, err = capsys.readouterr()
     if rc == 2:  # a busy machine: the served hand missed over 10 % of its replies, refused
-        assert re.search(r"step test: only \d+ of 2750 samples read \(.*busy machine",
-                         err.strip()), err
-        assert len(err.strip().splitlines()) == 1 and not bank.exists()
+        assert_refused_as_unread(err, 2750)
+        assert not bank.exists()
         return
     assert rc == 0, err
     assert f"step tests on {url} (2 channels)" in out and "model bank written" in out
