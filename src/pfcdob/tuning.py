@@ -393,7 +393,7 @@ class _SafePlant:
         inner = hand() if hand is not None else None
         if inner is None or inner[1:4] != (-math.inf, math.inf, False):
             return None
-        return inner[0], self.lo, self.hi, self.hold_missing, self._fused_done
+        return inner[0], self.lo, self.hi, True, self._fused_done
 
     def _fused_done(self, stepped: int, missing: int, y: float) -> None:
         self.samples += stepped
@@ -588,8 +588,7 @@ def _identify(safe: _SafePlant, amplitude: float, duration: float, t_step: float
                          reset=False)
     finally:
         safe.hold_missing = True
-    if getattr(safe.plant, "resumed", 0) != resumed:
-        _say_resumed(safe.plant, resumed)
+    _say_resumed(safe.plant, resumed)  # nothing for a plant that counts no pauses
     data = _samples_read(data, "identification step test")  # at most 10 % left out
     try:
         fit = fit_fopdt(data.t, data.u, data.y, u_limits=(safe.lo, safe.hi))

@@ -102,7 +102,7 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
     -------
     list of ChannelFit
     """
-    from pfcdob.identify import UNREAD_WHY, UntrustworthyFit, fit_fopdt
+    from pfcdob.identify import UNREAD_WHY, UntrustworthyFit, _say_resumed, fit_fopdt
 
     ts = hand.ts
     if held is None and not hasattr(hand, "u_init"):
@@ -127,7 +127,7 @@ def identify_channels(hand: Hand, amplitude: float = 0.05, *, held: Any = None,
         for k in range(n):
             y[k] = y0  # y(t_k), measured before u(t_k) acts (as identify.step_test)
             y0 = hand.step(u[k])
-        _say_paused(hand, resumed, f"channel {j}'s step test")
+        _say_resumed(hand, resumed, f"channel {j}'s step test")
         good = np.isfinite(y).all(axis=1)  # a paced plant's unread samples: left out
         if good.sum() < 0.9 * n:
             raise ValueError(f"channel {j}'s step test: only {int(good.sum())} of {n} "
@@ -186,7 +186,7 @@ def staircase_channels(hand: Hand, levels: Any, *, held: Any = None, hold: float
     list of pfcdob.identify.StepTestData
         One record per channel.
     """
-    from pfcdob.identify import UNREAD_WHY, StepTestData
+    from pfcdob.identify import UNREAD_WHY, StepTestData, _say_resumed
     from pfcdob.staircase import check_levels, staircase_signal
 
     ts = hand.ts
@@ -213,7 +213,7 @@ def staircase_channels(hand: Hand, levels: Any, *, held: Any = None, hold: float
         for k in range(n):
             y[k] = y0[j]  # y(t_k), measured before u(t_k) acts (as identify.record_input)
             y0 = hand.step(u[k])
-        _say_paused(hand, resumed, f"channel {j}'s staircase")
+        _say_resumed(hand, resumed, f"channel {j}'s staircase")
         good = np.isfinite(y)
         if good.sum() < 0.9 * n:
             raise ValueError(f"channel {j}'s staircase: only {int(good.sum())} of {n} "
@@ -361,12 +361,3 @@ def coupling_experiment(channels: int = 4, *, seed: int = 0, spread: float = 0.1
     coupled, uncoupled = _measure(hand, fits, start), _measure(twin, fits, start)
     traces = {"coupled": coupled.pop("traces"), "uncoupled": uncoupled.pop("traces")}
     return HandExperiment(channels, hand.ts, supply, fits, coupled, uncoupled, traces)
-
-
-def _say_paused(hand: Any, before: int, what: str) -> None:
-    """A paced plant's warning for a record stretched by pauses of the caller
-    (:func:`pfcdob.hw.steptest._say_resumed`); nothing for an in-process hand."""
-    if getattr(hand, "resumed", 0) != before:
-        from pfcdob.identify import _say_resumed
-
-        _say_resumed(hand, before, what)

@@ -39,15 +39,14 @@ __all__ = ["REST_FLOOR", "REST_SIGMAS", "PacedHand", "PacedPlant", "Rest", "judg
            "not_at_rest", "step_test_realtime", "wait_for_rest"]
 
 
-
 class _OnGrid:
     """The deadline grid of a paced plant: each ``step`` is one deadline, also when a late
     wait skipped some (:class:`pfcdob.hw.pacing.Pacer`).
 
     A wait that wakes ``s`` periods late (late before it sleeps, or from a sleep that
     overslept: :meth:`pfcdob.hw.pacing.Pacer.catch_up`) owes ``s`` samples: that step and
-    the next ``s - 1`` return NaN at once (never read: their deadlines have passed), the ``s``-th
-    reads without waiting (its deadline is now). So the record stays ``ts`` apart with
+    the next ``s - 1`` return NaN at once (never read: their deadlines have passed), the
+    ``s``-th reads without waiting (its deadline is now). So the record stays ``ts`` apart with
     the missed samples NaN, never stretched; the commands of those steps are still
     written, one after another, so a lock-step plant (which steps once a command) takes
     all its steps and a free-running one holds the newest.
