@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -23,23 +22,30 @@ GROUPS = [("tune_readme", "tune_doc", "tune_plant_time"), ("finger_o3", "finger_
           ("supply_table", "hand_coupling")]
 
 
-def _generators() -> dict:
+def _tool():
     sys.path.insert(0, str(ROOT / "tools"))
     try:
         import docs_figures
     finally:
         sys.path.pop(0)
-    return docs_figures.GENERATORS
+    return docs_figures
+
+
+def _generators() -> dict:
+    return _tool().GENERATORS
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("names", GROUPS, ids=[g[0] for g in GROUPS])
-def test_generated_figure_blocks_are_up_to_date(names):
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "MPLBACKEND": "Agg"}
-    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "docs_figures.py"), "--check",
-                           "--only", ",".join(names)],
-                          capture_output=True, text=True, env=env, timeout=900)
-    assert proc.returncode == 0, proc.stderr + proc.stdout
+def test_generated_figure_blocks_are_up_to_date(names, capsys):
+    # in this process (the tool's own start-up, numpy to numba's kernels, is the worker's):
+    # pfcdob's RuntimeWarnings warn as they do when the tool runs alone, not fail
+    with warnings.catch_warnings():
+        warnings.simplefilter("default", RuntimeWarning)
+        rc = _tool().main(["--check", "--only", ",".join(names)])
+    out, err = capsys.readouterr()
+    assert rc == 0, err + out
+    assert out.strip() == "stale: none", out
 
 
 def test_the_groups_cover_every_generator_once():
@@ -48,11 +54,7 @@ def test_the_groups_cover_every_generator_once():
 
 
 def test_every_block_is_filled_and_known():
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        import docs_figures
-    finally:
-        sys.path.pop(0)
+    docs_figures = _tool()
     names = set()
     for rel in docs_figures.FILES:
         for m in docs_figures.BLOCK.finditer((ROOT / rel).read_text(encoding="utf-8")):

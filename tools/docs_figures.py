@@ -762,12 +762,14 @@ def render(text: str, check: bool = False, only: set[str] | None = None) -> str:
     return BLOCK.sub(fill, text)
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    """Rewrite (or with ``--check``, check) the figures blocks; the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="exit 1 if a block is stale")
     ap.add_argument("--only", default=None,
                     help="comma-separated block names: regenerate (or check) those alone")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    SKIPPED.clear()
     only = None if args.only is None else set(args.only.split(","))
     if only is not None and not only <= set(GENERATORS):
         raise SystemExit(f"unknown figures block(s): {', '.join(sorted(only - set(GENERATORS)))}")
