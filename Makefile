@@ -11,6 +11,11 @@ OUT    ?= pfcdob-report
 # The packages are installed by uv (a fast installer: about 15 s here against pip's
 # 70 s) when it can be had, else by pip; INSTALLER=pip forces pip (uv reads no
 # pip.conf: a lab whose packages come from a mirror set there wants pip).
+# The modules are compiled to bytecode at install, as pip does by default (uv only when
+# asked: --compile-bytecode) and for the editable install's own modules (compileall):
+# where PYTHONDONTWRITEBYTECODE is set, nothing is compiled later, and every process
+# (the suite starts about a hundred) would compile numpy to matplotlib from source,
+# about a second each (docs/performance.md).
 INSTALLER ?= uv
 
 $(BIN)/python:
@@ -20,9 +25,10 @@ $(BIN)/python:
 
 $(VENV)/.installed: $(BIN)/python pyproject.toml
 	if [ "$(INSTALLER)" = uv ] && $(BIN)/python -m uv --version >/dev/null 2>&1; then \
-	    $(BIN)/python -m uv pip install --quiet --python $(BIN)/python -e '.[test]' \
-	    || $(BIN)/python -m pip install --quiet -e '.[test]'; \
+	    $(BIN)/python -m uv pip install --quiet --compile-bytecode --python $(BIN)/python \
+	        -e '.[test]' || $(BIN)/python -m pip install --quiet -e '.[test]'; \
 	else $(BIN)/python -m pip install --quiet -e '.[test]'; fi
+	$(BIN)/python -m compileall -q -j 0 src  # the editable install's own modules
 	$(BIN)/python -m pfcdob._warmup  # compile the numba kernels now, not in the first run
 	touch $@
 
