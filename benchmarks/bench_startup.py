@@ -11,6 +11,13 @@ empty ``NUMBA_CACHE_DIR`` (nothing compiled): ``pfcdob reproduce`` with no kerne
 compiled, then ``python -m pfcdob._warmup`` (what ``make venv`` runs after
 installing) into another empty cache directory followed by the first and the second
 ``pfcdob reproduce``; it prints the three times and the ratios to the second.
+
+``--bytecode`` measures what compiling the modules to bytecode at install saves (``make
+venv`` does: uv's ``--compile-bytecode``, and ``compileall`` for the package's own
+modules): a few commands as fresh processes, alternating, as installed and as an install
+that was not compiled, where ``PYTHONDONTWRITEBYTECODE`` is set (``PYTHONPYCACHEPREFIX``
+a directory holding the standard library's bytecode alone: every other module compiled
+from source in every process); median wall and CPU.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -84,12 +92,75 @@ def cold(quick: bool) -> None:
         print(f"{name:52s} {t:8.2f} {t / second:9.2f}")
 
 
+def _cpu_children() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def bytecode(repeat: int) -> None:
+    """The same commands with the install's bytecode and with none, alternating."""
+    import pfcdob
+    from pfcdob.modelio import save_model
+
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        model = tmp / "M.toml"
+        save_model(model, pfcdob.FOPDT(30.0, 0.15, 0.02))
+        cmds = {
+            "import pfcdob; PFCDOB + BalloonFinger built":
+                ["-c", "import pfcdob; pfcdob.PFCDOB(pfcdob.FOPDT(30, .15, .02), 0.002, 0.1)"
+                       ".step(0.0, 0.0); pfcdob.BalloonFinger().step(0.0)"],
+            "pfcdob run --plant virtual --duration 0.2 --no-baseline":
+                ["-c", CLI, "run", "--model", str(model), "--plant", "virtual", "--duration",
+                 "0.2", "--no-baseline", "--log", str(tmp / "r.csv"), "--overwrite", "--quiet"],
+            "pfcdob analyze --model M --tclrt 0.1":
+                ["-c", CLI, "analyze", "--model", str(model), "--tclrt", "0.1", "--out",
+                 str(tmp / "a"), "--overwrite"],
+        }
+        with_env = {**os.environ, "MPLBACKEND": "Agg"}
+        none_env = {**with_env, "PYTHONDONTWRITEBYTECODE": "1",
+                    "PYTHONPYCACHEPREFIX": str(tmp / "none")}
+        import sysconfig
+
+        subprocess.run([sys.executable, "-m", "compileall", "-q", "-j", "0", "-x",
+                        r"[/\\](test|tests|idlelib|lib2to3|site-packages)[/\\]",
+                        sysconfig.get_path("stdlib")], env=none_env,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        rows = []
+        for name, args in cmds.items():
+            got: dict[str, list[tuple[float, float]]] = {"with": [], "none": []}
+            subprocess.run([sys.executable, *args], check=True, stdout=subprocess.DEVNULL,
+                           env=with_env)  # numba's cache warm
+            for _ in range(repeat):
+                for kind, env in (("with", with_env), ("none", none_env)):
+                    c0, t0 = _cpu_children(), time.perf_counter()
+                    subprocess.run([sys.executable, *args], check=True,
+                                   stdout=subprocess.DEVNULL, env=env)
+                    got[kind].append((time.perf_counter() - t0, _cpu_children() - c0))
+            med = {k: (statistics.median(w for w, _ in v), statistics.median(c for _, c in v))
+                   for k, v in got.items()}
+            rows.append((name, med))
+    print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores, median of {repeat} "
+          "processes each, alternating")
+    print(f"{'':56s} {'bytecode':>16s} {'none':>16s} {'saved':>14s}")
+    print(f"{'':56s} {'wall s':>8s}{'cpu s':>8s} {'wall s':>8s}{'cpu s':>8s} "
+          f"{'wall s':>7s}{'cpu s':>7s}")
+    for name, med in rows:
+        (ww, wc), (nw, nc) = med["with"], med["none"]
+        print(f"{name:56s} {ww:8.2f}{wc:8.2f} {nw:8.2f}{nc:8.2f} {nw - ww:7.2f}{nc - wc:7.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--cold", action="store_true", help="first run vs second, empty cache")
     ap.add_argument("--quick", action="store_true", help="--cold with reproduce --quick")
+    ap.add_argument("--bytecode", action="store_true",
+                    help="the install's bytecode against none, side by side")
     a = ap.parse_args()
+    if a.bytecode:
+        bytecode(a.repeat)
+        return
     if a.cold:
         cold(a.quick)
         return
