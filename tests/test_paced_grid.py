@@ -371,6 +371,58 @@ def test_free_runs_count_as_ahead_only_before_a_late_wakes_commands(bump, pause,
     assert len([w for w in said if "on its own" in str(w.message)]) == (ahead > 0)
 
 
+def test_the_free_runs_of_a_pause_are_not_a_later_late_wakes():
+    """The caller pauses 10 s before step 5 (a resume): the served plant free-runs then,
+    258 steps, which the backend counts only at its next read (step 5's, on time). A late
+    wake at step 6's sleep then owes commands: the pause's free runs are not that stall's
+    (before, the record said the plant was 258 samples ahead)."""
+    import warnings
+
+    clock = LateClock({6: 3.5 * TS})
+    plant = PacedPlant(_Served({6: 258}), TS, spin=0.0, clock=clock, sleep=clock.sleep)
+    plant.reset()
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        y = [plant.step(0.0) for _ in range(4)]
+        clock.now += 10.0
+        y += [plant.step(0.0) for _ in range(8)]
+    assert plant.resumed == 1 and [math.isnan(v) for v in y[4:9]] == [
+        False, True, True, True, False]  # premise: the pause, then the late wake's NaNs
+    assert plant.ahead == 0
+    assert not [w for w in said if "on its own" in str(w.message)]
+
+
+def test_many_stalls_are_said_as_the_lead_doubles_not_one_line_each():
+    """A busy machine: every 10th sleep oversleeps 3.5 periods, and the served plant
+    free-runs once before every read (so each stall leaves it 2 steps ahead: the free run
+    the read before found, and the late read's). The lead is said at the first stall and
+    each time it has doubled since, with the whole lead and the stalls so far."""
+    import re
+    import warnings
+
+    late = {k: 3.5 * TS for k in range(10, 400, 10)}
+    clock = LateClock(late)
+    plant = PacedPlant(_Served(dict.fromkeys(range(1, 1000), 1)), TS, spin=0.0,
+                       clock=clock, sleep=clock.sleep)
+    plant.reset()
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        for _ in range(240):
+            plant.step(0.0)
+    stalls = sum(1 for k in late if k <= clock.sleeps)
+    assert stalls >= 15 and plant.ahead == 2 * stalls  # premise, and every stall counted
+    leads, n, last = [], 0, 0
+    for i in range(1, stalls + 1):  # the rule: first, then at twice the lead last said
+        n = 2 * i
+        if n >= 2 * last:
+            leads.append((n, i))
+            last = n
+    got = [tuple(int(v) for v in re.search(r"it is (\d+) sample\(s\) ahead of the record, "
+                                           r"after (\d+) such stall", str(w.message)).groups())
+           for w in said if "on its own" in str(w.message)]
+    assert got == leads and len(got) <= 1 + math.log2(plant.ahead)
+
+
 def test_a_pause_inside_a_staircase_is_said_as_a_warning(monkeypatch):
     """As the step test's: a stall of the caller inside a staircase stretches it there."""
     import warnings

@@ -70,6 +70,8 @@ class _OnGrid:
     _late = False  # a late wake since the last read
     _free_seen: int | None = None  # the backend's ``free_run`` count at the last read
     _free_prior = 0  # free runs seen by the last read, before a late wake the next finds
+    _stalls = 0  # late wakes that free runs preceded
+    _said_ahead = 0  # ``ahead`` when last said
 
     def _due(self) -> bool:
         """Wait for the next deadline; whether its sample is to be read now."""
@@ -77,7 +79,9 @@ class _OnGrid:
         if self._returned is not None and \
                 pacer.clock() - self._returned > max(RESUME_AFTER, pacer.period):
             self._owed = 0
-            self._late, self._free_prior = False, 0  # its free runs are the pause's time
+            # the free runs the next read finds are the pause's time (the backend counts
+            # them as it reads them): not a late wake's
+            self._late, self._free_prior, self._free_seen = False, 0, None
             pacer.resume()
             self.resumed += 1
         if self._owed:
@@ -94,11 +98,12 @@ class _OnGrid:
         read (the backend's ``free_run`` count: UDP's FREE_RUN measurements). After a late
         wake they were followed by the owed commands, each a step too; a plant that
         steps once a command otherwise (``pfcdob serve-plant``, which free-runs when
-        commands stop) is then ahead of the record: counted in :attr:`ahead`, said for
-        each such stall. The free runs a read sees before the late wake is found (a stall
-        between the write and the read) count with it; those of a pause (a resume) do
-        not. A plant on its own clock (free-running) is not ahead, and the warning says
-        so."""
+        commands stop) is then ahead of the record: counted in :attr:`ahead`, said at the
+        first such stall and again each time the whole lead has doubled since (on a busy
+        machine there can be hundreds: a line each would bury the rest). The free runs a
+        read sees before the late wake is found (a stall between the write and the read)
+        count with it; those of a pause (a resume) do not. A plant on its own clock
+        (free-running) is not ahead, and the warning says so."""
         events = getattr(self.backend, "events", None)
         n = int(events.get("free_run", 0)) if events is not None else 0
         new = 0 if self._free_seen is None else n - self._free_seen
@@ -109,15 +114,20 @@ class _OnGrid:
         new, self._free_prior = new + self._free_prior, 0
         if new > 0:
             self.ahead += new
+            self._stalls += 1
+            if self.ahead < 2 * self._said_ahead:
+                return
+            self._said_ahead = self.ahead
             import warnings
 
             warnings.warn(
                 f"the plant stepped {new} time(s) on its own (a free run) while this process "
                 f"was late, before the late samples' commands: if it otherwise steps once a "
-                f"command (pfcdob serve-plant), from t = {t:.3f} s on it is {new} sample(s) "
-                "ahead of the record (its response looks that much early); repeat the test, "
-                "or serve the plant with a longer --free-run-after (a plant on its own "
-                "clock is not affected)",
+                f"command (pfcdob serve-plant), from t = {t:.3f} s on it is {self.ahead} "
+                f"sample(s) ahead of the record, after {self._stalls} such stall(s) (said "
+                "again when that lead doubles; its response looks that much early); repeat "
+                "the test, or serve the plant with a longer --free-run-after (a plant on its "
+                "own clock is not affected)",
                 UserWarning, stacklevel=4)
 
     def _stepped(self) -> None:
