@@ -125,9 +125,9 @@ class _OnGrid:
                 f"was late, before the late samples' commands: if it otherwise steps once a "
                 f"command (pfcdob serve-plant), from t = {t:.3f} s on it is {self.ahead} "
                 f"sample(s) ahead of the record, after {self._stalls} such stall(s) (said "
-                "again when that lead doubles; its response looks that much early); repeat "
-                "the test, or serve the plant with a longer --free-run-after (a plant on its "
-                "own clock is not affected)",
+                "again when that lead doubles; a response looks early by the lead gained "
+                "since its step); repeat the test, or serve the plant with a longer "
+                "--free-run-after (a plant on its own clock is not affected)",
                 UserWarning, stacklevel=4)
 
     def _stepped(self) -> None:
