@@ -643,6 +643,40 @@ def test_a_finalizer_the_interrupt_left_half_built_fails_quietly_at_exit(capsys,
         assert capsys.readouterr().err == ""
 
 
+def test_a_finalizer_the_interrupt_left_half_built_fails_quietly_while_main_runs(
+        capsys, monkeypatch):
+    """The same half-built object with no cycle is finalized as the interrupt unwinds (when
+    main() drops the KeyboardInterrupt that held its frame), while main() still runs: a
+    loaded suite saw that AttributeError as a traceback after the one line. Quiet, for the
+    console script and in-process alike."""
+    import pfcdob.cli as cli
+
+    class HalfBuilt:
+        def __init__(self):
+            signal.raise_signal(signal.SIGINT)  # the CLI's handler raises here
+            self.handle = 1
+
+        def __del__(self):
+            del self.handle  # AttributeError: __init__ never got here
+
+    def command(args):
+        HalfBuilt()
+        return 0
+
+    _simulate_runs(monkeypatch, command)
+    monkeypatch.setattr(sys, "unraisablehook", sys.unraisablehook)  # restored after the test
+    for ending in (False, True):
+        seen = []
+
+        def hook(info, seen=seen):
+            seen.append(info)
+
+        monkeypatch.setattr(sys, "unraisablehook", hook)
+        monkeypatch.setattr(cli, "_is_the_command", lambda ending=ending: ending)
+        assert one_line_error(capsys, ["simulate"], status=130) == "pfcdob simulate: interrupted"
+        assert seen == [] and capsys.readouterr().err == ""
+
+
 def test_a_ctrl_c_that_python_wraps_in_another_exception_is_still_an_interrupt(
         monkeypatch, capsys):
     """A SIGINT that lands in a class body's ``__set_name__`` (numba's import does this:

@@ -512,6 +512,11 @@ class _InterruptFlag:
     "Exception ignored" with a traceback, and lost: the hook keeps it quiet and
     delivers the interrupt to the main thread again, where it can be raised.
 
+    After an interrupt, the hook says nothing of a finalizer that fails while main() still
+    runs: Ctrl-C in a library's constructor (llvmlite's, in numba's compiler) leaves an
+    object half built, finalized as the interrupt unwinds (a busy suite saw its
+    ``AttributeError`` as a traceback after the one line).
+
     C code may print an exception itself (``PyErr_Print``, through ``sys.excepthook``)
     and raise another: numba's ``_dispatcher`` does so when its import of
     ``numba._devicearray`` is interrupted, as does numpy's ``import_array`` in every C
@@ -546,6 +551,8 @@ class _InterruptFlag:
             timer = threading.Timer(0.01, _thread.interrupt_main)
             timer.daemon = True
             timer.start()
+            return
+        if self.received:  # an object the interrupt left half built, finalized on the way out
             return
         (self._old_hook or sys.__unraisablehook__)(info)
 
