@@ -603,18 +603,26 @@ def test_an_interrupt_that_c_code_prints_and_replaces_is_one_line(capsys, monkey
     assert "Traceback" in err and "KeyboardInterrupt" in err
 
 
-def test_a_finalizer_the_interrupt_left_half_built_fails_quietly_at_exit(capsys, monkeypatch):
+@pytest.mark.parametrize("cycle", [True, False], ids=["after-main", "while-main-runs"])
+def test_a_finalizer_the_interrupt_left_half_built_fails_quietly(capsys, monkeypatch, cycle):
     """Ctrl-C in the middle of a library's constructor (llvmlite's, in numba's compiler: CI
     saw ``AttributeError: ... no attribute '_as_parameter_'`` after the one line) leaves an
-    object whose finalizer fails when the interpreter exits: the console script stays at
-    its one line; a main() called in-process gets its unraisable hook back."""
+    object whose finalizer fails.
+
+    With a cycle it is finalized by the collector after main() returned (when the
+    interpreter exits): the console script stays at its one line, and a main() called
+    in-process gets its unraisable hook back, which hears of it. Without one it is
+    finalized as the interrupt unwinds (when main() drops the KeyboardInterrupt that held
+    its frame), while main() still runs: quiet for both (a loaded suite saw that
+    AttributeError as a traceback after the one line)."""
     import gc
 
     import pfcdob.cli as cli
 
     class HalfBuilt:
         def __init__(self):
-            self.cycle = self  # finalized by the collector, after main() returned
+            if cycle:
+                self.cycle = self
             signal.raise_signal(signal.SIGINT)  # the CLI's handler raises here
             self.handle = 1
 
@@ -637,44 +645,11 @@ def test_a_finalizer_the_interrupt_left_half_built_fails_quietly_at_exit(capsys,
         monkeypatch.setattr(cli, "_is_the_command", lambda ending=ending: ending)
         assert one_line_error(capsys, ["simulate"], status=130) == "pfcdob simulate: interrupted"
         gc.collect()
-        # in-process: the caller's hook is back and hears of the failing finalizer
+        # in-process: the caller's hook is back
         assert (sys.unraisablehook is hook) is (not ending)
-        assert [type(u.exc_value) for u in seen] == ([] if ending else [AttributeError])
+        heard = [AttributeError] if cycle and not ending else []
+        assert [type(u.exc_value) for u in seen] == heard
         assert capsys.readouterr().err == ""
-
-
-def test_a_finalizer_the_interrupt_left_half_built_fails_quietly_while_main_runs(
-        capsys, monkeypatch):
-    """The same half-built object with no cycle is finalized as the interrupt unwinds (when
-    main() drops the KeyboardInterrupt that held its frame), while main() still runs: a
-    loaded suite saw that AttributeError as a traceback after the one line. Quiet, for the
-    console script and in-process alike."""
-    import pfcdob.cli as cli
-
-    class HalfBuilt:
-        def __init__(self):
-            signal.raise_signal(signal.SIGINT)  # the CLI's handler raises here
-            self.handle = 1
-
-        def __del__(self):
-            del self.handle  # AttributeError: __init__ never got here
-
-    def command(args):
-        HalfBuilt()
-        return 0
-
-    _simulate_runs(monkeypatch, command)
-    monkeypatch.setattr(sys, "unraisablehook", sys.unraisablehook)  # restored after the test
-    for ending in (False, True):
-        seen = []
-
-        def hook(info, seen=seen):
-            seen.append(info)
-
-        monkeypatch.setattr(sys, "unraisablehook", hook)
-        monkeypatch.setattr(cli, "_is_the_command", lambda ending=ending: ending)
-        assert one_line_error(capsys, ["simulate"], status=130) == "pfcdob simulate: interrupted"
-        assert seen == [] and capsys.readouterr().err == ""
 
 
 def test_a_ctrl_c_that_python_wraps_in_another_exception_is_still_an_interrupt(
