@@ -652,6 +652,48 @@ def test_a_finalizer_the_interrupt_left_half_built_fails_quietly(capsys, monkeyp
         assert capsys.readouterr().err == ""
 
 
+def test_a_ctrl_c_the_moment_main_takes_or_gives_back_sigint_does_not_escape(
+        capsys, monkeypatch):
+    """A loaded suite saw a Ctrl-C 30 ms after the import end as Python's own traceback and
+    status -2: main() installed its SIGINT handler before its ``try`` (and put it back in
+    ``finally``), so an interrupt raised between the two escaped it.
+
+    A SIGINT delivered the moment the handler is in is the interrupt's one line and 130;
+    one delivered as main() gives the handler back (the command has done its work) ends
+    with the command's own status, quietly, and the caller's handler is back."""
+    import pfcdob.cli as cli
+
+    _simulate_runs(monkeypatch, lambda args: 0)
+    before = signal.getsignal(signal.SIGINT)
+    real_signal = signal.signal
+
+    def signal_then_ctrl_c(sig, handler):
+        old = real_signal(sig, handler)
+        if sig == signal.SIGINT and isinstance(getattr(handler, "__self__", None),
+                                               cli._InterruptFlag):
+            signal.raise_signal(signal.SIGINT)  # the moment main()'s handler is in
+        return old
+
+    monkeypatch.setattr(signal, "signal", signal_then_ctrl_c)
+    assert one_line_error(capsys, ["simulate"], status=130) == "pfcdob: interrupted"
+    monkeypatch.setattr(signal, "signal", real_signal)
+    assert signal.getsignal(signal.SIGINT) is before
+
+    real_restore = cli._InterruptFlag.restore
+    calls = []
+
+    def ctrl_c_then_restore(self, ending=False):
+        calls.append(ending)
+        if len(calls) == 1:
+            signal.raise_signal(signal.SIGINT)  # as main() ends, its handler still in
+        real_restore(self, ending)
+
+    monkeypatch.setattr(cli._InterruptFlag, "restore", ctrl_c_then_restore)
+    assert main(["simulate"]) == 0
+    assert capsys.readouterr().err == "" and len(calls) == 2
+    assert signal.getsignal(signal.SIGINT) is before
+
+
 def test_a_ctrl_c_that_python_wraps_in_another_exception_is_still_an_interrupt(
         monkeypatch, capsys):
     """A SIGINT that lands in a class body's ``__set_name__`` (numba's import does this:

@@ -420,6 +420,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         The arguments (default ``sys.argv[1:]``).
     """
     command = "pfcdob"
+    ending = _is_the_command()
     interrupts = _InterruptFlag()
     shown = warnings.showwarning
 
@@ -434,8 +435,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         with contextlib.suppress(OSError):  # a closed pipe: as Python's own, say nothing
             print(f"{command}: warning: {text}", file=out)
 
-    warnings.showwarning = one_line
     try:
+        interrupts.install()
+        warnings.showwarning = one_line
         parser = build_parser()
         try:
             args = parser.parse_args(argv)
@@ -482,8 +484,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 130
         raise
     finally:
+        while True:  # the handler first: a Ctrl-C as the command ends must not escape here
+            try:
+                interrupts.restore(ending=ending)
+                break
+            except KeyboardInterrupt:  # too late to stop anything: the command has ended
+                interrupts.received = True
         warnings.showwarning = shown
-        interrupts.restore(ending=_is_the_command())
 
 
 def _is_the_command() -> bool:
@@ -531,12 +538,19 @@ class _InterruptFlag:
         self._old: Any = None
         self._old_hook: Any = None
         self._old_excepthook: Any = None
+
+    def install(self) -> None:
+        """The hooks, then the SIGINT handler: :func:`main` calls it as the first step of
+        its ``try``, so that every KeyboardInterrupt the handler raises is raised there
+        (a Ctrl-C before it meets the handler that was in place: the console script's
+        own, one line and 130)."""
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handler)
             self._old_hook = sys.unraisablehook
             sys.unraisablehook = self._unraisable
             self._old_excepthook = sys.excepthook
             sys.excepthook = self._excepthook
+            self._old = signal.getsignal(signal.SIGINT)  # known before a Ctrl-C can come
+            signal.signal(signal.SIGINT, self._handler)
 
     def _handler(self, signum: int, frame: Any) -> None:
         self.received = True
