@@ -426,8 +426,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def one_line(message: Any, category: Any, filename: str, lineno: int, file: Any = None,
                  line: str | None = None) -> None:
-        # a library warning, said as the command's own: one line, not Python's form (the
-        # source file, its line number and its code on a second line)
+        # a library warning as the command's own: one line, not Python's two
         out = sys.stderr if file is None else file
         if out is None:  # no stderr (closed): nowhere to say it, as Python's own
             return
@@ -474,11 +473,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{command}: error: {_os_error(exc)}", file=sys.stderr)
         return 2
     except Exception as exc:
-        # Ctrl-C in the middle of an import can surface as another exception: an
-        # ImportError (numpy turns an interrupted C-extension import into one) or a
-        # RuntimeError whose cause is the KeyboardInterrupt (Python wraps an exception
-        # raised in a class body's __set_name__: numba's import, seen in CI): still an
-        # interrupt
+        # Ctrl-C in an import can surface as an ImportError (numpy's C extensions) or a
+        # RuntimeError caused by it (a class body's __set_name__: numba's): an interrupt
         if interrupts.received and (isinstance(exc, ImportError) or _from_interrupt(exc)):
             print(f"{command}: interrupted", file=sys.stderr)
             return 130
