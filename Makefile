@@ -15,7 +15,7 @@ OUT    ?= pfcdob-report
 # asked: --compile-bytecode) and for the editable install's own modules (compileall):
 # where PYTHONDONTWRITEBYTECODE is set, nothing is compiled later, and every process
 # (the suite starts about a hundred) would compile numpy to matplotlib from source,
-# about a second each (docs/performance.md).
+# 1.4-3.2 s of CPU each, measured (docs/performance.md).
 INSTALLER ?= uv
 
 $(BIN)/python:
